@@ -1,1 +1,16 @@
-//! placeholder
+//! `stictiond`, the stiction daemon, as a library.
+//!
+//! The algorithms are plain modules over plain data, usable without IPC; [`daemon`] is the
+//! thin IPC shell that wires them to iceoryx2 and systemd.
+//!
+//! * [`config`]: `stictiond.toml`, parsed and checked once.
+//! * [`intake`]: which frames are accepted, and the counters.
+//! * [`latency`]: latency summaries.
+//! * [`daemon`]: services, the WaitSet loop, query answers.
+//! * [`systemd`]: READY / WATCHDOG / STATUS / STOPPING.
+
+pub mod config;
+pub mod daemon;
+pub mod intake;
+pub mod latency;
+pub mod systemd;

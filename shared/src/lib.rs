@@ -24,12 +24,14 @@ pub mod frame;
 pub mod names;
 pub mod query;
 pub mod services;
+pub mod settings;
 
 pub use frame::{DistortionModel, FrameDefect, FrameHeader, Intrinsics, Pose, monotonic_now_ns};
 pub use names::{NameError, ServiceNames};
 pub use query::{
     ErrorBody, QueryKind, QueryRequest, ResponseHeader, ResponseStatus, StageLatency, StatusReport,
 };
+pub use settings::{CameraConfig, DaemonSection, PoseSetting};
 
 /// The version of the wire protocol: the layout of [`FrameHeader`], [`QueryRequest`] and
 /// [`ResponseHeader`], and the encoding of response bodies.

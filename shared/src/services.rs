@@ -230,3 +230,62 @@ pub fn with_retries<T>(
     }
     Err(last.expect("at least one attempt"))
 }
+
+/// Why a node could not be created.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    /// The iceoryx2 config file is missing or invalid.
+    #[error("iceoryx2 config {file}: {reason}")]
+    Config {
+        /// The file.
+        file: std::path::PathBuf,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+    /// iceoryx2 refused to create the node.
+    #[error("cannot create an iceoryx2 node: {0}")]
+    Create(String),
+}
+
+/// Creates this process's iceoryx2 node.
+///
+/// With `iceoryx2_config` the node uses that file; without, iceoryx2's built-in defaults.
+/// Never iceoryx2's implicit lookup, which reads `$PWD/config/iceoryx2.toml` and so would
+/// make a process's shared-memory root depend on where it was started.
+///
+/// `handle_signals` lets iceoryx2 catch SIGINT/SIGTERM (the daemon's WaitSet reports them);
+/// short-lived clients leave signals alone.
+pub fn create_node(
+    name: &str,
+    iceoryx2_config: Option<&std::path::Path>,
+    handle_signals: bool,
+) -> Result<Node<ipc::Service>, NodeError> {
+    let config = match iceoryx2_config {
+        Some(file) => {
+            let config_error = |reason: String| NodeError::Config {
+                file: file.to_owned(),
+                reason,
+            };
+            let text = file
+                .to_str()
+                .ok_or_else(|| config_error("path is not UTF-8".into()))?;
+            let path = FilePath::new(text.as_bytes())
+                .map_err(|e| config_error(format!("not a valid path ({e:?})")))?;
+            iceoryx2::config::Config::from_file(&path)
+                .map_err(|e| config_error(format!("{e:?}")))?
+        }
+        None => iceoryx2::config::Config::default(),
+    };
+    let mode = if handle_signals {
+        SignalHandlingMode::HandleTerminationRequests
+    } else {
+        SignalHandlingMode::Disabled
+    };
+    let node_name = NodeName::new(name).map_err(|e| NodeError::Create(format!("{e:?}")))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(&config)
+        .signal_handling_mode(mode)
+        .create::<ipc::Service>()
+        .map_err(|e| NodeError::Create(format!("{e:?}")))
+}

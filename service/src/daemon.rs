@@ -1,0 +1,438 @@
+//! The daemon's IPC shell: services, one WaitSet loop, systemd notifications.
+//!
+//! It owns the state and knows no geometry: frames go through [`crate::intake`], queries are
+//! answered from that state. One thread, one [`WaitSet`], three attachments — frames (with a
+//! deadline that detects a stalled camera), query requests, and a housekeeping tick.
+
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::server::Server;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use stiction_shared::query::{LastFrame, encode_body};
+use stiction_shared::services::{self, Access, FrameService};
+use stiction_shared::{
+    ErrorBody, FrameHeader, PROTOCOL_VERSION, QueryKind, QueryRequest, ResponseHeader,
+    ResponseStatus, StatusReport, monotonic_now_ns,
+};
+use tracing::{debug, info, warn};
+
+use crate::config::DaemonConfig;
+use crate::intake::{FrameIntake, Verdict};
+use crate::latency::LatencyWindow;
+use crate::systemd::Systemd;
+
+/// Stage names of the latency summaries.
+pub const STAGE_PUBLISH_TO_RECEIVE: &str = "publish_to_receive";
+/// Time from receipt of a frame to the end of its processing.
+pub const STAGE_INTAKE: &str = "intake";
+
+type FrameSubscriber = Subscriber<ipc::Service, [u16], FrameHeader>;
+type QueryServer = Server<ipc::Service, QueryRequest, (), [u8], ResponseHeader>;
+
+/// Everything the daemon knows, apart from its IPC ports.
+#[derive(Debug)]
+struct State {
+    config: DaemonConfig,
+    started: Instant,
+    intake: FrameIntake,
+    receive_latency: LatencyWindow,
+    intake_latency: LatencyWindow,
+    last_frame: Option<(FrameHeader, Instant, Option<u32>)>,
+    publisher_connected: bool,
+    camera_stalled: bool,
+    queries_answered: u64,
+    bad_requests: u64,
+}
+
+impl State {
+    fn new(config: DaemonConfig) -> Self {
+        let window = config.status.latency_window;
+        let log_interval = Duration::from_millis(config.frames.reject_log_interval_ms);
+        Self {
+            config,
+            started: Instant::now(),
+            intake: FrameIntake::new(log_interval),
+            receive_latency: LatencyWindow::new(window),
+            intake_latency: LatencyWindow::new(window),
+            last_frame: None,
+            publisher_connected: false,
+            camera_stalled: false,
+            queries_answered: 0,
+            bad_requests: 0,
+        }
+    }
+
+    /// Takes every waiting frame; processes only the newest valid one.
+    fn take_frames(&mut self, subscriber: &FrameSubscriber) {
+        let mut newest = None;
+        loop {
+            let sample = match subscriber.receive() {
+                Ok(Some(sample)) => sample,
+                Ok(None) => break,
+                Err(e) => {
+                    warn!("cannot receive frames: {e:?}");
+                    break;
+                }
+            };
+            let received_ns = monotonic_now_ns();
+            let received = Instant::now();
+            let header = *sample.user_header();
+            let publisher = sample.origin().value();
+            let (verdict, log) =
+                self.intake
+                    .judge(publisher, &header, sample.payload().len(), received);
+            if let Some(log) = log {
+                warn!(
+                    "rejected frame {} ({}): {}; {} more of this kind since the last report",
+                    log.sequence,
+                    log.defect.reason(),
+                    log.defect,
+                    log.suppressed
+                );
+            }
+            if verdict == Verdict::Accept {
+                self.receive_latency
+                    .record_ns(received_ns.saturating_sub(header.publish_time_ns));
+                if newest.is_some() {
+                    self.intake.supersede();
+                }
+                newest = Some((sample, received));
+            }
+        }
+        if let Some((sample, received)) = newest {
+            // The payload is read where it lies, in shared memory.
+            let digest = self
+                .config
+                .frames
+                .payload_digest
+                .then(|| crc32fast::hash(bytemuck::cast_slice::<u16, u8>(sample.payload())));
+            self.last_frame = Some((*sample.user_header(), received, digest));
+            self.camera_stalled = false;
+            self.intake_latency
+                .record_ns(u64::try_from(received.elapsed().as_nanos()).unwrap_or(u64::MAX));
+        }
+    }
+
+    fn status(&self) -> StatusReport {
+        let last_frame = self.last_frame.map(|(h, at, digest)| LastFrame {
+            sequence: h.sequence,
+            age_ms: u64::try_from(at.elapsed().as_millis()).unwrap_or(u64::MAX),
+            width: h.width,
+            height: h.height,
+            depth_scale_m: h.depth_scale_m,
+            capture_time_ns: h.capture_time_ns,
+            payload_crc32: digest,
+            intrinsics: [
+                h.intrinsics.fx,
+                h.intrinsics.fy,
+                h.intrinsics.ppx,
+                h.intrinsics.ppy,
+            ],
+            distortion: (h.intrinsics.model, h.intrinsics.coeffs),
+        });
+        StatusReport {
+            daemon_version: env!("CARGO_PKG_VERSION").to_owned(),
+            protocol_version: PROTOCOL_VERSION,
+            prefix: self.config.daemon.prefix.clone(),
+            pid: std::process::id(),
+            uptime_s: self.started.elapsed().as_secs_f64(),
+            frames_received: self.intake.received,
+            frames_accepted: self.intake.accepted,
+            frames_dropped: self.intake.dropped,
+            frames_rejected: self.intake.rejected_by_reason(),
+            last_frame,
+            publisher_connected: self.publisher_connected,
+            camera_stalled: self.camera_stalled,
+            latency: vec![
+                self.receive_latency.summary(STAGE_PUBLISH_TO_RECEIVE),
+                self.intake_latency.summary(STAGE_INTAKE),
+            ],
+            queries_answered: self.queries_answered,
+            bad_requests: self.bad_requests,
+            model_version: 0,
+        }
+    }
+
+    /// The status line systemd shows.
+    fn status_line(&self) -> String {
+        let rejected: u64 = self.intake.rejected.iter().sum();
+        let camera = match (self.publisher_connected, self.camera_stalled) {
+            (false, _) => "no camera",
+            (true, true) => "camera stalled",
+            (true, false) => "camera streaming",
+        };
+        format!(
+            "{camera}; frames {} accepted, {} rejected, {} dropped",
+            self.intake.accepted, rejected, self.intake.dropped
+        )
+    }
+
+    /// Answers one request: the response status, and the encoded body.
+    fn answer(&mut self, request: &QueryRequest) -> (ResponseStatus, Vec<u8>) {
+        let error = |message: String| {
+            encode_body(&ErrorBody {
+                message,
+                age_ms: None,
+            })
+        };
+        if request.protocol_version != PROTOCOL_VERSION {
+            self.bad_requests += 1;
+            return (
+                ResponseStatus::VersionMismatch,
+                error(format!(
+                    "the client speaks stiction protocol {}, this daemon {PROTOCOL_VERSION}",
+                    request.protocol_version
+                )),
+            );
+        }
+        match request.query_kind() {
+            None => {
+                self.bad_requests += 1;
+                (
+                    ResponseStatus::BadRequest,
+                    error(format!("unknown query kind {}", request.kind)),
+                )
+            }
+            Some(QueryKind::Status) => {
+                self.queries_answered += 1;
+                (ResponseStatus::Ok, encode_body(&self.status()))
+            }
+            Some(kind) => {
+                self.queries_answered += 1;
+                (
+                    ResponseStatus::NotImplemented,
+                    error(format!(
+                        "this daemon does not build a pile model yet, so it cannot answer {kind:?}"
+                    )),
+                )
+            }
+        }
+    }
+
+    fn serve(&mut self, server: &QueryServer) -> usize {
+        let mut sent = 0;
+        loop {
+            let active = match server.receive() {
+                Ok(Some(active)) => active,
+                Ok(None) => break,
+                Err(e) => {
+                    warn!("cannot receive requests: {e:?}");
+                    break;
+                }
+            };
+            let request = *active.payload();
+            let (status, body) = self.answer(&request);
+            let header = ResponseHeader {
+                protocol_version: PROTOCOL_VERSION,
+                kind: request.kind,
+                status: status as u32,
+                reserved: 0,
+                model_version: 0,
+                frame_sequence: self.last_frame.map_or(0, |(h, _, _)| h.sequence),
+            };
+            let sent_ok = active
+                .loan_slice_uninit(body.len())
+                .map_err(|e| format!("{e:?}"))
+                .and_then(|mut response| {
+                    *response.user_header_mut() = header;
+                    response
+                        .write_from_slice(&body)
+                        .send()
+                        .map_err(|e| format!("{e:?}"))
+                });
+            match sent_ok {
+                Ok(()) => sent += 1,
+                Err(e) => warn!("cannot send a response: {e}"),
+            }
+        }
+        sent
+    }
+
+    fn housekeeping(&mut self, node: &Node<ipc::Service>, frames: &FrameService) {
+        let cleanup = node.try_cleanup_dead_nodes();
+        if cleanup.cleanups > 0 {
+            info!("cleaned up {} dead iceoryx2 node(s)", cleanup.cleanups);
+        }
+        let mut alive = Vec::new();
+        frames.dynamic_config().list_publishers(|p| {
+            alive.push(p.publisher_id.value());
+            CallbackProgression::Continue
+        });
+        let connected = !alive.is_empty();
+        if connected != self.publisher_connected {
+            info!(
+                "frame publisher {}",
+                if connected { "connected" } else { "gone" }
+            );
+        }
+        self.publisher_connected = connected;
+        self.intake.retain_publishers(|k| alive.contains(&k));
+        let stall = Duration::from_millis(self.config.frames.stall_timeout_ms);
+        let quiet = self
+            .last_frame
+            .map_or(self.started.elapsed(), |(_, at, _)| at.elapsed());
+        self.set_stalled(connected && quiet >= stall);
+    }
+
+    fn set_stalled(&mut self, stalled: bool) {
+        if stalled && !self.camera_stalled {
+            warn!(
+                "camera stalled: no frame for {} ms with a publisher connected",
+                self.config.frames.stall_timeout_ms
+            );
+        }
+        self.camera_stalled = stalled;
+    }
+}
+
+/// The daemon's ports.
+struct Ports {
+    frames: FrameService,
+    subscriber: FrameSubscriber,
+    frame_listener: Listener<ipc::Service>,
+    server: QueryServer,
+    query_listener: Listener<ipc::Service>,
+    response_notifier: Notifier<ipc::Service>,
+}
+
+fn open_ports(node: &Node<ipc::Service>, config: &DaemonConfig) -> Result<Ports> {
+    let names = config.names();
+    let retry = Duration::from_millis(100);
+    let frames = services::with_retries(
+        || services::frames(node, &names, Access::OpenOrCreate),
+        10,
+        retry,
+    )?;
+    let subscriber = frames
+        .subscriber_builder()
+        .buffer_size(services::FRAME_BUFFER)
+        .create()
+        .map_err(|e| anyhow::anyhow!("cannot subscribe to {}: {e:?}", names.frames()))?;
+    let frame_listener = services::with_retries(
+        || services::event(node, &names.frames(), Access::OpenOrCreate),
+        10,
+        retry,
+    )?
+    .listener_builder()
+    .create()
+    .map_err(|e| anyhow::anyhow!("cannot listen on {}: {e:?}", names.frames()))?;
+    let query = services::with_retries(
+        || services::query(node, &names, Access::OpenOrCreate),
+        10,
+        retry,
+    )?;
+    let server = query
+        .server_builder()
+        .initial_max_slice_len(4096)
+        .allocation_strategy(AllocationStrategy::PowerOfTwo)
+        .create()
+        .map_err(|e| {
+            anyhow::anyhow!(
+                "cannot serve {} ({e:?}): is another stictiond running with prefix '{}'?",
+                names.query(),
+                names.prefix()
+            )
+        })?;
+    let query_listener = services::with_retries(
+        || services::event(node, &names.query(), Access::OpenOrCreate),
+        10,
+        retry,
+    )?
+    .listener_builder()
+    .create()
+    .map_err(|e| anyhow::anyhow!("cannot listen on {}: {e:?}", names.query()))?;
+    let response_notifier = services::with_retries(
+        || services::event(node, &names.query_responses(), Access::OpenOrCreate),
+        10,
+        retry,
+    )?
+    .notifier_builder()
+    .create()
+    .map_err(|e| anyhow::anyhow!("cannot notify on {}: {e:?}", names.query_responses()))?;
+    Ok(Ports {
+        frames,
+        subscriber,
+        frame_listener,
+        server,
+        query_listener,
+        response_notifier,
+    })
+}
+
+/// Runs the daemon until SIGTERM or SIGINT.
+pub fn run(config: DaemonConfig) -> Result<()> {
+    let systemd = Systemd::from_env();
+    let node = services::create_node("stictiond", config.daemon.iceoryx2_config(), true)?;
+    let ports = open_ports(&node, &config)?;
+    let mut tick = config.tick();
+    if let Some(watchdog) = systemd.watchdog_interval() {
+        tick = tick.min(watchdog);
+    }
+    let stall = Duration::from_millis(config.frames.stall_timeout_ms);
+    let prefix = config.daemon.prefix.clone();
+
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<ipc::Service>()
+        .context("cannot create the WaitSet")?;
+    let frame_guard = waitset
+        .attach_deadline(&ports.frame_listener, stall)
+        .context("cannot attach the frame listener")?;
+    let query_guard = waitset
+        .attach_notification(&ports.query_listener)
+        .context("cannot attach the query listener")?;
+    let tick_guard = waitset
+        .attach_interval(tick)
+        .context("cannot attach the housekeeping tick")?;
+
+    let mut state = State::new(config);
+    state.housekeeping(&node, &ports.frames);
+    info!(
+        "stictiond {} serving prefix '{prefix}'",
+        env!("CARGO_PKG_VERSION")
+    );
+    systemd.ready(&state.status_line());
+
+    let mut on_event = |id: WaitSetAttachmentId<ipc::Service>| {
+        if id.has_event_from(&frame_guard) {
+            // Drain the wake-ups, or the WaitSet spins.
+            let _ = ports.frame_listener.try_wait(|_| {});
+            state.take_frames(&ports.subscriber);
+        } else if id.has_missed_deadline(&frame_guard) {
+            state.take_frames(&ports.subscriber);
+            state.housekeeping(&node, &ports.frames);
+        } else if id.has_event_from(&query_guard) {
+            let _ = ports.query_listener.try_wait(|_| {});
+            if state.serve(&ports.server) > 0
+                && let Err(e) = ports.response_notifier.notify()
+            {
+                warn!("cannot wake clients: {e:?}");
+            }
+        } else if id.has_event_from(&tick_guard) {
+            state.housekeeping(&node, &ports.frames);
+            systemd.alive(&state.status_line());
+        }
+        CallbackProgression::Continue
+    };
+
+    loop {
+        match waitset.wait_and_process_once(&mut on_event) {
+            Ok(WaitSetRunResult::TerminationRequest) => break,
+            // The first return after a signal; the next call reports what it was.
+            Ok(WaitSetRunResult::Interrupt) => debug!("interrupted"),
+            Ok(WaitSetRunResult::AllEventsHandled | WaitSetRunResult::StopRequest) => {}
+            Err(e) => {
+                systemd.stopping();
+                anyhow::bail!("the event loop failed: {e:?}");
+            }
+        }
+    }
+    info!("stopping: {}", state.status_line());
+    systemd.stopping();
+    Ok(())
+}
