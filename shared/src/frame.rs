@@ -276,6 +276,14 @@ impl FrameDefect {
     }
 }
 
+impl Default for FrameHeader {
+    /// An empty 0×0 frame of this protocol version (iceoryx2 initialises loaned samples'
+    /// headers with it; it never passes [`FrameHeader::check`]).
+    fn default() -> Self {
+        Self::new(0, 0, 0, 0.0, Intrinsics::pinhole(0.0, 0.0, 0.0, 0.0), None)
+    }
+}
+
 impl FrameHeader {
     /// A header for a frame published now, of this publisher's protocol version.
     pub fn new(

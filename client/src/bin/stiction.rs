@@ -1,1 +1,415 @@
-fn main() {}
+//! `stiction`: the command line of the stiction service.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitCode};
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use stiction_client::cli::{self, ClientConfig, EXIT_FAILURE, EXIT_RECORDING, EXIT_USAGE};
+use stiction_client::record::{self, Limit};
+use stiction_client::recording::RecordingError;
+use stiction_client::replay::{self, Pacing, ReplayError, ReplayOptions};
+use stiction_client::{FramePublisher, QueryClient, QueryError};
+use stiction_shared::{Pose, ServiceNames, StatusReport};
+
+/// The recording `stiction demo` replays: a small pile, 424×240, six frames, written by
+/// librealsense (tests/fixtures/make_recordings.py --demo).
+const DEMO_RECORDING: &[u8] = include_bytes!("../../assets/demo.bag");
+
+/// Talk to stictiond, replay and record depth frames.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Args {
+    /// stictiond config, for the prefix and the iceoryx2 config [default:
+    /// /etc/stiction/stictiond.toml if it exists, else built-in defaults].
+    #[arg(long, global = true, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Service prefix of the daemon [default: from the config, else "stiction"].
+    #[arg(long, global = true, value_name = "NAME")]
+    prefix: Option<String>,
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Show the daemon's health and counters.
+    Status {
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+        /// How long to wait for the answer.
+        #[arg(long, default_value_t = 1000, value_name = "MS")]
+        timeout_ms: u64,
+    },
+    /// Publish a recording (.bag, .db3 or .stcap) as if it were the camera.
+    Replay {
+        /// The recording.
+        recording: PathBuf,
+        /// Speed relative to the recorded timing (2 = twice as fast).
+        #[arg(
+            long,
+            value_name = "R",
+            default_value_t = 1.0,
+            conflicts_with = "as_fast_as_possible"
+        )]
+        rate: f64,
+        /// No pauses between frames.
+        #[arg(long)]
+        as_fast_as_possible: bool,
+        /// Start over at the end, until interrupted.
+        #[arg(long = "loop")]
+        looped: bool,
+        /// Camera pose "tx ty tz qx qy qz qw" (metres, unit quaternion) stamped on every
+        /// frame, replacing the recording's.
+        #[arg(long, value_name = "POSE", allow_hyphen_values = true)]
+        world_from_camera: Option<String>,
+    },
+    /// Write the frames the daemon receives to a stiction capture (.stcap).
+    Record {
+        /// The capture to write.
+        out: PathBuf,
+        /// Stop after this many frames.
+        #[arg(long, value_name = "N", conflicts_with = "seconds")]
+        frames: Option<u64>,
+        /// Stop after this many seconds.
+        #[arg(long, value_name = "S")]
+        seconds: Option<f64>,
+    },
+    /// Start a daemon, replay a small bundled recording through it, and show its status.
+    Demo,
+}
+
+/// An error with the exit code it maps to.
+struct Failure(u8, anyhow::Error);
+
+impl<E: Into<anyhow::Error>> From<E> for Failure {
+    fn from(e: E) -> Self {
+        let e = e.into();
+        let code = if e.downcast_ref::<RecordingError>().is_some()
+            || matches!(
+                e.downcast_ref::<ReplayError>(),
+                Some(ReplayError::Recording(_))
+            ) {
+            EXIT_RECORDING
+        } else {
+            EXIT_FAILURE
+        };
+        Failure(code, e)
+    }
+}
+
+fn usage(e: impl Into<anyhow::Error>) -> Failure {
+    Failure(EXIT_USAGE, e.into())
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    cli::init_logging();
+    match run(args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(Failure(code, e)) => {
+            eprintln!("stiction: {e:#}");
+            ExitCode::from(code)
+        }
+    }
+}
+
+fn run(args: Args) -> Result<(), Failure> {
+    let config = ClientConfig::load(args.config.as_deref()).map_err(usage)?;
+    let names = config.names(args.prefix.as_deref()).map_err(usage)?;
+    let ipc_config = config.daemon.iceoryx2_config();
+    match args.command {
+        Cmd::Status { json, timeout_ms } => {
+            let client = QueryClient::connect(&names, ipc_config)?;
+            let status = client.status(Duration::from_millis(timeout_ms))?.body;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&status)?);
+            } else {
+                print_status(&status);
+            }
+        }
+        Cmd::Replay {
+            recording,
+            rate,
+            as_fast_as_possible,
+            looped,
+            world_from_camera,
+        } => {
+            let pose = world_from_camera
+                .map(|p| Pose::parse(&p).map_err(|e| anyhow::anyhow!("--world-from-camera: {e}")))
+                .transpose()
+                .map_err(usage)?;
+            if !(rate.is_finite() && rate > 0.0) {
+                return Err(usage(anyhow::anyhow!(
+                    "--rate must be a positive number, got {rate}"
+                )));
+            }
+            let pacing = if as_fast_as_possible {
+                Pacing::AsFastAsPossible
+            } else {
+                Pacing::Rate(rate)
+            };
+            let options = ReplayOptions {
+                pacing,
+                looped,
+                world_from_camera: pose,
+            };
+            let stop = cli::stop_flag()?;
+            let report = replay_file(&names, ipc_config, &recording, &options, &stop)?;
+            for w in &report.warnings {
+                eprintln!("stiction: warning: {w}");
+            }
+            println!(
+                "published {} frame(s) from {}",
+                report.frames,
+                recording.display()
+            );
+        }
+        Cmd::Record {
+            out,
+            frames,
+            seconds,
+        } => {
+            let limit = match (frames, seconds) {
+                (Some(n), _) => Limit::Frames(n),
+                (None, Some(s)) if s.is_finite() && s > 0.0 => {
+                    Limit::Duration(Duration::from_secs_f64(s))
+                }
+                (None, Some(s)) => {
+                    return Err(usage(anyhow::anyhow!(
+                        "--seconds must be positive, got {s}"
+                    )));
+                }
+                (None, None) => Limit::Unlimited,
+            };
+            let stop = cli::stop_flag()?;
+            let report = record::record(&names, ipc_config, &out, limit, &stop)?;
+            println!(
+                "recorded {} frame(s) to {} ({} missed)",
+                report.frames,
+                out.display(),
+                report.missed
+            );
+        }
+        Cmd::Demo => demo(ipc_config)?,
+    }
+    Ok(())
+}
+
+fn replay_file(
+    names: &ServiceNames,
+    ipc_config: Option<&Path>,
+    recording: &Path,
+    options: &ReplayOptions,
+    stop: &AtomicBool,
+) -> Result<replay::ReplayReport, Failure> {
+    // Open the recording first: a bad file is reported before anything is published.
+    let first = stiction_client::recording::open(recording)?
+        .next()
+        .transpose()?
+        .ok_or_else(|| RecordingError::file(recording, "no frames"))?;
+    let mut publisher = FramePublisher::new(names, ipc_config, first.header.pixel_count())?;
+    Ok(replay::replay(recording, &mut publisher, options, stop)?)
+}
+
+fn print_status(s: &StatusReport) {
+    println!(
+        "stictiond {} at prefix '{}' (pid {}), up {:.1} s, protocol {}",
+        s.daemon_version, s.prefix, s.pid, s.uptime_s, s.protocol_version
+    );
+    let camera = match (s.publisher_connected, s.camera_stalled) {
+        (false, _) => "no publisher connected",
+        (true, true) => "STALLED (publisher connected, no frames)",
+        (true, false) => "streaming",
+    };
+    println!("camera:     {camera}");
+    println!(
+        "frames:     {} received, {} accepted, {} dropped (superseded), {} rejected",
+        s.frames_received,
+        s.frames_accepted,
+        s.frames_dropped,
+        s.rejected_total()
+    );
+    for (reason, n) in s.frames_rejected.iter().filter(|(_, n)| *n > 0) {
+        println!("  rejected  {reason}: {n}");
+    }
+    match &s.last_frame {
+        Some(f) => println!(
+            "last frame: #{} {}x{}, {} ms ago, {} m/unit{}",
+            f.sequence,
+            f.width,
+            f.height,
+            f.age_ms,
+            f.depth_scale_m,
+            f.payload_crc32
+                .map(|c| format!(", crc32 {c:08x}"))
+                .unwrap_or_default()
+        ),
+        None => println!("last frame: none yet"),
+    }
+    println!(
+        "latency:    {:<20} {:>9} {:>9} {:>9} {:>7}",
+        "stage (µs)", "p50", "p99", "max", "n"
+    );
+    for l in &s.latency {
+        println!(
+            "            {:<20} {:>9.1} {:>9.1} {:>9.1} {:>7}",
+            l.stage, l.p50_us, l.p99_us, l.max_us, l.count
+        );
+    }
+    println!(
+        "queries:    {} answered, {} bad",
+        s.queries_answered, s.bad_requests
+    );
+    if s.model_version == 0 {
+        println!("model:      none yet");
+    } else {
+        println!("model:      version {}", s.model_version);
+    }
+}
+
+/// Where `stictiond` is: `$STICTIOND`, else beside this executable.
+fn stictiond_path() -> Result<PathBuf> {
+    if let Some(p) = std::env::var_os("STICTIOND") {
+        return Ok(PathBuf::from(p));
+    }
+    let exe = std::env::current_exe().context("cannot find this executable")?;
+    let path = exe.with_file_name("stictiond");
+    if path.exists() {
+        Ok(path)
+    } else {
+        anyhow::bail!(
+            "stictiond is not beside {} (build the whole workspace: cargo build --release), \
+             nor named by $STICTIOND",
+            exe.display()
+        )
+    }
+}
+
+/// Stops the daemon when the demo ends, however it ends.
+struct DaemonGuard(Child);
+
+impl Drop for DaemonGuard {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            let pid = rustix::process::Pid::from_raw(self.0.id() as i32);
+            if let Some(pid) = pid {
+                let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+            }
+            let deadline = Instant::now() + Duration::from_secs(5);
+            while Instant::now() < deadline {
+                if let Ok(Some(_)) = self.0.try_wait() {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
+fn demo(ipc_config: Option<&Path>) -> Result<(), Failure> {
+    let dir = tempfile::tempdir().context("cannot make a temporary directory")?;
+    let recording = dir.path().join("demo.bag");
+    std::fs::write(&recording, DEMO_RECORDING).context("cannot write the demo recording")?;
+    let config = dir.path().join("stictiond.toml");
+    std::fs::write(&config, "# stiction demo: built-in defaults\n")?;
+    let prefix = format!("stiction-demo-{}", std::process::id());
+    let names = ServiceNames::new(&prefix).map_err(anyhow::Error::from)?;
+
+    let stictiond = stictiond_path()?;
+    println!("== starting {} --prefix {prefix}", stictiond.display());
+    let mut command = Command::new(&stictiond);
+    command
+        .arg("--config")
+        .arg(&config)
+        .arg("--prefix")
+        .arg(&prefix)
+        .arg("--state-dir")
+        .arg(dir.path().join("state"));
+    if std::env::var_os("STICTION_LOG").is_none() {
+        command.env("STICTION_LOG", "warn");
+    }
+    let daemon = DaemonGuard(
+        command
+            .spawn()
+            .with_context(|| format!("cannot start {}", stictiond.display()))?,
+    );
+
+    let client = wait_for_daemon(&names, ipc_config, Duration::from_secs(10))?;
+    println!("== replaying the bundled recording (librealsense .bag, 424x240, 6 frames)");
+    let options = ReplayOptions {
+        pacing: Pacing::Rate(1.0),
+        looped: false,
+        world_from_camera: Some(Pose {
+            translation: [0.0, 0.0, 1.6],
+            rotation_xyzw: [1.0, 0.0, 0.0, 0.0],
+        }),
+    };
+    let report = replay_file(
+        &names,
+        ipc_config,
+        &recording,
+        &options,
+        &AtomicBool::new(false),
+    )?;
+    // Wait until the daemon has taken what was sent (it keeps only the newest, so some may
+    // be counted as dropped rather than accepted).
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let status = loop {
+        let s = client.status(Duration::from_secs(1))?.body;
+        if s.frames_received >= report.frames || Instant::now() > deadline {
+            break s;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    println!(
+        "== published {} frame(s); the daemon reports:\n",
+        report.frames
+    );
+    print_status(&status);
+    drop(client);
+    drop(daemon);
+    if status.frames_received < report.frames {
+        return Err(Failure(
+            EXIT_FAILURE,
+            anyhow::anyhow!(
+                "the daemon received {} of {} frames",
+                status.frames_received,
+                report.frames
+            ),
+        ));
+    }
+    println!("\n== demo complete: daemon stopped");
+    Ok(())
+}
+
+fn wait_for_daemon(
+    names: &ServiceNames,
+    ipc_config: Option<&Path>,
+    timeout: Duration,
+) -> Result<QueryClient, Failure> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        match QueryClient::connect(names, ipc_config) {
+            Ok(c) => {
+                if c.status(Duration::from_millis(500)).is_ok() {
+                    return Ok(c);
+                }
+            }
+            Err(QueryError::NoDaemon { .. }) => {}
+            Err(e) => return Err(e.into()),
+        }
+        if Instant::now() > deadline {
+            return Err(Failure(
+                EXIT_FAILURE,
+                anyhow::anyhow!("stictiond did not come up within {} s", timeout.as_secs()),
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
