@@ -1,1 +1,276 @@
-//! placeholder
+//! Helpers for stiction's cross-process tests: the built binaries, unique prefixes, a real
+//! daemon under test, the librealsense fixtures.
+//!
+//! Anything that could hang is bounded: every wait has a deadline, and every child process
+//! is stopped when its handle drops.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+use stiction_client::QueryClient;
+use stiction_shared::{ServiceNames, StatusReport};
+
+/// The directory of the binaries built with the running test (`target/debug` or
+/// `target/release`).
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("the test executable has a path");
+    let mut dir = exe.parent().expect("in a directory").to_owned();
+    if dir.ends_with("deps") {
+        dir.pop();
+    }
+    dir
+}
+
+/// A binary of the workspace; panics with what to do when it has not been built.
+pub fn bin(name: &str) -> PathBuf {
+    let path = bin_dir().join(name);
+    assert!(
+        path.exists(),
+        "{} is not built: run `cargo build --workspace --bins` (tests/run does) before these tests",
+        path.display()
+    );
+    path
+}
+
+/// A service prefix no other test, run or process uses.
+pub fn unique_prefix(tag: &str) -> String {
+    static COUNTER: AtomicU32 = AtomicU32::new(0);
+    format!(
+        "stiction-test-{tag}-{}-{}",
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+/// The generated librealsense fixtures (`tests/fixtures/generated`).
+pub fn fixtures_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/generated")
+}
+
+/// One fixture file; panics with what to do when the fixtures were not generated.
+pub fn fixture(name: &str) -> PathBuf {
+    let path = fixtures_dir().join(name);
+    assert!(
+        path.exists(),
+        "fixture {} is missing: run tests/run, which writes it with pyrealsense2",
+        path.display()
+    );
+    path
+}
+
+/// The generated recording of one format (`bag` or `db3`), with its reference JSON and
+/// frames.
+pub fn realsense_fixture(ext: &str) -> (PathBuf, serde_json::Value, Vec<Vec<u16>>) {
+    let dir = fixtures_dir();
+    let entries = std::fs::read_dir(&dir).unwrap_or_else(|e| {
+        panic!(
+            "{}: {e}: run tests/run, which writes the fixtures with pyrealsense2",
+            dir.display()
+        )
+    });
+    let recording = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .find(|p| p.extension().is_some_and(|x| x == ext))
+        .unwrap_or_else(|| panic!("no .{ext} fixture in {}: run tests/run", dir.display()));
+    // Stems hold dots (rs-2.56.5.9235.bag): build sibling names as strings.
+    let stem = recording.to_str().expect("UTF-8 path");
+    let stem = &stem[..stem.len() - ext.len() - 1];
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(format!("{stem}.json")).expect("the fixture's JSON"))
+            .expect("valid JSON");
+    let raw = std::fs::read(format!("{stem}.frames.bin")).expect("the fixture's frames");
+    let pixels = (meta["width"].as_u64().unwrap() * meta["height"].as_u64().unwrap()) as usize;
+    let frames = raw
+        .chunks_exact(pixels * 2)
+        .map(|f| {
+            f.chunks_exact(2)
+                .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                .collect()
+        })
+        .collect();
+    (recording, meta, frames)
+}
+
+/// Polls `check` until it returns `Some` or `timeout` passes.
+pub fn wait_for<T>(timeout: Duration, mut check: impl FnMut() -> Option<T>) -> Option<T> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(v) = check() {
+            return Some(v);
+        }
+        if Instant::now() >= deadline {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// A child process stopped (SIGTERM, then SIGKILL) when dropped.
+#[derive(Debug)]
+pub struct Process {
+    /// The child.
+    pub child: Child,
+}
+
+impl Process {
+    /// Sends SIGTERM and waits up to `timeout` for the exit; returns the exit code
+    /// (`None` if it had to be killed or died by a signal).
+    pub fn terminate(&mut self, timeout: Duration) -> Option<i32> {
+        if let Ok(Some(status)) = self.child.try_wait() {
+            return status.code();
+        }
+        signal(&self.child, rustix::process::Signal::TERM);
+        let status = wait_for(timeout, || self.child.try_wait().ok().flatten());
+        match status {
+            Some(s) => s.code(),
+            None => {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                None
+            }
+        }
+    }
+
+    /// Waits up to `timeout` for the child to exit by itself; kills it otherwise.
+    pub fn wait(mut self, timeout: Duration) -> Output {
+        let done = wait_for(timeout, || self.child.try_wait().ok().flatten());
+        if done.is_none() {
+            let _ = self.child.kill();
+        }
+        let child = std::mem::replace(&mut self.child, Command::new("true").spawn().unwrap());
+        let out = child.wait_with_output().expect("the child's output");
+        assert!(
+            done.is_some(),
+            "the child did not exit within {timeout:?}: {out:?}"
+        );
+        out
+    }
+}
+
+fn signal(child: &Child, signal: rustix::process::Signal) {
+    if let Some(pid) = rustix::process::Pid::from_raw(child.id() as i32) {
+        let _ = rustix::process::kill_process(pid, signal);
+    }
+}
+
+impl Drop for Process {
+    fn drop(&mut self) {
+        self.terminate(Duration::from_secs(5));
+    }
+}
+
+/// Spawns a workspace binary with piped output.
+pub fn spawn(name: &str, args: &[&str]) -> Process {
+    let child = Command::new(bin(name))
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
+    Process { child }
+}
+
+/// Runs a workspace binary to completion (at most `timeout`).
+pub fn run(name: &str, args: &[&str], timeout: Duration) -> Output {
+    spawn(name, args).wait(timeout)
+}
+
+/// A real `stictiond` on its own prefix, config and state directory.
+#[derive(Debug)]
+pub struct Daemon {
+    /// Its prefix.
+    pub prefix: String,
+    /// The names of its services.
+    pub names: ServiceNames,
+    /// The process.
+    pub process: Process,
+    /// Its config and state live here.
+    pub dir: tempfile::TempDir,
+}
+
+impl Daemon {
+    /// Starts a daemon with `config` (TOML; `daemon.prefix` and `daemon.state_dir` are set
+    /// from the command line) and waits until it answers status.
+    pub fn start(tag: &str, config: &str) -> Daemon {
+        let prefix = unique_prefix(tag);
+        let dir = tempfile::tempdir().expect("a temporary directory");
+        let config_path = dir.path().join("stictiond.toml");
+        std::fs::write(&config_path, config).expect("write the config");
+        let state = dir.path().join("state");
+        let process = spawn(
+            "stictiond",
+            &[
+                "--config",
+                config_path.to_str().unwrap(),
+                "--prefix",
+                &prefix,
+                "--state-dir",
+                state.to_str().unwrap(),
+            ],
+        );
+        let names = ServiceNames::new(&prefix).unwrap();
+        let mut daemon = Daemon {
+            prefix,
+            names,
+            process,
+            dir,
+        };
+        let up = wait_for(Duration::from_secs(10), || {
+            QueryClient::connect(&daemon.names, None)
+                .ok()
+                .and_then(|c| c.status(Duration::from_millis(500)).ok())
+        });
+        if up.is_none() {
+            let code = daemon.process.terminate(Duration::from_secs(2));
+            let mut err = String::new();
+            if let Some(mut e) = daemon.process.child.stderr.take() {
+                use std::io::Read;
+                let _ = e.read_to_string(&mut err);
+            }
+            panic!("stictiond did not come up (exit {code:?}): {err}");
+        }
+        daemon
+    }
+
+    /// A query client for it.
+    pub fn client(&self) -> QueryClient {
+        QueryClient::connect(&self.names, None).expect("connect to the daemon")
+    }
+
+    /// Its status now.
+    pub fn status(&self) -> StatusReport {
+        self.client()
+            .status(Duration::from_secs(2))
+            .expect("status")
+            .body
+    }
+
+    /// Waits until its status satisfies `done`; returns the last status either way.
+    pub fn status_when(
+        &self,
+        timeout: Duration,
+        done: impl Fn(&StatusReport) -> bool,
+    ) -> StatusReport {
+        let client = self.client();
+        let mut last = None;
+        wait_for(timeout, || {
+            let s = client.status(Duration::from_secs(2)).ok()?.body;
+            let ok = done(&s);
+            last = Some(s);
+            ok.then_some(())
+        });
+        last.expect("at least one status")
+    }
+}
+
+/// CRC-32 of depth pixels as the daemon computes it (little-endian bytes).
+pub fn crc32_of(depth: &[u16]) -> u32 {
+    let mut h = crc32fast::Hasher::new();
+    for v in depth {
+        h.update(&v.to_le_bytes());
+    }
+    h.finalize()
+}

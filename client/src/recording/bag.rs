@@ -33,11 +33,72 @@ fn classify(topic: &str) -> Option<Topic> {
     }
 }
 
+/// Where a bag's header says things are.
+#[derive(Debug, Clone, Copy)]
+struct Layout {
+    /// Where the index section starts (0: the recorder never closed the bag).
+    index_pos: u64,
+    /// Byte offset of the 8-byte `index_pos` value in the file.
+    index_pos_at: usize,
+    /// Where the first record after the bag header starts.
+    records_at: usize,
+}
+
+fn layout(data: &[u8]) -> Option<Layout> {
+    const VERSION: &[u8] = b"#ROSBAG V2.0\n";
+    let rest = data.strip_prefix(VERSION)?;
+    let u32_at = |b: &[u8], at: usize| -> Option<usize> {
+        Some(u32::from_le_bytes(b.get(at..at + 4)?.try_into().ok()?) as usize)
+    };
+    let header_len = u32_at(rest, 0)?;
+    let data_len = u32_at(rest, 4 + header_len)?;
+    let records_at = VERSION.len() + 4 + header_len + 4 + data_len;
+    let mut at = 4;
+    while at + 4 <= 4 + header_len {
+        let len = u32_at(rest, at)?;
+        let field = rest.get(at + 4..at + 4 + len)?;
+        if let Some(value) = field.strip_prefix(b"index_pos=") {
+            return Some(Layout {
+                index_pos: u64::from_le_bytes(value.try_into().ok()?),
+                index_pos_at: VERSION.len() + at + 4 + "index_pos=".len(),
+                records_at,
+            });
+        }
+        at += 4 + len;
+    }
+    None
+}
+
+/// The end of the last record that lies wholly inside `data`.
+fn complete_records_end(data: &[u8], mut at: usize) -> usize {
+    let u32_at = |at: usize| -> Option<usize> {
+        Some(u32::from_le_bytes(data.get(at..at + 4)?.try_into().ok()?) as usize)
+    };
+    loop {
+        let Some(header_len) = u32_at(at) else {
+            return at;
+        };
+        let Some(data_len) = u32_at(at + 4 + header_len) else {
+            return at;
+        };
+        let end = at + 4 + header_len + 4 + data_len;
+        if end > data.len() {
+            return at;
+        }
+        at = end;
+    }
+}
+
 /// Checks the bag header.
 pub(crate) fn check(path: &Path) -> Result<(), RecordingError> {
-    RosBag::new(path)
+    use std::io::Read;
+    let mut head = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|f| f.take(1 << 16).read_to_end(&mut head))
+        .map_err(|e| RecordingError::file(path, format!("cannot read: {e}")))?;
+    layout(&head)
         .map(drop)
-        .map_err(|e| RecordingError::file(path, format!("not a readable ROS1 bag: {e}")))
+        .ok_or_else(|| RecordingError::file(path, "not a readable ROS1 bag (bad header)"))
 }
 
 /// Intrinsics from a ROS1 `sensor_msgs/CameraInfo` as librealsense writes it.
@@ -104,15 +165,84 @@ fn image(data: &[u8]) -> Result<(u64, u32, u32, Vec<u16>), String> {
 }
 
 /// Streams the depth frames of a bag to `sink`.
+///
+/// The `rosbag` crate reads up to the index position the bag's header records, so a bag cut
+/// short (the file ends before that position) or never closed (position 0, the recorder
+/// died) is read through a copy that ends after its last complete record, with the position
+/// set there: every complete frame is delivered, then an error (cut short) or a warning
+/// (never closed) says where it ends.
 pub(crate) fn read(path: &Path, sink: &FrameSink) {
-    let bag = match RosBag::new(path) {
+    let fail = |reason: String| {
+        sink.send(Err(RecordingError::file(path, reason)));
+    };
+    let len = match std::fs::metadata(path) {
+        Ok(m) => m.len(),
+        Err(e) => return fail(format!("cannot read: {e}")),
+    };
+    let mut head = Vec::new();
+    if let Err(e) = std::fs::File::open(path).and_then(|f| {
+        use std::io::Read;
+        f.take(1 << 16).read_to_end(&mut head)
+    }) {
+        return fail(format!("cannot read: {e}"));
+    }
+    let Some(layout) = layout(&head) else {
+        return fail("not a readable ROS1 bag (bad header)".into());
+    };
+    if layout.index_pos != 0 && layout.index_pos <= len {
+        stream(path, path, sink);
+        return;
+    }
+    // Cut short or never closed: read a repaired copy.
+    let mut data = match std::fs::read(path) {
+        Ok(d) => d,
+        Err(e) => return fail(format!("cannot read: {e}")),
+    };
+    let end = complete_records_end(&data, layout.records_at);
+    data.truncate(end);
+    data[layout.index_pos_at..layout.index_pos_at + 8].copy_from_slice(&(end as u64).to_le_bytes());
+    let repaired = match tempfile::NamedTempFile::new().and_then(|mut f| {
+        use std::io::Write;
+        f.write_all(&data)?;
+        Ok(f)
+    }) {
+        Ok(f) => f,
+        Err(e) => return fail(format!("cannot make a repaired copy to read: {e}")),
+    };
+    let Some(frames) = stream(repaired.path(), path, sink) else {
+        return;
+    };
+    if layout.index_pos == 0 {
+        sink.warn(format!(
+            "{}: the bag was never closed (the recorder stopped before finishing it): read \
+             {frames} complete frame(s) up to byte {end}",
+            path.display()
+        ));
+    } else {
+        sink.send(Err(RecordingError::frame(
+            path,
+            frames,
+            format!(
+                "the bag is cut short: it ends at byte {len}, inside this frame or before it; \
+                 its index should start at byte {}",
+                layout.index_pos
+            ),
+        )));
+    }
+}
+
+/// Streams the frames of the bag at `bag` (errors name `shown`); returns the number of frames
+/// sent, or `None` after an error or when the consumer went away.
+fn stream(bag_path: &Path, shown: &Path, sink: &FrameSink) -> Option<usize> {
+    let path = shown;
+    let bag = match RosBag::new(bag_path) {
         Ok(bag) => bag,
         Err(e) => {
             sink.send(Err(RecordingError::file(
                 path,
                 format!("not a readable ROS1 bag: {e}"),
             )));
-            return;
+            return None;
         }
     };
     let mut topics: HashMap<u32, Topic> = HashMap::new();
@@ -121,12 +251,13 @@ pub(crate) fn read(path: &Path, sink: &FrameSink) {
     let mut index = 0usize;
     let fail = |index: usize, reason: String| {
         sink.send(Err(RecordingError::frame(path, index, reason)));
+        None
     };
     for record in bag.chunk_records() {
         let chunk = match record {
             Ok(ChunkRecord::Chunk(chunk)) => chunk,
             Ok(ChunkRecord::IndexData(_)) => continue,
-            Err(e) => return fail(index, format!("the bag is damaged or cut short here: {e}")),
+            Err(e) => return fail(index, format!("the bag is damaged here: {e}")),
         };
         for message in chunk.messages() {
             let data = match message {
@@ -137,7 +268,7 @@ pub(crate) fn read(path: &Path, sink: &FrameSink) {
                     continue;
                 }
                 Ok(MessageRecord::MessageData(m)) => m,
-                Err(e) => return fail(index, format!("the bag is damaged or cut short here: {e}")),
+                Err(e) => return fail(index, format!("the bag is damaged here: {e}")),
             };
             match topics.get(&data.conn_id) {
                 Some(Topic::CameraInfo) => match camera_info(data.data) {
@@ -169,7 +300,7 @@ pub(crate) fn read(path: &Path, sink: &FrameSink) {
                         FrameHeader::new(index as u64, width, height, scale, intrinsics, None);
                     header.capture_time_ns = stamp;
                     if !sink.send(Ok(RecordedFrame { header, depth })) {
-                        return;
+                        return None;
                     }
                     index += 1;
                 }
@@ -178,11 +309,12 @@ pub(crate) fn read(path: &Path, sink: &FrameSink) {
         }
     }
     if index == 0 {
-        fail(
+        return fail(
             0,
             "the bag holds no depth frames (no /device_0/sensor_N/Depth_0/image/data)".into(),
         );
     }
+    Some(index)
 }
 
 #[cfg(test)]

@@ -205,10 +205,25 @@ pub fn open(path: &Path) -> Result<Recording, RecordingError> {
     let owned = path.to_owned();
     std::thread::Builder::new()
         .name("recording-reader".into())
-        .spawn(move || match format {
-            Format::Bag => bag::read(&owned, &sink),
-            Format::Db3 => db3::read(&owned, &sink),
-            Format::Capture => capture::read(&owned, &sink),
+        .spawn(move || {
+            // The decoders of third-party formats are not ours to trust with damaged files:
+            // a panic among them becomes an error naming the file, not a silent end.
+            let read = std::panic::AssertUnwindSafe(|| match format {
+                Format::Bag => bag::read(&owned, &sink),
+                Format::Db3 => db3::read(&owned, &sink),
+                Format::Capture => capture::read(&owned, &sink),
+            });
+            if let Err(panic) = std::panic::catch_unwind(read) {
+                let what = panic
+                    .downcast_ref::<&str>()
+                    .map(|s| (*s).to_owned())
+                    .or_else(|| panic.downcast_ref::<String>().cloned())
+                    .unwrap_or_default();
+                sink.send(Err(RecordingError::file(
+                    &owned,
+                    format!("the {format} decoder failed on this file: {what}"),
+                )));
+            }
         })
         .map_err(|e| RecordingError::file(path, format!("cannot start a reader thread: {e}")))?;
     Ok(Recording {

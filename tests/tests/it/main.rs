@@ -1,0 +1,7 @@
+//! Cross-process integration tests: real `stictiond`, `stiction` and librealsense
+//! recordings. One test binary, one file per behaviour.
+
+mod bad_frames;
+mod cli;
+mod pipeline;
+mod recordings;
