@@ -190,7 +190,9 @@ pub(crate) fn read(path: &Path, sink: &FrameSink) {
         return fail("not a readable ROS1 bag (bad header)".into());
     };
     if layout.index_pos != 0 && layout.index_pos <= len {
-        stream(path, path, sink);
+        if stream(path, path, sink) == Some(0) {
+            fail("the bag holds no depth frames (no /device_0/sensor_N/Depth_0/image/data)".into());
+        }
         return;
     }
     // Cut short or never closed: read a repaired copy.
