@@ -310,12 +310,6 @@ fn stream(bag_path: &Path, shown: &Path, sink: &FrameSink) -> Option<usize> {
             }
         }
     }
-    if index == 0 {
-        return fail(
-            0,
-            "the bag holds no depth frames (no /device_0/sensor_N/Depth_0/image/data)".into(),
-        );
-    }
     Some(index)
 }
 
