@@ -40,14 +40,24 @@ struct Burst {
 }
 
 /// Frame counters and the per-publisher sequence state.
+/// What the intake remembers of one publisher.
+#[derive(Debug, Clone, Copy, Default)]
+struct PublisherState {
+    /// The last accepted sequence.
+    accepted: Option<u64>,
+    /// The highest sequence received, accepted or not.
+    seen: u64,
+}
+
 #[derive(Debug, Clone)]
 pub struct FrameIntake {
-    last_sequence: HashMap<PublisherKey, u64>,
+    publishers: HashMap<PublisherKey, PublisherState>,
     /// Frames seen, whatever became of them.
     pub received: u64,
     /// Frames accepted.
     pub accepted: u64,
-    /// Valid frames skipped because a newer one was waiting.
+    /// Frames skipped because newer ones were waiting (latest wins): superseded in the
+    /// daemon's hands, or overwritten in its queue (seen as gaps in a publisher's sequence).
     pub dropped: u64,
     /// Rejections, indexed like [`FrameDefect::REASONS`].
     pub rejected: [u64; FrameDefect::REASONS.len()],
@@ -59,7 +69,7 @@ impl FrameIntake {
     /// An intake that logs each reason at most once per `log_interval`.
     pub fn new(log_interval: Duration) -> Self {
         Self {
-            last_sequence: HashMap::new(),
+            publishers: HashMap::new(),
             received: 0,
             accepted: 0,
             dropped: 0,
@@ -80,19 +90,26 @@ impl FrameIntake {
         now: Instant,
     ) -> (Verdict, Option<RejectLog>) {
         self.received += 1;
-        let checked =
-            header
-                .check(payload_len)
-                .and_then(|()| match self.last_sequence.get(&publisher) {
-                    Some(&previous) if header.sequence <= previous => Err(FrameDefect::Sequence {
-                        found: header.sequence,
-                        previous,
-                    }),
-                    _ => Ok(()),
-                });
+        let known = self.publishers.contains_key(&publisher);
+        let state = self.publishers.entry(publisher).or_default();
+        // Publishers number frames consecutively: a gap is frames that were overwritten in
+        // the queue before the daemon took them (latest wins).
+        if known && header.sequence > state.seen + 1 {
+            self.dropped += header.sequence - state.seen - 1;
+        }
+        state.seen = state.seen.max(header.sequence);
+        let checked = header
+            .check(payload_len)
+            .and_then(|()| match state.accepted {
+                Some(previous) if header.sequence <= previous => Err(FrameDefect::Sequence {
+                    found: header.sequence,
+                    previous,
+                }),
+                _ => Ok(()),
+            });
         match checked {
             Ok(()) => {
-                self.last_sequence.insert(publisher, header.sequence);
+                state.accepted = Some(header.sequence);
                 self.accepted += 1;
                 (Verdict::Accept, None)
             }
@@ -112,7 +129,7 @@ impl FrameIntake {
 
     /// Forgets the sequence state of publishers that are gone.
     pub fn retain_publishers(&mut self, alive: impl Fn(PublisherKey) -> bool) {
-        self.last_sequence.retain(|k, _| alive(*k));
+        self.publishers.retain(|k, _| alive(*k));
     }
 
     /// Rejections by reason, in [`FrameDefect::REASONS`] order.
@@ -177,6 +194,10 @@ mod tests {
         assert_eq!(intake.judge(2, &frame(0), 8, t).0, Verdict::Accept);
         assert_eq!(intake.received, 4);
         assert_eq!(intake.accepted, 3);
+        assert_eq!(intake.dropped, 0);
+        // A gap is frames lost in the queue.
+        assert_eq!(intake.judge(1, &frame(9), 8, t).0, Verdict::Accept);
+        assert_eq!(intake.dropped, 2);
         assert_eq!(intake.rejected[FrameDefect::REASONS.len() - 1], 1);
     }
 

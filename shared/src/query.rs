@@ -241,7 +241,8 @@ pub struct StatusReport {
     pub frames_received: u64,
     /// Frames accepted and processed.
     pub frames_accepted: u64,
-    /// Valid frames skipped because a newer one was already waiting (latest wins).
+    /// Frames skipped because newer ones were waiting (latest wins): superseded in the
+    /// daemon's hands, or overwritten in its queue (gaps in a publisher's numbering).
     pub frames_dropped: u64,
     /// Frames rejected, by reason, in [`crate::FrameDefect::REASONS`] order.
     pub frames_rejected: Vec<(String, u64)>,
