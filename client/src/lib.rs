@@ -7,6 +7,8 @@
 //! * [`replay`]: publish a recording as if it were the camera.
 
 pub mod cli;
+#[cfg(feature = "realsense")]
+pub mod driver;
 pub mod publisher;
 pub mod query;
 pub mod record;

@@ -135,8 +135,7 @@ pub fn replay(
     while !stop.load(Ordering::Relaxed) {
         let mut frames = recording::open(path)?;
         report.passes += 1;
-        let mut index = 0usize;
-        for frame in frames.by_ref() {
+        for (index, frame) in frames.by_ref().enumerate() {
             if stop.load(Ordering::Relaxed) {
                 break;
             }
@@ -167,7 +166,6 @@ pub fn replay(
                     source,
                 })?;
             report.frames += 1;
-            index += 1;
         }
         report.warnings.extend(frames.warnings());
         previous_capture = None;

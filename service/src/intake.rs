@@ -98,15 +98,14 @@ impl FrameIntake {
             self.dropped += header.sequence - state.seen - 1;
         }
         state.seen = state.seen.max(header.sequence);
-        let checked = header
-            .check(payload_len)
-            .and_then(|()| match state.accepted {
-                Some(previous) if header.sequence <= previous => Err(FrameDefect::Sequence {
-                    found: header.sequence,
-                    previous,
-                }),
-                _ => Ok(()),
-            });
+        let in_order = match state.accepted {
+            Some(previous) if header.sequence <= previous => Err(FrameDefect::Sequence {
+                found: header.sequence,
+                previous,
+            }),
+            _ => Ok(()),
+        };
+        let checked = header.check(payload_len).and(in_order);
         match checked {
             Ok(()) => {
                 state.accepted = Some(header.sequence);
