@@ -35,7 +35,10 @@ pub fn run(camera: &CameraConfig, publisher: &mut FramePublisher, stop: &AtomicB
             Err(e) => {
                 // Logged on the first failure of a run and then once a minute.
                 if failures.is_multiple_of(60) {
-                    warn!("camera unavailable ({e:#}); retrying every {} s", RETRY.as_secs());
+                    warn!(
+                        "camera unavailable ({e:#}); retrying every {} s",
+                        RETRY.as_secs()
+                    );
                 }
                 failures += 1;
                 std::thread::sleep(RETRY);
@@ -72,10 +75,17 @@ fn stream(
             camera.fps as usize,
         )
         .context("the camera does not offer that depth mode")?;
-    let mut pipeline = pipeline.start(Some(config)).context("cannot start streaming")?;
-    info!("streaming depth {}x{} at {} fps", camera.width, camera.height, camera.fps);
+    let mut pipeline = pipeline
+        .start(Some(config))
+        .context("cannot start streaming")?;
+    info!(
+        "streaming depth {}x{} at {} fps",
+        camera.width, camera.height, camera.fps
+    );
     while !stop.load(Ordering::Relaxed) {
-        let frames = pipeline.wait(Some(FRAME_TIMEOUT)).context("no frame from the camera")?;
+        let frames = pipeline
+            .wait(Some(FRAME_TIMEOUT))
+            .context("no frame from the camera")?;
         for frame in frames.frames_of_type::<DepthFrame>() {
             let intr = frame.stream_profile().intrinsics().context("intrinsics")?;
             let distortion = intr.distortion();

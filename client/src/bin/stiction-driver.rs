@@ -68,7 +68,8 @@ fn run(args: Args) -> Result<(), (u8, anyhow::Error)> {
     let pixels = (camera.width * camera.height) as usize;
     let mut publisher = FramePublisher::new(&names, config.daemon.iceoryx2_config(), pixels)
         .map_err(|e| (EXIT_FAILURE, e.into()))?;
-    stiction_client::driver::run(&config.camera, &mut publisher, &stop).map_err(|e| (EXIT_FAILURE, e))
+    stiction_client::driver::run(&config.camera, &mut publisher, &stop)
+        .map_err(|e| (EXIT_FAILURE, e))
 }
 
 #[cfg(not(feature = "realsense"))]

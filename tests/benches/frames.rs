@@ -1,0 +1,260 @@
+//! Frame transport benchmark: publish cost and publish→daemon latency of depth frames at
+//! 848×480 and 1280×720, 30 and 90 Hz, next to a raw iceoryx2 loan/send/receive of the same
+//! payload measured in the same run.
+//!
+//!     cargo build --release --workspace && cargo bench -p stiction-tests --bench frames
+//!     (options after `--`: --seconds S per case, default 4)
+//!
+//! Both sides take their timestamps from the same machine-wide CLOCK_MONOTONIC: the
+//! publisher stamps `publish_time_ns` just before `send`, the receiver reads the clock when
+//! `receive` hands it the sample. The raw receiver is a child process of this bench doing
+//! nothing but that; the daemon is a real `stictiond` whose own status reports its
+//! `publish_to_receive` latency (it then reads the pixels in place for the CRC).
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::*;
+use stiction_client::FramePublisher;
+use stiction_shared::services::{self, Access};
+use stiction_shared::{FrameHeader, Intrinsics, Pose, ServiceNames, monotonic_now_ns};
+use stiction_tests::{Daemon, bin, unique_prefix, wait_for};
+
+fn percentile(samples: &mut [f64], p: f64) -> f64 {
+    samples.sort_by(f64::total_cmp);
+    if samples.is_empty() {
+        return f64::NAN;
+    }
+    let rank = ((p / 100.0) * samples.len() as f64).ceil() as usize;
+    samples[rank.clamp(1, samples.len()) - 1]
+}
+
+fn depth(w: u32, h: u32, seed: u64) -> Vec<u16> {
+    (0..w * h)
+        .map(|i| 1200 + ((i as u64 * 2_654_435_761 + seed) % 900) as u16)
+        .collect()
+}
+
+fn header(w: u32, h: u32, sequence: u64) -> FrameHeader {
+    FrameHeader::new(
+        sequence,
+        w,
+        h,
+        0.001,
+        Intrinsics::pinhole(
+            w as f32 / 2.0,
+            w as f32 / 2.0,
+            w as f32 / 2.0,
+            h as f32 / 2.0,
+        ),
+        Some(Pose::IDENTITY),
+    )
+}
+
+/// The raw receiver (child process): prints "p50 p99 n" of publish→receive in µs.
+fn raw_receiver(prefix: &str, count: usize) {
+    let names = ServiceNames::new(prefix).unwrap();
+    let node = services::create_node("bench-raw-rx", None, false).unwrap();
+    let frames = services::frames(&node, &names, Access::OpenOrCreate).unwrap();
+    let subscriber = frames
+        .subscriber_builder()
+        .buffer_size(services::FRAME_BUFFER)
+        .create()
+        .unwrap();
+    let listener = services::event(&node, &names.frames(), Access::OpenOrCreate)
+        .unwrap()
+        .listener_builder()
+        .create()
+        .unwrap();
+    let mut latencies = Vec::with_capacity(count);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while latencies.len() < count && Instant::now() < deadline {
+        let _ = listener.timed_wait(|_| {}, Duration::from_millis(100));
+        while let Ok(Some(sample)) = subscriber.receive() {
+            let now = monotonic_now_ns();
+            let sent = sample.user_header().publish_time_ns;
+            std::hint::black_box(sample.payload().len());
+            latencies.push(now.saturating_sub(sent) as f64 / 1000.0);
+        }
+    }
+    let n = latencies.len();
+    println!(
+        "{} {} {}",
+        percentile(&mut latencies, 50.0),
+        percentile(&mut latencies, 99.0),
+        n
+    );
+}
+
+struct Case {
+    w: u32,
+    h: u32,
+    hz: u32,
+    frames: usize,
+}
+
+/// Publishes `case.frames` frames at `case.hz` with `publish`; returns publish costs in µs.
+fn paced(case: &Case, mut publish: impl FnMut(u64)) -> Vec<f64> {
+    let interval = Duration::from_secs_f64(1.0 / case.hz as f64);
+    let mut costs = Vec::with_capacity(case.frames);
+    let mut due = Instant::now();
+    for i in 0..case.frames {
+        let now = Instant::now();
+        if due > now {
+            std::thread::sleep(due - now);
+        }
+        let t = Instant::now();
+        publish(i as u64 + 1);
+        costs.push(t.elapsed().as_secs_f64() * 1e6);
+        due += interval;
+    }
+    costs
+}
+
+struct Row {
+    publish_p50: f64,
+    latency_p50: f64,
+    latency_p99: f64,
+    received: u64,
+}
+
+fn raw(case: &Case) -> Row {
+    let prefix = unique_prefix("bench-raw");
+    let names = ServiceNames::new(&prefix).unwrap();
+    let child = Command::new(std::env::current_exe().unwrap())
+        .args(["--raw-receiver", &prefix, &case.frames.to_string()])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let node = services::create_node("bench-raw-tx", None, false).unwrap();
+    let frames = services::frames(&node, &names, Access::OpenOrCreate).unwrap();
+    let publisher = frames
+        .publisher_builder()
+        .initial_max_slice_len((case.w * case.h) as usize)
+        .max_loaned_samples(2)
+        .create()
+        .unwrap();
+    let notifier = services::event(&node, &names.frames(), Access::OpenOrCreate)
+        .unwrap()
+        .notifier_builder()
+        .create()
+        .unwrap();
+    wait_for(Duration::from_secs(10), || {
+        (frames.dynamic_config().number_of_subscribers() >= 1).then_some(())
+    })
+    .expect("the raw receiver subscribed");
+    let pixels = depth(case.w, case.h, 1);
+    let mut costs = paced(case, |seq| {
+        let sample = publisher.loan_slice_uninit(pixels.len()).unwrap();
+        let mut sample = sample.write_from_slice(&pixels);
+        let mut h = header(case.w, case.h, seq);
+        h.publish_time_ns = monotonic_now_ns();
+        *sample.user_header_mut() = h;
+        sample.send().unwrap();
+        notifier.notify().unwrap();
+    });
+    let out = child.wait_with_output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    let v: Vec<f64> = text
+        .split_whitespace()
+        .map(|s| s.parse().unwrap())
+        .collect();
+    Row {
+        publish_p50: percentile(&mut costs, 50.0),
+        latency_p50: v[0],
+        latency_p99: v[1],
+        received: v[2] as u64,
+    }
+}
+
+fn daemon(case: &Case) -> (Row, u64) {
+    let daemon = Daemon::start("bench", "[status]\nlatency_window = 100000\n");
+    let mut publisher =
+        FramePublisher::new(&daemon.names, None, (case.w * case.h) as usize).unwrap();
+    let pixels = depth(case.w, case.h, 2);
+    let mut costs = paced(case, |seq| {
+        publisher
+            .publish(header(case.w, case.h, seq), &pixels)
+            .unwrap()
+    });
+    let n = case.frames as u64;
+    let status = daemon.status_when(Duration::from_secs(10), |s| {
+        s.last_frame.as_ref().is_some_and(|f| f.sequence == n)
+    });
+    let lat = status
+        .latency
+        .iter()
+        .find(|l| l.stage == "publish_to_receive")
+        .unwrap()
+        .clone();
+    (
+        Row {
+            publish_p50: percentile(&mut costs, 50.0),
+            latency_p50: lat.p50_us,
+            latency_p99: lat.p99_us,
+            received: status.frames_received,
+        },
+        status.frames_dropped,
+    )
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    if let Some(i) = args.iter().position(|a| a == "--raw-receiver") {
+        raw_receiver(&args[i + 1], args[i + 2].parse().unwrap());
+        return;
+    }
+    let seconds: f64 = args
+        .iter()
+        .position(|a| a == "--seconds")
+        .map_or(4.0, |i| args[i + 1].parse().expect("--seconds S"));
+    bin("stictiond"); // fail early, with what to build, if the daemon is missing
+    println!(
+        "frame transport, {seconds} s per case; latency = publish -> receive, µs; ratio = daemon / raw\n"
+    );
+    println!(
+        "{:>9} {:>3} | {:>11} {:>9} {:>9} | {:>11} {:>9} {:>9} {:>7} | {:>9} {:>9}",
+        "frame",
+        "Hz",
+        "raw pub p50",
+        "raw p50",
+        "raw p99",
+        "dmn pub p50",
+        "dmn p50",
+        "dmn p99",
+        "dropped",
+        "ratio p50",
+        "ratio p99"
+    );
+    for (w, h) in [(848, 480), (1280, 720)] {
+        for hz in [30, 90] {
+            let case = Case {
+                w,
+                h,
+                hz,
+                frames: (seconds * hz as f64) as usize,
+            };
+            let r = raw(&case);
+            let (d, dropped) = daemon(&case);
+            println!(
+                "{:>9} {:>3} | {:>11.1} {:>9.1} {:>9.1} | {:>11.1} {:>9.1} {:>9.1} {:>7} | {:>9.2} {:>9.2}",
+                format!("{w}x{h}"),
+                hz,
+                r.publish_p50,
+                r.latency_p50,
+                r.latency_p99,
+                d.publish_p50,
+                d.latency_p50,
+                d.latency_p99,
+                dropped,
+                d.latency_p50 / r.latency_p50,
+                d.latency_p99 / r.latency_p99
+            );
+            assert_eq!(
+                r.received, case.frames as u64,
+                "the raw receiver got every frame"
+            );
+            let _ = d.received;
+        }
+    }
+}
