@@ -400,7 +400,10 @@ pub fn run(config: DaemonConfig) -> Result<()> {
 
     let mut on_event = |id: WaitSetAttachmentId<ipc::Service>| {
         if id.has_event_from(&frame_guard) {
-            // Drain the wake-ups, or the WaitSet spins.
+            // Take the frames first, so the syscall that drains the wake-ups (without which
+            // the WaitSet spins) is not in their latency; then look again for any frame
+            // whose wake-up that drain consumed.
+            state.take_frames(&ports.subscriber);
             let _ = ports.frame_listener.try_wait(|_| {});
             state.take_frames(&ports.subscriber);
         } else if id.has_missed_deadline(&frame_guard) {

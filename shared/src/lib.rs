@@ -29,7 +29,8 @@ pub mod settings;
 pub use frame::{DistortionModel, FrameDefect, FrameHeader, Intrinsics, Pose, monotonic_now_ns};
 pub use names::{NameError, ServiceNames};
 pub use query::{
-    ErrorBody, QueryKind, QueryRequest, ResponseHeader, ResponseStatus, StageLatency, StatusReport,
+    ErrorBody, ModelSummary, QueryKind, QueryRequest, ResponseHeader, ResponseStatus, StageLatency,
+    StatusReport,
 };
 pub use settings::{CameraConfig, DaemonSection, PoseSetting};
 

@@ -278,6 +278,26 @@ impl StatusReport {
     }
 }
 
+/// Published (publish-subscribe on [`crate::ServiceNames::model_updated`], with an event of
+/// the same name) every time the model changes, so a controller can react without polling.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("stiction::ModelSummary")]
+#[repr(C)]
+pub struct ModelSummary {
+    /// [`PROTOCOL_VERSION`] of the daemon.
+    pub protocol_version: u32,
+    /// Objects in the model.
+    pub objects: u32,
+    /// The new model version.
+    pub model_version: u64,
+    /// The frame it was computed from.
+    pub frame_sequence: u64,
+    /// The object of the best feasible extraction (0: none).
+    pub best_object: u64,
+    /// Its effort, newtons (NaN: none).
+    pub best_newtons: f64,
+}
+
 /// Encodes a response body.
 pub fn encode_body<T: Serialize>(body: &T) -> Vec<u8> {
     // Serializing plain data into a Vec cannot fail.

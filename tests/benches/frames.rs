@@ -3,7 +3,9 @@
 //! payload measured in the same run.
 //!
 //!     cargo build --release --workspace && cargo bench -p stiction-tests --bench frames
-//!     (options after `--`: --seconds S per case, default 4)
+//!     (options after `--`: --seconds S per run, default 4; --repeat R runs per case,
+//!     default 3; --daemon-config TOML, extra
+//!     daemon config with `\n` for newlines)
 //!
 //! Both sides take their timestamps from the same machine-wide CLOCK_MONOTONIC: the
 //! publisher stamps `publish_time_ns` just before `send`, the receiver reads the clock when
@@ -51,8 +53,14 @@ fn header(w: u32, h: u32, sequence: u64) -> FrameHeader {
     )
 }
 
-/// The raw receiver (child process): prints "p50 p99 n" of publish→receive in µs.
+/// Frames published before the measured ones, in every case: the first frames after a
+/// publisher connects pay for mapping its segment and faulting in its pages.
+const WARMUP: usize = 20;
+
+/// The raw receiver (child process): prints "p50 p99 n" of publish→receive in µs, over the
+/// `count` frames after the warm-up.
 fn raw_receiver(prefix: &str, count: usize) {
+    let count = count + WARMUP;
     let names = ServiceNames::new(prefix).unwrap();
     let node = services::create_node("bench-raw-rx", None, false).unwrap();
     let frames = services::frames(&node, &names, Access::OpenOrCreate).unwrap();
@@ -77,6 +85,7 @@ fn raw_receiver(prefix: &str, count: usize) {
             latencies.push(now.saturating_sub(sent) as f64 / 1000.0);
         }
     }
+    let mut latencies = latencies.split_off(WARMUP.min(latencies.len()));
     let n = latencies.len();
     println!(
         "{} {} {}",
@@ -93,12 +102,13 @@ struct Case {
     frames: usize,
 }
 
-/// Publishes `case.frames` frames at `case.hz` with `publish`; returns publish costs in µs.
+/// Publishes [`WARMUP`] and then `case.frames` frames at `case.hz` with `publish`; returns
+/// the publish costs of the measured frames, in µs.
 fn paced(case: &Case, mut publish: impl FnMut(u64)) -> Vec<f64> {
     let interval = Duration::from_secs_f64(1.0 / case.hz as f64);
-    let mut costs = Vec::with_capacity(case.frames);
+    let mut costs = Vec::with_capacity(case.frames + WARMUP);
     let mut due = Instant::now();
-    for i in 0..case.frames {
+    for i in 0..case.frames + WARMUP {
         let now = Instant::now();
         if due > now {
             std::thread::sleep(due - now);
@@ -108,7 +118,7 @@ fn paced(case: &Case, mut publish: impl FnMut(u64)) -> Vec<f64> {
         costs.push(t.elapsed().as_secs_f64() * 1e6);
         due += interval;
     }
-    costs
+    costs.split_off(WARMUP)
 }
 
 struct Row {
@@ -167,8 +177,10 @@ fn raw(case: &Case) -> Row {
     }
 }
 
-fn daemon(case: &Case) -> (Row, u64) {
-    let daemon = Daemon::start("bench", "[status]\nlatency_window = 100000\n");
+fn daemon(case: &Case, extra_config: &str) -> (Row, u64) {
+    // The window holds exactly the measured frames: the warm-up falls out of it.
+    let config = format!("[status]\nlatency_window = {}\n{extra_config}", case.frames);
+    let daemon = Daemon::start("bench", &config);
     let mut publisher =
         FramePublisher::new(&daemon.names, None, (case.w * case.h) as usize).unwrap();
     let pixels = depth(case.w, case.h, 2);
@@ -177,7 +189,7 @@ fn daemon(case: &Case) -> (Row, u64) {
             .publish(header(case.w, case.h, seq), &pixels)
             .unwrap()
     });
-    let n = case.frames as u64;
+    let n = (case.frames + WARMUP) as u64;
     let status = daemon.status_when(Duration::from_secs(10), |s| {
         s.last_frame.as_ref().is_some_and(|f| f.sequence == n)
     });
@@ -208,9 +220,19 @@ fn main() {
         .iter()
         .position(|a| a == "--seconds")
         .map_or(4.0, |i| args[i + 1].parse().expect("--seconds S"));
+    let repeat: usize = args
+        .iter()
+        .position(|a| a == "--repeat")
+        .map_or(3, |i| args[i + 1].parse().expect("--repeat R"));
+    // Extra TOML for the daemon, e.g. "[frames]\npayload_digest = false".
+    let extra_config = args
+        .iter()
+        .position(|a| a == "--daemon-config")
+        .map_or(String::new(), |i| args[i + 1].replace("\\n", "\n"));
     bin("stictiond"); // fail early, with what to build, if the daemon is missing
     println!(
-        "frame transport, {seconds} s per case; latency = publish -> receive, µs; ratio = daemon / raw\n"
+        "frame transport, {seconds} s per run, median of {repeat} alternating runs; \
+         latency = publish -> receive, µs; ratio = daemon / raw\n"
     );
     println!(
         "{:>9} {:>3} | {:>11} {:>9} {:>9} | {:>11} {:>9} {:>9} {:>7} | {:>9} {:>9}",
@@ -234,27 +256,51 @@ fn main() {
                 hz,
                 frames: (seconds * hz as f64) as usize,
             };
-            let r = raw(&case);
-            let (d, dropped) = daemon(&case);
+            // Alternate raw and daemon runs and take the median of each figure over the
+            // repetitions: the machine is shared, and a single run can land on a quiet or a
+            // busy moment for one side only.
+            let mut raws = Vec::new();
+            let mut daemons = Vec::new();
+            let mut dropped = 0;
+            for _ in 0..repeat {
+                let r = raw(&case);
+                assert_eq!(
+                    r.received, case.frames as u64,
+                    "the raw receiver got every frame"
+                );
+                raws.push(r);
+                let (d, lost) = daemon(&case, &extra_config);
+                dropped += lost;
+                daemons.push(d);
+            }
+            let med = |rows: &[Row], f: fn(&Row) -> f64| {
+                let mut v: Vec<f64> = rows.iter().map(f).collect();
+                percentile(&mut v, 50.0)
+            };
+            let (r_pub, r50, r99) = (
+                med(&raws, |r| r.publish_p50),
+                med(&raws, |r| r.latency_p50),
+                med(&raws, |r| r.latency_p99),
+            );
+            let (d_pub, d50, d99) = (
+                med(&daemons, |r| r.publish_p50),
+                med(&daemons, |r| r.latency_p50),
+                med(&daemons, |r| r.latency_p99),
+            );
             println!(
                 "{:>9} {:>3} | {:>11.1} {:>9.1} {:>9.1} | {:>11.1} {:>9.1} {:>9.1} {:>7} | {:>9.2} {:>9.2}",
                 format!("{w}x{h}"),
                 hz,
-                r.publish_p50,
-                r.latency_p50,
-                r.latency_p99,
-                d.publish_p50,
-                d.latency_p50,
-                d.latency_p99,
+                r_pub,
+                r50,
+                r99,
+                d_pub,
+                d50,
+                d99,
                 dropped,
-                d.latency_p50 / r.latency_p50,
-                d.latency_p99 / r.latency_p99
+                d50 / r50,
+                d99 / r99
             );
-            assert_eq!(
-                r.received, case.frames as u64,
-                "the raw receiver got every frame"
-            );
-            let _ = d.received;
         }
     }
 }

@@ -3,5 +3,6 @@
 
 mod bad_frames;
 mod cli;
+mod daemon;
 mod pipeline;
 mod recordings;
