@@ -235,12 +235,13 @@ fn main() {
          latency = publish -> receive, µs; ratio = daemon / raw\n"
     );
     println!(
-        "{:>9} {:>3} | {:>11} {:>9} {:>9} | {:>11} {:>9} {:>9} {:>7} | {:>9} {:>9}",
+        "{:>9} {:>3} | {:>11} {:>9} {:>9} {:>4} | {:>11} {:>9} {:>9} {:>7} | {:>9} {:>9}",
         "frame",
         "Hz",
         "raw pub p50",
         "raw p50",
         "raw p99",
+        "lost",
         "dmn pub p50",
         "dmn p50",
         "dmn p99",
@@ -262,12 +263,11 @@ fn main() {
             let mut raws = Vec::new();
             let mut daemons = Vec::new();
             let mut dropped = 0;
+            let mut raw_lost = 0;
             for _ in 0..repeat {
                 let r = raw(&case);
-                assert_eq!(
-                    r.received, case.frames as u64,
-                    "the raw receiver got every frame"
-                );
+                // Latest wins for the raw receiver too: count what it did not get.
+                raw_lost += case.frames as u64 - r.received.min(case.frames as u64);
                 raws.push(r);
                 let (d, lost) = daemon(&case, &extra_config);
                 dropped += lost;
@@ -288,12 +288,13 @@ fn main() {
                 med(&daemons, |r| r.latency_p99),
             );
             println!(
-                "{:>9} {:>3} | {:>11.1} {:>9.1} {:>9.1} | {:>11.1} {:>9.1} {:>9.1} {:>7} | {:>9.2} {:>9.2}",
+                "{:>9} {:>3} | {:>11.1} {:>9.1} {:>9.1} {:>4} | {:>11.1} {:>9.1} {:>9.1} {:>7} | {:>9.2} {:>9.2}",
                 format!("{w}x{h}"),
                 hz,
                 r_pub,
                 r50,
                 r99,
+                raw_lost,
                 d_pub,
                 d50,
                 d99,
