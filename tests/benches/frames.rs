@@ -5,7 +5,8 @@
 //!     cargo build --release --workspace && cargo bench -p stiction-tests --bench frames
 //!     (options after `--`: --seconds S per run, default 4; --repeat R runs per case,
 //!     default 3; --daemon-config TOML, extra
-//!     daemon config with `\n` for newlines)
+//!     daemon config with `\n` for newlines; --raw-waitset, the raw receiver waits on a
+//!     WaitSet as the daemon does)
 //!
 //! Both sides take their timestamps from the same machine-wide CLOCK_MONOTONIC: the
 //! publisher stamps `publish_time_ns` just before `send`, the receiver reads the clock when
@@ -59,7 +60,7 @@ const WARMUP: usize = 20;
 
 /// The raw receiver (child process): prints "p50 p99 n" of publish→receive in µs, over the
 /// `count` frames after the warm-up.
-fn raw_receiver(prefix: &str, count: usize) {
+fn raw_receiver(prefix: &str, count: usize, waitset: bool) {
     let count = count + WARMUP;
     let names = ServiceNames::new(prefix).unwrap();
     let node = services::create_node("bench-raw-rx", None, false).unwrap();
@@ -76,13 +77,33 @@ fn raw_receiver(prefix: &str, count: usize) {
         .unwrap();
     let mut latencies = Vec::with_capacity(count);
     let deadline = Instant::now() + Duration::from_secs(60);
-    while latencies.len() < count && Instant::now() < deadline {
-        let _ = listener.timed_wait(|_| {}, Duration::from_millis(100));
+    let mut take = |latencies: &mut Vec<f64>| {
         while let Ok(Some(sample)) = subscriber.receive() {
             let now = monotonic_now_ns();
             let sent = sample.user_header().publish_time_ns;
             std::hint::black_box(sample.payload().len());
             latencies.push(now.saturating_sub(sent) as f64 / 1000.0);
+        }
+    };
+    if waitset {
+        // The daemon's way of waiting: a WaitSet with the listener attached.
+        let ws = WaitSetBuilder::new().create::<ipc::Service>().unwrap();
+        let guard = ws.attach_notification(&listener).unwrap();
+        let _tick = ws.attach_interval(Duration::from_millis(100)).unwrap();
+        while latencies.len() < count && Instant::now() < deadline {
+            let _ = ws.wait_and_process_once(|id| {
+                if id.has_event_from(&guard) {
+                    take(&mut latencies);
+                    let _ = listener.try_wait(|_| {});
+                    take(&mut latencies);
+                }
+                CallbackProgression::Continue
+            });
+        }
+    } else {
+        while latencies.len() < count && Instant::now() < deadline {
+            let _ = listener.timed_wait(|_| {}, Duration::from_millis(100));
+            take(&mut latencies);
         }
     }
     let mut latencies = latencies.split_off(WARMUP.min(latencies.len()));
@@ -128,11 +149,12 @@ struct Row {
     received: u64,
 }
 
-fn raw(case: &Case) -> Row {
+fn raw(case: &Case, waitset: bool) -> Row {
     let prefix = unique_prefix("bench-raw");
     let names = ServiceNames::new(&prefix).unwrap();
     let child = Command::new(std::env::current_exe().unwrap())
         .args(["--raw-receiver", &prefix, &case.frames.to_string()])
+        .args(waitset.then_some("--raw-waitset"))
         .stdout(Stdio::piped())
         .spawn()
         .unwrap();
@@ -213,13 +235,15 @@ fn daemon(case: &Case, extra_config: &str) -> (Row, u64) {
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     if let Some(i) = args.iter().position(|a| a == "--raw-receiver") {
-        raw_receiver(&args[i + 1], args[i + 2].parse().unwrap());
+        raw_receiver(&args[i + 1], args[i + 2].parse().unwrap(), args.iter().any(|a| a == "--raw-waitset"));
         return;
     }
     let seconds: f64 = args
         .iter()
         .position(|a| a == "--seconds")
         .map_or(4.0, |i| args[i + 1].parse().expect("--seconds S"));
+    // The raw receiver waits as the daemon does, on a WaitSet, instead of on the listener.
+    let raw_waitset = args.iter().any(|a| a == "--raw-waitset");
     let repeat: usize = args
         .iter()
         .position(|a| a == "--repeat")
@@ -265,7 +289,7 @@ fn main() {
             let mut dropped = 0;
             let mut raw_lost = 0;
             for _ in 0..repeat {
-                let r = raw(&case);
+                let r = raw(&case, raw_waitset);
                 // Latest wins for the raw receiver too: count what it did not get.
                 raw_lost += case.frames as u64 - r.received.min(case.frames as u64);
                 raws.push(r);

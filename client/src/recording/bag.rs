@@ -11,7 +11,7 @@ use std::path::Path;
 use rosbag::{ChunkRecord, MessageRecord, RosBag};
 use stiction_shared::{DistortionModel, FrameHeader, Intrinsics};
 
-use super::ros::Reader;
+use super::ros::{Reader, mono16_image};
 use super::{FrameSink, RecordedFrame, RecordingError};
 
 /// What a connection carries.
@@ -127,41 +127,6 @@ fn camera_info(data: &[u8]) -> Result<(u32, u32, Intrinsics), String> {
         coeffs,
     };
     Ok((width, height, intrinsics))
-}
-
-/// Pixels from a ROS1 `sensor_msgs/Image`; returns (capture ns, width, height, depth).
-fn image(data: &[u8]) -> Result<(u64, u32, u32, Vec<u16>), String> {
-    let mut r = Reader::ros1(data);
-    let stamp = r.header()?;
-    let height = r.u32()?;
-    let width = r.u32()?;
-    let encoding = r.string()?.to_owned();
-    let big_endian = r.u8()? != 0;
-    let step = r.u32()? as usize;
-    let pixels = r.blob()?;
-    if !matches!(encoding.as_str(), "mono16" | "16UC1") {
-        return Err(format!("depth encoding '{encoding}' is not mono16/16UC1"));
-    }
-    let row = width as usize * 2;
-    if step < row || pixels.len() < step * height as usize {
-        return Err(format!(
-            "{} bytes of pixels with step {step} cannot hold {width}x{height} 16-bit pixels",
-            pixels.len()
-        ));
-    }
-    let mut depth = Vec::with_capacity(width as usize * height as usize);
-    for y in 0..height as usize {
-        let line = &pixels[y * step..y * step + row];
-        depth.extend(line.chunks_exact(2).map(|b| {
-            let b = [b[0], b[1]];
-            if big_endian {
-                u16::from_be_bytes(b)
-            } else {
-                u16::from_le_bytes(b)
-            }
-        }));
-    }
-    Ok((stamp, width, height, depth))
 }
 
 /// Streams the depth frames of a bag to `sink`.
@@ -282,7 +247,8 @@ fn stream(bag_path: &Path, shown: &Path, sink: &FrameSink) -> Option<usize> {
                     Err(e) => return fail(index, format!("bad Depth_Units value: {e}")),
                 },
                 Some(Topic::Depth) => {
-                    let (stamp, width, height, depth) = match image(data.data) {
+                    let (stamp, width, height, depth) = match mono16_image(Reader::ros1(data.data))
+                    {
                         Ok(v) => v,
                         Err(e) => return fail(index, format!("bad depth image: {e}")),
                     };

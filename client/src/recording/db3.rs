@@ -12,7 +12,7 @@ use std::path::Path;
 use rusqlite::{Connection, OpenFlags};
 use stiction_shared::{DistortionModel, FrameHeader, Intrinsics};
 
-use super::ros::{Reader, key_values};
+use super::ros::{Reader, key_values, mono16_image};
 use super::{FrameSink, RecordedFrame, RecordingError};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -141,40 +141,6 @@ fn compressed_depth(data: &[u8]) -> Result<(u64, u32, u32, Vec<u16>), String> {
     Ok((stamp, info.width, info.height, depth))
 }
 
-/// Decodes an uncompressed CDR `sensor_msgs/msg/Image`.
-fn raw_depth(data: &[u8]) -> Result<(u64, u32, u32, Vec<u16>), String> {
-    let mut r = Reader::cdr(data)?;
-    let stamp = r.header()?;
-    let height = r.u32()?;
-    let width = r.u32()?;
-    let encoding = r.string()?.to_owned();
-    let big_endian = r.u8()? != 0;
-    let step = r.u32()? as usize;
-    let pixels = r.blob()?;
-    if !matches!(encoding.as_str(), "mono16" | "16UC1") {
-        return Err(format!("depth encoding '{encoding}' is not mono16/16UC1"));
-    }
-    let row = width as usize * 2;
-    if step < row || pixels.len() < step * height as usize {
-        return Err(format!(
-            "{} bytes cannot hold {width}x{height} pixels",
-            pixels.len()
-        ));
-    }
-    let depth = (0..height as usize)
-        .flat_map(|y| pixels[y * step..y * step + row].chunks_exact(2))
-        .map(|b| {
-            let b = [b[0], b[1]];
-            if big_endian {
-                u16::from_be_bytes(b)
-            } else {
-                u16::from_le_bytes(b)
-            }
-        })
-        .collect();
-    Ok((stamp, width, height, depth))
-}
-
 /// Streams the depth frames of a ROS2 bag to `sink`.
 pub(crate) fn read(path: &Path, sink: &FrameSink) {
     if let Err(e) = stream(path, sink) {
@@ -230,7 +196,7 @@ fn stream(path: &Path, sink: &FrameSink) -> Result<(), RecordingError> {
                 let decoded = if kind == Topic::CompressedDepth {
                     compressed_depth(&data)
                 } else {
-                    raw_depth(&data)
+                    Reader::cdr(&data).and_then(mono16_image)
                 };
                 let (stamp, width, height, depth) =
                     decoded.map_err(|e| fail(index, format!("bad depth image: {e}")))?;

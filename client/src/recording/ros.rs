@@ -109,6 +109,40 @@ impl<'a> Reader<'a> {
     }
 }
 
+/// A `sensor_msgs/Image` of 16-bit depth (ROS1 and ROS2 lay its fields out alike): returns
+/// (capture ns, width, height, depth).
+pub(crate) fn mono16_image(mut r: Reader<'_>) -> Result<(u64, u32, u32, Vec<u16>)> {
+    let stamp = r.header()?;
+    let height = r.u32()?;
+    let width = r.u32()?;
+    let encoding = r.string()?.to_owned();
+    let big_endian = r.u8()? != 0;
+    let step = r.u32()? as usize;
+    let pixels = r.blob()?;
+    if !matches!(encoding.as_str(), "mono16" | "16UC1") {
+        return Err(format!("depth encoding '{encoding}' is not mono16/16UC1"));
+    }
+    let row = width as usize * 2;
+    if step < row || pixels.len() < step * height as usize {
+        return Err(format!(
+            "{} bytes of pixels with step {step} cannot hold {width}x{height} 16-bit pixels",
+            pixels.len()
+        ));
+    }
+    let depth = (0..height as usize)
+        .flat_map(|y| pixels[y * step..y * step + row].chunks_exact(2))
+        .map(|b| {
+            let b = [b[0], b[1]];
+            if big_endian {
+                u16::from_be_bytes(b)
+            } else {
+                u16::from_le_bytes(b)
+            }
+        })
+        .collect();
+    Ok((stamp, width, height, depth))
+}
+
 /// Parses librealsense's `key=value;key=value` strings.
 pub(crate) fn key_values(text: &str) -> impl Iterator<Item = (&str, &str)> {
     text.split(';')

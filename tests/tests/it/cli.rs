@@ -6,6 +6,33 @@ use stiction_client::recording::capture::CaptureWriter;
 use stiction_shared::{FrameHeader, Intrinsics};
 use stiction_tests::{realsense_fixture, run, unique_prefix};
 
+/// A finished capture of three 4×4 frames; returns the file's bytes.
+fn three_frame_capture(path: &std::path::Path, finish: bool) -> Vec<u8> {
+    let mut w = CaptureWriter::create(path).unwrap();
+    let header = FrameHeader::new(
+        1,
+        4,
+        4,
+        0.001,
+        Intrinsics::pinhole(4.0, 4.0, 2.0, 2.0),
+        None,
+    );
+    for s in 1..=3 {
+        w.write(
+            &FrameHeader {
+                sequence: s,
+                ..header
+            },
+            &[1000u16; 16],
+        )
+        .unwrap();
+    }
+    if finish {
+        w.finish().unwrap();
+    }
+    std::fs::read(path).unwrap()
+}
+
 fn stderr(out: &std::process::Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
@@ -120,27 +147,7 @@ fn replaying_a_broken_recording_exits_3_naming_file_and_frame() {
 
     // A capture with a flipped bit in its second frame.
     let capture = dir.path().join("flipped.stcap");
-    let mut w = CaptureWriter::create(&capture).unwrap();
-    let header = FrameHeader::new(
-        1,
-        4,
-        4,
-        0.001,
-        Intrinsics::pinhole(4.0, 4.0, 2.0, 2.0),
-        None,
-    );
-    for s in 1..=3 {
-        w.write(
-            &FrameHeader {
-                sequence: s,
-                ..header
-            },
-            &[1000u16; 16],
-        )
-        .unwrap();
-    }
-    w.finish().unwrap();
-    let mut bytes = std::fs::read(&capture).unwrap();
+    let mut bytes = three_frame_capture(&capture, true);
     let offsets = stiction_client::recording::capture::read_index(&capture)
         .unwrap()
         .unwrap();
@@ -159,27 +166,7 @@ fn replaying_a_broken_recording_exits_3_naming_file_and_frame() {
 fn a_capture_cut_by_a_crash_replays_its_complete_frames_with_a_warning() {
     let dir = tempfile::tempdir().unwrap();
     let capture = dir.path().join("crashed.stcap");
-    let mut w = CaptureWriter::create(&capture).unwrap();
-    let header = FrameHeader::new(
-        1,
-        4,
-        4,
-        0.001,
-        Intrinsics::pinhole(4.0, 4.0, 2.0, 2.0),
-        None,
-    );
-    for s in 1..=3 {
-        w.write(
-            &FrameHeader {
-                sequence: s,
-                ..header
-            },
-            &[1000u16; 16],
-        )
-        .unwrap();
-    }
-    drop(w);
-    let bytes = std::fs::read(&capture).unwrap();
+    let bytes = three_frame_capture(&capture, false);
     std::fs::write(&capture, &bytes[..bytes.len() - 7]).unwrap();
     let out = run(
         "stiction",
