@@ -77,7 +77,7 @@ fn raw_receiver(prefix: &str, count: usize, waitset: bool) {
         .unwrap();
     let mut latencies = Vec::with_capacity(count);
     let deadline = Instant::now() + Duration::from_secs(60);
-    let mut take = |latencies: &mut Vec<f64>| {
+    let take = |latencies: &mut Vec<f64>| {
         while let Ok(Some(sample)) = subscriber.receive() {
             let now = monotonic_now_ns();
             let sent = sample.user_header().publish_time_ns;
@@ -235,7 +235,11 @@ fn daemon(case: &Case, extra_config: &str) -> (Row, u64) {
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     if let Some(i) = args.iter().position(|a| a == "--raw-receiver") {
-        raw_receiver(&args[i + 1], args[i + 2].parse().unwrap(), args.iter().any(|a| a == "--raw-waitset"));
+        raw_receiver(
+            &args[i + 1],
+            args[i + 2].parse().unwrap(),
+            args.iter().any(|a| a == "--raw-waitset"),
+        );
         return;
     }
     let seconds: f64 = args

@@ -200,17 +200,23 @@ impl Daemon {
         let config_path = dir.path().join("stictiond.toml");
         std::fs::write(&config_path, config).expect("write the config");
         let state = dir.path().join("state");
-        let process = spawn(
-            "stictiond",
-            &[
+        // The log goes to a file, not a pipe nobody reads: a full pipe would block the
+        // daemon mid-frame.
+        let log = std::fs::File::create(dir.path().join("stictiond.log")).expect("the log file");
+        let child = Command::new(bin("stictiond"))
+            .args([
                 "--config",
                 config_path.to_str().unwrap(),
                 "--prefix",
                 &prefix,
-                "--state-dir",
-                state.to_str().unwrap(),
-            ],
-        );
+            ])
+            .args(["--state-dir", state.to_str().unwrap()])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .expect("start stictiond");
+        let process = Process { child };
         let names = ServiceNames::new(&prefix).unwrap();
         let mut daemon = Daemon {
             prefix,
@@ -225,12 +231,11 @@ impl Daemon {
         });
         if up.is_none() {
             let code = daemon.process.terminate(Duration::from_secs(2));
-            let mut err = String::new();
-            if let Some(mut e) = daemon.process.child.stderr.take() {
-                use std::io::Read;
-                let _ = e.read_to_string(&mut err);
-            }
-            panic!("stictiond did not come up (exit {code:?}): {err}");
+            let log = std::fs::read_to_string(daemon.dir.path().join("stictiond.log"));
+            panic!(
+                "stictiond did not come up (exit {code:?}): {}",
+                log.unwrap_or_default()
+            );
         }
         daemon
     }
