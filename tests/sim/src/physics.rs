@@ -1,0 +1,283 @@
+//! The physics of the simulator: a rapier3d world of debris on a ground plane, settling,
+//! and the hold test that measures breakaway forces.
+//!
+//! World frame: z up, metres, newtons (the project's convention); gravity (0, 0, −9.81).
+//!
+//! **Friction.** rapier combines the coefficients of two touching colliders by the rule
+//! each collider carries; where the rules differ the higher-ranked wins
+//! (GeometricMean > ClampedSum > Max > Multiply > Min > Average, the default). The simulator
+//! gives every collider [`FRICTION_RULE`], `GeometricMean`: a pair of materials with μa and
+//! μb slides at √(μa·μb), so a material on itself slides at its own μ, and the truth records
+//! the μ of every contact.
+
+use rapier3d::prelude::*;
+
+use crate::catalogue::{Item, ShapeKind, barrier_parts, pallet_parts};
+
+/// The rule every collider combines friction with.
+pub const FRICTION_RULE: CoefficientCombineRule = CoefficientCombineRule::GeometricMean;
+/// Gravity, m/s².
+pub const G: f64 = 9.81;
+/// The friction coefficient of a contact between two surfaces, as rapier combines them.
+pub fn pair_friction(a: f64, b: f64) -> f64 {
+    (a * b).sqrt()
+}
+
+/// A pile is settled when no body moves faster than this, m/s.
+pub const SETTLED_SPEED_M_S: f64 = 1e-4;
+/// Displacement of the target that counts as broken free, m.
+pub const BREAKAWAY_DISPLACEMENT_M: f64 = 0.005;
+/// How long the hold test holds each force, s.
+pub const HOLD_S: f64 = 1.0;
+
+/// One object in the world.
+#[derive(Debug, Clone)]
+pub struct Body {
+    /// Its rapier body.
+    pub handle: RigidBodyHandle,
+    /// What it is.
+    pub item: Item,
+}
+
+/// A world of debris on the ground.
+pub struct Scene {
+    /// The rapier world.
+    pub world: PhysicsWorld,
+    /// The ground's collider.
+    pub ground: ColliderHandle,
+    /// The ground's friction coefficient.
+    pub ground_friction: f64,
+    /// The objects, in insertion order.
+    pub bodies: Vec<Body>,
+}
+
+impl std::fmt::Debug for Scene {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Scene")
+            .field("bodies", &self.bodies)
+            .finish()
+    }
+}
+
+fn v(x: f64, y: f64, z: f64) -> Vector {
+    Vector::new(x as Real, y as Real, z as Real)
+}
+
+fn collider(shape: SharedShape, at: Pose, friction: f64) -> ColliderBuilder {
+    ColliderBuilder::new(shape)
+        .position(at)
+        .friction(friction as Real)
+        .friction_combine_rule(FRICTION_RULE)
+        .restitution(0.0)
+}
+
+/// The colliders of an item, in its own frame, each with its density (kg/m³).
+fn colliders(item: &Item) -> Vec<ColliderBuilder> {
+    let [l, b, c] = item.size;
+    let mu = item.friction;
+    let rho = item.density_kg_m3 as Real;
+    // Cylinders are along rapier's local y; debris cylinders lie along x.
+    let along_x = Pose::from_rotation(Rotation::from_rotation_z(std::f32::consts::FRAC_PI_2));
+    let boxes = |parts: Vec<([f64; 3], [f64; 3])>| -> Vec<ColliderBuilder> {
+        parts
+            .into_iter()
+            .map(|(h, o)| {
+                collider(
+                    SharedShape::cuboid(h[0] as Real, h[1] as Real, h[2] as Real),
+                    Pose::from_translation(v(o[0], o[1], o[2])),
+                    mu,
+                )
+                .density(rho)
+            })
+            .collect()
+    };
+    match item.shape {
+        ShapeKind::Box => boxes(vec![([l / 2.0, b / 2.0, c / 2.0], [0.0; 3])]),
+        ShapeKind::Cylinder => vec![
+            collider(
+                SharedShape::cylinder((l / 2.0) as Real, b as Real),
+                along_x,
+                mu,
+            )
+            .density(rho),
+        ],
+        // Collides as a cylinder; weighs as a tube.
+        ShapeKind::Tube => vec![
+            collider(
+                SharedShape::cylinder((l / 2.0) as Real, b as Real),
+                along_x,
+                mu,
+            )
+            .mass(item.mass_kg() as Real),
+        ],
+        ShapeKind::Pallet => boxes(pallet_parts(item.size)),
+        ShapeKind::Barrier => boxes(barrier_parts(item.size)),
+        ShapeKind::Truss => {
+            // Three chords in an equilateral triangle of side b, apex up.
+            let h = b * 3f64.sqrt() / 2.0;
+            [
+                (-b / 2.0, -h / 3.0),
+                (b / 2.0, -h / 3.0),
+                (0.0, 2.0 * h / 3.0),
+            ]
+            .into_iter()
+            .map(|(y, z)| {
+                let at = Pose::from_parts(v(0.0, y, z), along_x.rotation);
+                collider(SharedShape::cylinder((l / 2.0) as Real, c as Real), at, mu).density(rho)
+            })
+            .collect()
+        }
+    }
+}
+
+impl Scene {
+    /// An empty world: a ground plane at z = 0 with this friction.
+    pub fn new(ground_friction: f64) -> Self {
+        let mut world = PhysicsWorld {
+            gravity: v(0.0, 0.0, -G),
+            ..Default::default()
+        };
+        let (_, ground) = world.insert(
+            RigidBodyBuilder::fixed().translation(v(0.0, 0.0, -0.5)),
+            collider(
+                SharedShape::cuboid(50.0, 50.0, 0.5),
+                Pose::IDENTITY,
+                ground_friction,
+            ),
+        );
+        Self {
+            world,
+            ground,
+            ground_friction,
+            bodies: Vec::new(),
+        }
+    }
+
+    /// Adds an item at `pose` (its bounding box centre); returns its index.
+    pub fn add(&mut self, item: &Item, pose: Pose) -> usize {
+        let handle = self
+            .world
+            .bodies
+            .insert(RigidBodyBuilder::dynamic().pose(pose).can_sleep(true));
+        for c in colliders(item) {
+            self.world
+                .colliders
+                .insert_with_parent(c, handle, &mut self.world.bodies);
+        }
+        self.bodies.push(Body {
+            handle,
+            item: item.clone(),
+        });
+        self.bodies.len() - 1
+    }
+
+    /// The fastest point speed of any body (linear speed plus angular speed times its
+    /// largest extent), m/s.
+    pub fn max_speed(&self) -> f64 {
+        self.bodies
+            .iter()
+            .map(|b| {
+                let rb = &self.world.bodies[b.handle];
+                let reach = b.item.size.iter().cloned().fold(0.0, f64::max);
+                rb.linvel().length() as f64 + rb.angvel().length() as f64 * reach
+            })
+            .fold(0.0, f64::max)
+    }
+
+    /// Steps until every body is slower than [`SETTLED_SPEED_M_S`] (after at least
+    /// `min_s`), or `max_s` passes. Returns the simulated time, or `None` if it never settled.
+    pub fn settle(&mut self, min_s: f64, max_s: f64) -> Option<f64> {
+        let dt = self.world.integration_parameters.dt as f64;
+        let mut t = 0.0;
+        while t < max_s {
+            self.world.step();
+            t += dt;
+            if t >= min_s && self.max_speed() < SETTLED_SPEED_M_S {
+                return Some(t);
+            }
+        }
+        None
+    }
+
+    /// The centre of mass of body `i`, world frame.
+    pub fn centre_of_mass(&self, i: usize) -> [f64; 3] {
+        let c = self.world.bodies[self.bodies[i].handle].center_of_mass();
+        [c.x as f64, c.y as f64, c.z as f64]
+    }
+
+    /// The rapier mass of body `i`, kg.
+    pub fn mass(&self, i: usize) -> f64 {
+        self.world.bodies[self.bodies[i].handle].mass() as f64
+    }
+
+    /// A copy of the world in its current state (bodies, contacts, islands), to run a trial
+    /// on without disturbing this one.
+    pub fn fork(&self) -> Scene {
+        let w = &self.world;
+        let world = PhysicsWorld {
+            gravity: w.gravity,
+            integration_parameters: w.integration_parameters,
+            physics_pipeline: PhysicsPipeline::new(),
+            collision_pipeline: CollisionPipeline::new(),
+            islands: w.islands.clone(),
+            broad_phase: w.broad_phase.clone(),
+            narrow_phase: w.narrow_phase.clone(),
+            bodies: w.bodies.clone(),
+            colliders: w.colliders.clone(),
+            impulse_joints: w.impulse_joints.clone(),
+            multibody_joints: w.multibody_joints.clone(),
+            soft_bodies: w.soft_bodies.clone(),
+            ccd_solver: CCDSolver::new(),
+        };
+        Scene {
+            world,
+            ground: self.ground,
+            ground_friction: self.ground_friction,
+            bodies: self.bodies.clone(),
+        }
+    }
+
+    /// Holds a constant force of `newtons` along `direction` (unit, world) at body
+    /// `target`'s centre of mass for [`HOLD_S`]; returns how far its centre of mass moved.
+    pub fn hold(&self, target: usize, direction: [f64; 3], newtons: f64) -> f64 {
+        let mut trial = self.fork();
+        let h = trial.bodies[target].handle;
+        let start = trial.world.bodies[h].center_of_mass();
+        let force = v(direction[0], direction[1], direction[2]) * newtons as Real;
+        let dt = trial.world.integration_parameters.dt as f64;
+        let steps = (HOLD_S / dt).round() as usize;
+        for _ in 0..steps {
+            let rb = &mut trial.world.bodies[h];
+            rb.reset_forces(true);
+            rb.add_force(force, true);
+            trial.world.step();
+        }
+        (trial.world.bodies[h].center_of_mass() - start).length() as f64
+    }
+
+    /// The breakaway force along `direction`: the smallest constant force, held for
+    /// [`HOLD_S`], that moves the target's centre of mass more than
+    /// [`BREAKAWAY_DISPLACEMENT_M`], found by bisection to `tolerance_n`. `None` when even
+    /// `cap_n` does not move it.
+    pub fn breakaway(
+        &self,
+        target: usize,
+        direction: [f64; 3],
+        cap_n: f64,
+        tolerance_n: f64,
+    ) -> Option<f64> {
+        if self.hold(target, direction, cap_n) <= BREAKAWAY_DISPLACEMENT_M {
+            return None;
+        }
+        let (mut lo, mut hi) = (0.0, cap_n);
+        while hi - lo > tolerance_n {
+            let mid = 0.5 * (lo + hi);
+            if self.hold(target, direction, mid) > BREAKAWAY_DISPLACEMENT_M {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        Some(0.5 * (lo + hi))
+    }
+}
