@@ -7,4 +7,6 @@
 
 pub mod catalogue;
 pub mod physics;
+pub mod pile;
+pub mod truth;
 pub mod validate;

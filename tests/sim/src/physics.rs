@@ -23,6 +23,11 @@ pub fn pair_friction(a: f64, b: f64) -> f64 {
     (a * b).sqrt()
 }
 
+/// Angular damping of every body, 1/s: stands in for rolling resistance, without which a log
+/// rolls across the whole ground plane. It slows motion but changes no equilibrium, so
+/// breakaway forces are unaffected (the analytic validation runs with it).
+pub const ANGULAR_DAMPING: Real = 5.0;
+
 /// A pile is settled when no body moves faster than this, m/s.
 pub const SETTLED_SPEED_M_S: f64 = 1e-4;
 /// Displacement of the target that counts as broken free, m.
@@ -155,10 +160,12 @@ impl Scene {
 
     /// Adds an item at `pose` (its bounding box centre); returns its index.
     pub fn add(&mut self, item: &Item, pose: Pose) -> usize {
-        let handle = self
-            .world
-            .bodies
-            .insert(RigidBodyBuilder::dynamic().pose(pose).can_sleep(true));
+        let handle = self.world.bodies.insert(
+            RigidBodyBuilder::dynamic()
+                .pose(pose)
+                .angular_damping(ANGULAR_DAMPING)
+                .can_sleep(true),
+        );
         for c in colliders(item) {
             self.world
                 .colliders
@@ -174,6 +181,11 @@ impl Scene {
     /// The fastest point speed of any body (linear speed plus angular speed times its
     /// largest extent), m/s.
     pub fn max_speed(&self) -> f64 {
+        self.fastest().1
+    }
+
+    /// The body with the fastest point speed (see [`Scene::max_speed`]) and that speed.
+    pub fn fastest(&self) -> (usize, f64) {
         self.bodies
             .iter()
             .map(|b| {
@@ -181,7 +193,11 @@ impl Scene {
                 let reach = b.item.size.iter().cloned().fold(0.0, f64::max);
                 rb.linvel().length() as f64 + rb.angvel().length() as f64 * reach
             })
-            .fold(0.0, f64::max)
+            .enumerate()
+            .fold(
+                (0, 0.0),
+                |best, (i, s)| if s > best.1 { (i, s) } else { best },
+            )
     }
 
     /// Steps until every body is slower than [`SETTLED_SPEED_M_S`] (after at least

@@ -1,0 +1,205 @@
+//! Random piles: objects drawn from the catalogue and dropped, one after another, onto a
+//! small patch of ground, so that they stack, lean and touch; then settled.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rapier3d::prelude::*;
+use serde::Serialize;
+
+use crate::catalogue::Catalogue;
+use crate::physics::{Scene, pair_friction};
+
+/// Why no pile came out of a seed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PileError {
+    /// A kind could not be drawn within the mass range.
+    #[error("kind {0} cannot be drawn within 1..=20 kg")]
+    Undrawable(String),
+    /// The pile was still moving after the time limit.
+    #[error("the pile did not settle within {0} s: the {2} still moves at {1:.2e} m/s")]
+    NotSettled(f64, f64, String),
+}
+
+/// Radius of the patch objects are dropped over, m: small enough that they pile up.
+pub const DROP_RADIUS_M: f64 = 0.25;
+/// The longest a pile may take to settle, simulated s.
+pub const SETTLE_LIMIT_S: f64 = 30.0;
+
+/// A settled pile.
+#[derive(Debug)]
+pub struct Pile {
+    /// The seed it came from.
+    pub seed: u64,
+    /// The world.
+    pub scene: Scene,
+    /// Simulated seconds it took to settle.
+    pub settle_s: f64,
+}
+
+/// What a contact touches.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(untagged)]
+pub enum Other {
+    /// Another object, by index.
+    Object(usize),
+    /// The ground.
+    #[serde(serialize_with = "ground")]
+    Ground,
+}
+
+fn ground<S: serde::Serializer>(s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str("ground")
+}
+
+/// A contact between object `a` and `b` (another object or the ground).
+#[derive(Debug, Clone, Serialize)]
+pub struct Contact {
+    /// One object.
+    pub a: usize,
+    /// What it touches.
+    pub b: Other,
+    /// Contact points, world frame, m.
+    pub points: Vec<[f64; 3]>,
+    /// The contact normal, world frame, unit, pointing from `b` into `a`.
+    pub normal: [f64; 3],
+    /// The friction coefficient of the pair, as the engine combines it.
+    pub friction: f64,
+}
+
+/// Generates a pile of `objects` objects from `seed`, deterministically on one machine.
+pub fn generate(catalogue: &Catalogue, seed: u64, objects: usize) -> Result<Pile, PileError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut scene = Scene::new(catalogue.ground.friction);
+    let mut top = 0.0f64;
+    for _ in 0..objects {
+        let kind = &catalogue.kinds[rng.random_range(0..catalogue.kinds.len())];
+        let item = catalogue
+            .draw(kind, &mut rng)
+            .ok_or_else(|| PileError::Undrawable(kind.name.clone()))?;
+        let r = DROP_RADIUS_M * rng.random::<f64>().sqrt();
+        let phi = rng.random_range(0.0..std::f64::consts::TAU);
+        let yaw = rng.random_range(0.0..std::f64::consts::TAU) as f32;
+        let tilt = rng.random_range(-0.3..0.3) as f32;
+        let reach = item.size.iter().cloned().fold(0.0, f64::max);
+        let z = top + reach / 2.0 + 0.05;
+        let pose = Pose::from_parts(
+            Vector::new((r * phi.cos()) as Real, (r * phi.sin()) as Real, z as Real),
+            Rotation::from_rotation_z(yaw) * Rotation::from_rotation_x(tilt),
+        );
+        scene.add(&item, pose);
+        // Let it land before the next one falls.
+        scene.settle(0.3, 1.5);
+        top = scene
+            .bodies
+            .iter()
+            .map(|b| {
+                let c = scene.world.bodies[b.handle].center_of_mass().z as f64;
+                c + b.item.size.iter().cloned().fold(0.0, f64::max) / 2.0
+            })
+            .fold(0.0, f64::max);
+    }
+    match scene.settle(0.5, SETTLE_LIMIT_S) {
+        Some(settle_s) => Ok(Pile {
+            seed,
+            scene,
+            settle_s,
+        }),
+        None => {
+            let (i, speed) = scene.fastest();
+            Err(PileError::NotSettled(
+                SETTLE_LIMIT_S,
+                speed,
+                scene.bodies[i].item.kind.clone(),
+            ))
+        }
+    }
+}
+
+/// Contact points closer than this count as touching, m.
+pub const TOUCHING_M: f64 = 0.002;
+
+/// The contact graph of a scene: object–object and object–ground contacts.
+pub fn contacts(scene: &Scene) -> Vec<Contact> {
+    let object_of = |c: ColliderHandle| -> Option<Other> {
+        if c == scene.ground {
+            return Some(Other::Ground);
+        }
+        let parent = scene.world.colliders[c].parent()?;
+        scene
+            .bodies
+            .iter()
+            .position(|b| b.handle == parent)
+            .map(Other::Object)
+    };
+    let friction_of = |o: Other| match o {
+        Other::Ground => scene.ground_friction,
+        Other::Object(i) => scene.bodies[i].item.friction,
+    };
+    let mut out: Vec<Contact> = Vec::new();
+    for pair in scene.world.narrow_phase.contact_pairs() {
+        let PairContacts::Rigid(rigid) = &pair.contacts else {
+            continue;
+        };
+        let (Some(o1), Some(o2)) = (object_of(pair.collider1), object_of(pair.collider2)) else {
+            continue;
+        };
+        // Orient every contact as (object a, other b), the normal pointing into a.
+        let (a, b, flip) = match (o1, o2) {
+            (Other::Object(i), other) => (i, other, true),
+            (Other::Ground, Other::Object(j)) => (j, Other::Ground, false),
+            (Other::Ground, Other::Ground) => continue,
+        };
+        if b == Other::Object(a) {
+            continue;
+        }
+        let pose1 = scene.world.colliders[pair.collider1].position();
+        for m in &rigid.manifolds {
+            let points: Vec<[f64; 3]> = m
+                .points
+                .iter()
+                .filter(|p| (p.dist as f64) <= TOUCHING_M)
+                .map(|p| {
+                    let w = pose1.transform_point(p.local_p1);
+                    [w.x as f64, w.y as f64, w.z as f64]
+                })
+                .collect();
+            if points.is_empty() {
+                continue;
+            }
+            // rapier's manifold normal points from collider 1 to collider 2.
+            let n = m.data.normal;
+            let n = if flip { -n } else { n };
+            let contact = Contact {
+                a,
+                b,
+                points,
+                normal: [n.x as f64, n.y as f64, n.z as f64],
+                friction: pair_friction(friction_of(Other::Object(a)), friction_of(b)),
+            };
+            // Compound objects touch through several colliders: one contact per pair.
+            match out
+                .iter_mut()
+                .find(|c| c.a == contact.a && c.b == contact.b)
+            {
+                Some(existing) => existing.points.extend(contact.points),
+                None => out.push(contact),
+            }
+        }
+    }
+    out
+}
+
+/// The 13 test directions: up, the four horizontals, and eight at 45° elevation.
+pub fn test_directions() -> Vec<[f64; 3]> {
+    let mut d = vec![[0.0, 0.0, 1.0]];
+    for k in 0..4 {
+        let a = k as f64 * std::f64::consts::FRAC_PI_2;
+        d.push([a.cos(), a.sin(), 0.0]);
+    }
+    let s = std::f64::consts::FRAC_1_SQRT_2;
+    for k in 0..8 {
+        let a = k as f64 * std::f64::consts::FRAC_PI_4;
+        d.push([s * a.cos(), s * a.sin(), s]);
+    }
+    d
+}
