@@ -76,6 +76,21 @@ fn collider(shape: SharedShape, at: Pose, friction: f64) -> ColliderBuilder {
         .restitution(0.0)
 }
 
+/// Sides of the prisms that stand in for cylinders.
+pub const PRISM_SIDES: usize = 16;
+
+/// A convex prism of [`PRISM_SIDES`] sides along x, of length `l` and circumradius `r`.
+fn prism(l: f64, r: f64) -> SharedShape {
+    let points: Vec<Vector> = (0..PRISM_SIDES)
+        .flat_map(|k| {
+            let a = k as f64 * std::f64::consts::TAU / PRISM_SIDES as f64;
+            let (y, z) = (r * a.cos(), r * a.sin());
+            [v(-l / 2.0, y, z), v(l / 2.0, y, z)]
+        })
+        .collect();
+    SharedShape::convex_hull(&points).expect("a prism is convex")
+}
+
 /// The colliders of an item, in its own frame, each with its density (kg/m³).
 fn colliders(item: &Item) -> Vec<ColliderBuilder> {
     let [l, b, c] = item.size;
@@ -98,23 +113,12 @@ fn colliders(item: &Item) -> Vec<ColliderBuilder> {
     };
     match item.shape {
         ShapeKind::Box => boxes(vec![([l / 2.0, b / 2.0, c / 2.0], [0.0; 3])]),
-        ShapeKind::Cylinder => vec![
-            collider(
-                SharedShape::cylinder((l / 2.0) as Real, b as Real),
-                along_x,
-                mu,
-            )
-            .density(rho),
-        ],
-        // Collides as a cylinder; weighs as a tube.
-        ShapeKind::Tube => vec![
-            collider(
-                SharedShape::cylinder((l / 2.0) as Real, b as Real),
-                along_x,
-                mu,
-            )
-            .mass(item.mass_kg() as Real),
-        ],
+        // Logs and pipes collide as 16-sided prisms: rapier's exact cylinder rolls on a flat
+        // ground without end (its contacts feed energy in), and real logs are not round.
+        // They weigh what the cylinder (or tube) would.
+        ShapeKind::Cylinder | ShapeKind::Tube => {
+            vec![collider(prism(l, b), Pose::IDENTITY, mu).mass(item.mass_kg() as Real)]
+        }
         ShapeKind::Pallet => boxes(pallet_parts(item.size)),
         ShapeKind::Barrier => boxes(barrier_parts(item.size)),
         ShapeKind::Truss => {

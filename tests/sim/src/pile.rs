@@ -68,6 +68,27 @@ pub struct Contact {
 
 /// Generates a pile of `objects` objects from `seed`, deterministically on one machine.
 pub fn generate(catalogue: &Catalogue, seed: u64, objects: usize) -> Result<Pile, PileError> {
+    let mut scene = drop_objects(catalogue, seed, objects)?;
+    match scene.settle(0.5, SETTLE_LIMIT_S) {
+        Some(settle_s) => Ok(Pile {
+            seed,
+            scene,
+            settle_s,
+        }),
+        None => {
+            let (i, speed) = scene.fastest();
+            Err(PileError::NotSettled(
+                SETTLE_LIMIT_S,
+                speed,
+                scene.bodies[i].item.kind.clone(),
+            ))
+        }
+    }
+}
+
+/// Drops the objects of seed `seed` one after another, each allowed to land; the pile is
+/// not yet settled.
+pub fn drop_objects(catalogue: &Catalogue, seed: u64, objects: usize) -> Result<Scene, PileError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut scene = Scene::new(catalogue.ground.friction);
     let mut top = 0.0f64;
@@ -98,21 +119,7 @@ pub fn generate(catalogue: &Catalogue, seed: u64, objects: usize) -> Result<Pile
             })
             .fold(0.0, f64::max);
     }
-    match scene.settle(0.5, SETTLE_LIMIT_S) {
-        Some(settle_s) => Ok(Pile {
-            seed,
-            scene,
-            settle_s,
-        }),
-        None => {
-            let (i, speed) = scene.fastest();
-            Err(PileError::NotSettled(
-                SETTLE_LIMIT_S,
-                speed,
-                scene.bodies[i].item.kind.clone(),
-            ))
-        }
-    }
+    Ok(scene)
 }
 
 /// Contact points closer than this count as touching, m.
