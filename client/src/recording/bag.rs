@@ -11,7 +11,7 @@ use std::path::Path;
 use rosbag::{ChunkRecord, MessageRecord, RosBag};
 use stiction_shared::{DistortionModel, FrameHeader, Intrinsics};
 
-use super::ros::{Reader, mono16_image};
+use super::ros::{Reader, mono16_image, sensor_topic};
 use super::{FrameSink, RecordedFrame, RecordingError};
 
 /// What a connection carries.
@@ -23,9 +23,7 @@ enum Topic {
 }
 
 fn classify(topic: &str) -> Option<Topic> {
-    let rest = topic.strip_prefix("/device_0/sensor_")?;
-    let (_, rest) = rest.split_once('/')?;
-    match rest {
+    match sensor_topic(topic)? {
         "Depth_0/image/data" => Some(Topic::Depth),
         "Depth_0/info/camera_info" => Some(Topic::CameraInfo),
         "option/Depth_Units/value" => Some(Topic::DepthUnits),

@@ -12,7 +12,7 @@ use std::path::Path;
 use rusqlite::{Connection, OpenFlags};
 use stiction_shared::{DistortionModel, FrameHeader, Intrinsics};
 
-use super::ros::{Reader, key_values, mono16_image};
+use super::ros::{Reader, key_values, mono16_image, sensor_topic};
 use super::{FrameSink, RecordedFrame, RecordingError};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -24,9 +24,7 @@ enum Topic {
 }
 
 fn classify(topic: &str) -> Option<Topic> {
-    let rest = topic.strip_prefix("/device_0/sensor_")?;
-    let (_, rest) = rest.split_once('/')?;
-    match rest {
+    match sensor_topic(topic)? {
         "Depth_0/image/data/compressedDepth" => Some(Topic::CompressedDepth),
         "Depth_0/image/data" => Some(Topic::RawDepth),
         "Depth_0/camera_info" => Some(Topic::CameraInfo),

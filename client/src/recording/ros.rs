@@ -143,6 +143,12 @@ pub(crate) fn mono16_image(mut r: Reader<'_>) -> Result<(u64, u32, u32, Vec<u16>
     Ok((stamp, width, height, depth))
 }
 
+/// The part of a librealsense topic after `/device_0/sensor_N/`, for any sensor N.
+pub(crate) fn sensor_topic(topic: &str) -> Option<&str> {
+    let rest = topic.strip_prefix("/device_0/sensor_")?;
+    Some(rest.split_once('/')?.1)
+}
+
 /// Parses librealsense's `key=value;key=value` strings.
 pub(crate) fn key_values(text: &str) -> impl Iterator<Item = (&str, &str)> {
     text.split(';')
