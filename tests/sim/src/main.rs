@@ -16,7 +16,8 @@ struct Args {
 enum Cmd {
     /// Measure the analytic cases by hold test and print the validation table.
     Validate,
-    /// Generate a pile and write its truth (truth.json) to DIR.
+    /// Generate a pile; write its simulated D435 frames (capture.stcap), truth.json and
+    /// labels.png to DIR.
     Generate {
         /// Seed: the same seed gives the same pile on one machine.
         #[arg(long)]
@@ -24,9 +25,32 @@ enum Cmd {
         /// Objects in the pile.
         #[arg(long, default_value_t = 10)]
         objects: usize,
+        /// Frames of every state of the pile, each with independent noise.
+        #[arg(long, default_value_t = 5)]
+        frames: usize,
+        /// Camera pose: "ex ey ez tx ty tz" (eye and target, m) or "tx ty tz qx qy qz qw"
+        /// (world_from_camera of the optical frame). Default: eye 0 -0.9 1.4, target 0 0 0.1.
+        #[arg(long, allow_hyphen_values = true)]
+        camera: Option<String>,
+        /// Intrinsics "W H FX FY PPX PPY" (pinhole). Default: a D435 at 848x480.
+        #[arg(long)]
+        intrinsics: Option<String>,
+        /// Noise model.
+        #[arg(long, value_enum, default_value_t = NoiseArg::D435)]
+        noise: NoiseArg,
+        /// Leave the camera pose out of the frames (the daemon must find the ground itself).
+        #[arg(long)]
+        pose_unknown: bool,
+        /// Take the objects out one by one, topmost first, settling and rendering again
+        /// after each removal.
+        #[arg(long)]
+        remove_sequence: bool,
         /// Hold-test force cap, N.
         #[arg(long, default_value_t = 500.0)]
         cap_n: f64,
+        /// Skip the hold tests (no breakaway forces in the truth; much faster).
+        #[arg(long)]
+        no_efforts: bool,
         /// Output directory.
         #[arg(long)]
         out: std::path::PathBuf,
@@ -43,6 +67,15 @@ enum Cmd {
         #[arg(long, default_value_t = 500.0)]
         cap_n: f64,
     },
+}
+
+/// The noise models of `generate --noise`.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum NoiseArg {
+    /// The D435's: depth noise growing with z², dropouts, stereo shadow, flying pixels.
+    D435,
+    /// None: the geometry, quantised to the depth unit.
+    None,
 }
 
 /// Bisection tolerance of the hold tests, N.
@@ -79,9 +112,48 @@ fn main() -> ExitCode {
         Cmd::Generate {
             seed,
             objects,
+            frames,
+            camera,
+            intrinsics,
+            noise,
+            pose_unknown,
+            remove_sequence,
             cap_n,
+            no_efforts,
             out,
-        } => generate(seed, objects, cap_n, &out),
+        } => {
+            let mut cam = stiction_sim::output::default_camera();
+            if let Some(text) = camera {
+                match stiction_sim::output::parse_camera_pose(&text) {
+                    Ok(pose) => cam.world_from_camera = pose,
+                    Err(e) => return usage(&format!("--camera \"{text}\": {e}")),
+                }
+            }
+            if let Some(text) = intrinsics {
+                match stiction_sim::output::parse_intrinsics(&text, cam) {
+                    Ok(c) => cam = c,
+                    Err(e) => return usage(&format!("--intrinsics \"{text}\": {e}")),
+                }
+            }
+            if !(cap_n.is_finite() && cap_n > 0.0) {
+                return usage(&format!("--cap-n {cap_n}: must be a positive force"));
+            }
+            let options = stiction_sim::output::Options {
+                seed,
+                objects,
+                frames,
+                camera: cam,
+                noise: match noise {
+                    NoiseArg::D435 => stiction_sim::render::Noise::D435,
+                    NoiseArg::None => stiction_sim::render::Noise::NONE,
+                },
+                pose_known: !pose_unknown,
+                remove_sequence,
+                cap_n: (!no_efforts).then_some(cap_n),
+                tolerance_n: TOLERANCE_N,
+            };
+            generate(&options, &out)
+        }
         Cmd::Summary {
             piles,
             objects,
@@ -90,31 +162,40 @@ fn main() -> ExitCode {
     }
 }
 
-fn generate(seed: u64, objects: usize, cap_n: f64, out: &std::path::Path) -> ExitCode {
+fn usage(message: &str) -> ExitCode {
+    eprintln!("stiction-sim: {message}");
+    ExitCode::from(2)
+}
+
+fn generate(options: &stiction_sim::output::Options, out: &std::path::Path) -> ExitCode {
     let catalogue = stiction_sim::catalogue::Catalogue::builtin();
     let started = std::time::Instant::now();
-    let pile = match stiction_sim::pile::generate(&catalogue, seed, objects) {
-        Ok(p) => p,
+    let sequence = match stiction_sim::output::generate(&catalogue, options, out) {
+        Ok(s) => s,
         Err(e) => {
-            eprintln!("stiction-sim: seed {seed}: {e}");
+            eprintln!("stiction-sim: seed {}: {e}", options.seed);
             return ExitCode::FAILURE;
         }
     };
-    let truth = stiction_sim::truth::truth(&pile, Some(cap_n), TOLERANCE_N);
-    let json = serde_json::to_vec_pretty(&truth).expect("plain data");
-    if let Err(e) =
-        std::fs::create_dir_all(out).and_then(|()| std::fs::write(out.join("truth.json"), json))
-    {
-        eprintln!("stiction-sim: {}: {e}", out.display());
-        return ExitCode::FAILURE;
+    for step in &sequence.steps {
+        let removed = step
+            .removed
+            .map_or(String::new(), |id| format!(" after removing object {id}"));
+        println!(
+            "step {}{removed}: {} objects, frames {}..={} -> {}",
+            step.step,
+            step.objects.len(),
+            step.frames.first().copied().unwrap_or(0),
+            step.frames.last().copied().unwrap_or(0),
+            out.join(&step.truth).display()
+        );
     }
     println!(
-        "seed {seed}: {} objects, {} contacts, settled in {:.2} s simulated; truth in {:.1} s -> {}",
-        truth.objects.len(),
-        truth.contacts.len(),
-        truth.settle_s,
-        started.elapsed().as_secs_f64(),
-        out.join("truth.json").display()
+        "seed {}: {} frames in {} in {:.1} s",
+        options.seed,
+        sequence.steps.iter().map(|s| s.frames.len()).sum::<usize>(),
+        out.join(&sequence.capture).display(),
+        started.elapsed().as_secs_f64()
     );
     ExitCode::SUCCESS
 }

@@ -42,6 +42,8 @@ pub struct Body {
     pub handle: RigidBodyHandle,
     /// What it is.
     pub item: Item,
+    /// Its id, from 1 in the order objects were added; never reused after a removal.
+    pub id: usize,
 }
 
 /// A world of debris on the ground.
@@ -54,6 +56,8 @@ pub struct Scene {
     pub ground_friction: f64,
     /// The objects, in insertion order.
     pub bodies: Vec<Body>,
+    /// The id the next object gets.
+    next_id: usize,
 }
 
 impl std::fmt::Debug for Scene {
@@ -159,6 +163,7 @@ impl Scene {
             ground,
             ground_friction,
             bodies: Vec::new(),
+            next_id: 1,
         }
     }
 
@@ -178,8 +183,34 @@ impl Scene {
         self.bodies.push(Body {
             handle,
             item: item.clone(),
+            id: self.next_id,
         });
+        self.next_id += 1;
         self.bodies.len() - 1
+    }
+
+    /// Takes the object with id `id` out of the world (the others stay where they are until
+    /// the world is stepped); returns whether it was there.
+    pub fn remove(&mut self, id: usize) -> bool {
+        let Some(i) = self.bodies.iter().position(|b| b.id == id) else {
+            return false;
+        };
+        let body = self.bodies.remove(i);
+        self.world.remove_body(body.handle);
+        self.world.wake_up_all(true);
+        true
+    }
+
+    /// Brings collision detection and scene queries (ray casts) up to date with the bodies'
+    /// poses without moving anything: needed after placing bodies by hand, before
+    /// rendering (stepping does it too).
+    pub fn refresh(&mut self) {
+        self.world.detect_collisions(&(), &());
+    }
+
+    /// The index of the object with id `id`.
+    pub fn index_of(&self, id: usize) -> Option<usize> {
+        self.bodies.iter().position(|b| b.id == id)
     }
 
     /// The fastest point speed of any body (linear speed plus angular speed times its
@@ -254,6 +285,7 @@ impl Scene {
             ground: self.ground,
             ground_friction: self.ground_friction,
             bodies: self.bodies.clone(),
+            next_id: self.next_id,
         }
     }
 
@@ -273,6 +305,28 @@ impl Scene {
             trial.world.step();
         }
         (trial.world.bodies[h].center_of_mass() - start).length() as f64
+    }
+
+    /// How far each body's centre of mass moves in [`HOLD_S`] with no force applied, m.
+    pub fn drift(&self) -> Vec<f64> {
+        let mut trial = self.fork();
+        // Sleeping bodies do not move at all: wake them all, so creep shows.
+        trial.world.wake_up_all(true);
+        let start: Vec<Vector> = trial
+            .bodies
+            .iter()
+            .map(|b| trial.world.bodies[b.handle].center_of_mass())
+            .collect();
+        let dt = trial.world.integration_parameters.dt as f64;
+        for _ in 0..(HOLD_S / dt).round() as usize {
+            trial.world.step();
+        }
+        trial
+            .bodies
+            .iter()
+            .zip(start)
+            .map(|(b, s)| (trial.world.bodies[b.handle].center_of_mass() - s).length() as f64)
+            .collect()
     }
 
     /// The breakaway force along `direction`: the smallest constant force, held for

@@ -3,6 +3,7 @@
 use serde::Serialize;
 
 use crate::catalogue::ShapeKind;
+use crate::physics::Scene;
 use crate::pile::{Contact, Pile, contacts, test_directions};
 
 /// The schema name of `truth.json`.
@@ -35,6 +36,9 @@ pub struct ObjectTruth {
     pub rotation_xyzw: [f64; 4],
     /// Centre of mass, world, m.
     pub centre_of_mass: [f64; 3],
+    /// How far its centre of mass moves in [`crate::physics::HOLD_S`] with no force applied,
+    /// m: a settled pile creeps by micrometres; more means a hold test on it measures creep.
+    pub drift_m: f64,
 }
 
 /// The breakaway force of one object along one direction.
@@ -86,12 +90,12 @@ pub struct Truth {
     pub breakaway: Vec<Breakaway>,
 }
 
-fn contact_truth(c: &Contact) -> ContactTruth {
+fn contact_truth(scene: &Scene, c: &Contact) -> ContactTruth {
     ContactTruth {
-        object: c.a + 1,
+        object: scene.bodies[c.a].id,
         with: match c.b {
             crate::pile::Other::Ground => serde_json::Value::from("ground"),
-            crate::pile::Other::Object(j) => serde_json::Value::from(j + 1),
+            crate::pile::Other::Object(j) => serde_json::Value::from(scene.bodies[j].id),
         },
         points: c.points.clone(),
         normal: c.normal,
@@ -103,6 +107,7 @@ fn contact_truth(c: &Contact) -> ContactTruth {
 /// directions (each to `tolerance_n`), measured on two threads.
 pub fn truth(pile: &Pile, cap_n: Option<f64>, tolerance_n: f64) -> Truth {
     let s = &pile.scene;
+    let drift = s.drift();
     let objects = s
         .bodies
         .iter()
@@ -112,7 +117,7 @@ pub fn truth(pile: &Pile, cap_n: Option<f64>, tolerance_n: f64) -> Truth {
             let t = rb.translation();
             let q = rb.rotation();
             ObjectTruth {
-                id: i + 1,
+                id: b.id,
                 kind: b.item.kind.clone(),
                 material: b.item.material.clone(),
                 shape: b.item.shape,
@@ -124,6 +129,7 @@ pub fn truth(pile: &Pile, cap_n: Option<f64>, tolerance_n: f64) -> Truth {
                 translation: [t.x as f64, t.y as f64, t.z as f64],
                 rotation_xyzw: [q.x as f64, q.y as f64, q.z as f64, q.w as f64],
                 centre_of_mass: s.centre_of_mass(i),
+                drift_m: drift[i],
             }
         })
         .collect();
@@ -140,7 +146,7 @@ pub fn truth(pile: &Pile, cap_n: Option<f64>, tolerance_n: f64) -> Truth {
                         chunk
                             .iter()
                             .map(|&(i, d)| Breakaway {
-                                object: i + 1,
+                                object: s.bodies[i].id,
                                 direction: d,
                                 newtons: s.breakaway(i, d, cap, tolerance_n),
                             })
@@ -162,7 +168,7 @@ pub fn truth(pile: &Pile, cap_n: Option<f64>, tolerance_n: f64) -> Truth {
         friction_rule: "geometric mean: sqrt(mu_a * mu_b)",
         ground_friction: s.ground_friction,
         objects,
-        contacts: contacts(s).iter().map(contact_truth).collect(),
+        contacts: contacts(s).iter().map(|c| contact_truth(s, c)).collect(),
         cap_n: cap_n.unwrap_or(0.0),
         breakaway,
     }
