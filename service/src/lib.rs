@@ -6,6 +6,7 @@
 //! * [`config`]: `stictiond.toml`, parsed and checked once.
 //! * [`intake`]: which frames are accepted, and the counters.
 //! * [`latency`]: latency summaries.
+//! * [`perception`]: depth frames to objects (in progress).
 //! * [`daemon`]: services, the WaitSet loop, query answers.
 //! * [`systemd`]: READY / WATCHDOG / STATUS / STOPPING.
 
@@ -13,4 +14,5 @@ pub mod config;
 pub mod daemon;
 pub mod intake;
 pub mod latency;
+pub mod perception;
 pub mod systemd;

@@ -66,6 +66,9 @@ enum Cmd {
         /// Hold-test force cap, N.
         #[arg(long, default_value_t = 500.0)]
         cap_n: f64,
+        /// Keep every pile's output in DIR/seed-NNN (default: a temporary directory, removed).
+        #[arg(long)]
+        out: Option<std::path::PathBuf>,
     },
 }
 
@@ -158,7 +161,8 @@ fn main() -> ExitCode {
             piles,
             objects,
             cap_n,
-        } => summary(piles, objects, cap_n),
+            out,
+        } => summary(piles, objects, cap_n, out),
     }
 }
 
@@ -200,56 +204,131 @@ fn generate(options: &stiction_sim::output::Options, out: &std::path::Path) -> E
     ExitCode::SUCCESS
 }
 
-fn summary(piles: u64, objects: usize, cap_n: f64) -> ExitCode {
+fn summary(piles: u64, objects: usize, cap_n: f64, out: Option<std::path::PathBuf>) -> ExitCode {
     let catalogue = stiction_sim::catalogue::Catalogue::builtin();
+    let temporary = out.is_none();
+    let root = out.unwrap_or_else(|| {
+        std::env::temp_dir().join(format!("stiction-sim-summary-{}", std::process::id()))
+    });
     println!(
-        "{:>5} {:>7} {:>8} {:>8} {:>8} {:>13} {:>17} {:>7} {:>7}",
+        "{:>5} {:>7} {:>8} {:>7} {:>7} {:>7} {:>6} {:>11} {:>13} {:>6} {:>6} {:>9} {:>6}",
         "seed",
         "objects",
         "contacts",
         "obj-obj",
         "stacked",
+        "leaning",
+        "side",
         "mass kg",
         "effort N",
+        "min/mg",
         "capped",
+        "drift um",
         "time s"
     );
-    let mut rejected = 0;
+    let (mut rejected, mut with_stacking, mut all_efforts, mut all_capped, mut total) =
+        (0, 0, Vec::new(), 0, 0);
     for seed in 1..=piles {
         let started = std::time::Instant::now();
-        let pile = match stiction_sim::pile::generate(&catalogue, seed, objects) {
-            Ok(p) => p,
+        let options = stiction_sim::output::Options {
+            seed,
+            objects,
+            frames: 5,
+            camera: stiction_sim::output::default_camera(),
+            noise: stiction_sim::render::Noise::D435,
+            pose_known: true,
+            remove_sequence: false,
+            cap_n: Some(cap_n),
+            tolerance_n: TOLERANCE_N,
+        };
+        let dir = root.join(format!("seed-{seed:03}"));
+        if let Err(e) = stiction_sim::output::generate(&catalogue, &options, &dir) {
+            println!("{seed:>5} rejected: {e}");
+            rejected += 1;
+            continue;
+        }
+        let elapsed = started.elapsed().as_secs_f64();
+        let t: serde_json::Value = match std::fs::read(dir.join("truth.json"))
+            .map_err(|e| e.to_string())
+            .and_then(|b| serde_json::from_slice(&b).map_err(|e| e.to_string()))
+        {
+            Ok(t) => t,
             Err(e) => {
-                println!("{seed:>5} rejected: {e}");
-                rejected += 1;
-                continue;
+                eprintln!("stiction-sim: {}: {e}", dir.display());
+                return ExitCode::FAILURE;
             }
         };
-        let t = stiction_sim::truth::truth(&pile, Some(cap_n), TOLERANCE_N);
-        let obj_obj = t.contacts.iter().filter(|c| c.with.is_u64()).count();
-        // Stacked: object-object contacts whose normal is mostly vertical.
-        let stacked = t
-            .contacts
+        let contacts = t["contacts"].as_array().cloned().unwrap_or_default();
+        let between: Vec<f64> = contacts
             .iter()
-            .filter(|c| c.with.is_u64() && c.normal[2].abs() > 0.7)
+            .filter(|c| c["with"].is_u64())
+            .map(|c| c["normal"][2].as_f64().unwrap_or(0.0).abs())
+            .collect();
+        // By the normal's vertical part: stacked (resting on), leaning, side by side.
+        let stacked = between.iter().filter(|&&nz| nz > 0.7).count();
+        let leaning = between
+            .iter()
+            .filter(|&&nz| (0.3..=0.7).contains(&nz))
             .count();
-        let masses: Vec<f64> = t.objects.iter().map(|o| o.mass_kg).collect();
-        let efforts: Vec<f64> = t.breakaway.iter().filter_map(|b| b.newtons).collect();
-        let capped = t.breakaway.iter().filter(|b| b.newtons.is_none()).count();
+        let side = between.iter().filter(|&&nz| nz < 0.3).count();
+        with_stacking += usize::from(stacked > 0);
+        let objects_t = t["objects"].as_array().cloned().unwrap_or_default();
+        let f = |o: &serde_json::Value, k: &str| o[k].as_f64().unwrap_or(f64::NAN);
+        let masses: Vec<f64> = objects_t.iter().map(|o| f(o, "mass_kg")).collect();
+        let drift = objects_t
+            .iter()
+            .map(|o| f(o, "drift_m"))
+            .fold(0.0, f64::max);
+        let breakaway = t["breakaway"].as_array().cloned().unwrap_or_default();
+        let efforts: Vec<f64> = breakaway
+            .iter()
+            .filter_map(|b| b["newtons"].as_f64())
+            .collect();
+        let capped = breakaway.iter().filter(|b| b["newtons"].is_null()).count();
+        // The smallest effort of any object relative to its weight.
+        let min_over_weight = objects_t
+            .iter()
+            .filter_map(|o| {
+                let id = o["id"].as_u64()?;
+                let weight = f(o, "mass_kg") * stiction_sim::physics::G;
+                breakaway
+                    .iter()
+                    .filter(|b| b["object"].as_u64() == Some(id))
+                    .filter_map(|b| b["newtons"].as_f64())
+                    .reduce(f64::min)
+                    .map(|m| m / weight)
+            })
+            .fold(f64::INFINITY, f64::min);
         let range = |v: &[f64]| {
             let lo = v.iter().cloned().fold(f64::INFINITY, f64::min);
             let hi = v.iter().cloned().fold(0.0, f64::max);
             format!("{lo:.1}-{hi:.1}")
         };
         println!(
-            "{seed:>5} {:>7} {:>8} {obj_obj:>8} {stacked:>8} {:>13} {:>17} {capped:>7} {:>7.1}",
-            t.objects.len(),
-            t.contacts.len(),
+            "{seed:>5} {:>7} {:>8} {:>7} {stacked:>7} {leaning:>7} {side:>6} {:>11} {:>13} {min_over_weight:>6.2} {capped:>6} {:>9.1} {elapsed:>6.1}",
+            objects_t.len(),
+            contacts.len(),
+            between.len(),
             range(&masses),
             range(&efforts),
-            started.elapsed().as_secs_f64()
+            drift * 1e6,
         );
+        all_capped += capped;
+        total += breakaway.len();
+        all_efforts.extend(efforts);
     }
-    println!("{rejected} of {piles} seeds rejected (never settled)");
+    println!(
+        "{} piles, {rejected} rejected (never settled); {with_stacking} with objects resting on \
+         objects; efforts {} N; {all_capped} of {total} directions hit the {cap_n} N cap",
+        piles,
+        {
+            let lo = all_efforts.iter().cloned().fold(f64::INFINITY, f64::min);
+            let hi = all_efforts.iter().cloned().fold(0.0, f64::max);
+            format!("{lo:.1}-{hi:.1}")
+        }
+    );
+    if temporary {
+        let _ = std::fs::remove_dir_all(&root);
+    }
     ExitCode::SUCCESS
 }

@@ -4,5 +4,6 @@
 mod bad_frames;
 mod cli;
 mod daemon;
+mod deprojection;
 mod pipeline;
 mod recordings;
