@@ -5,14 +5,16 @@
 //! * [`deproject`]: pixels to points, exactly as librealsense does it, every distortion model.
 //! * [`world`]: the camera frame to the world frame, from a known pose or found from the
 //!   ground (`auto`).
+//! * [`fuse`]: temporal fusion of frames of a still scene.
 //! * [`plane`]: the support plane.
 //!
-//! Not built yet (issue 4): temporal fusion, cropping, normals, segmentation, per-object
+//! Not built yet (issue 4): cropping, normals, segmentation, per-object
 //! fits, contacts.
 
 use serde::Deserialize;
 
 pub mod deproject;
+pub mod fuse;
 pub mod plane;
 pub mod world;
 

@@ -1,0 +1,217 @@
+//! Temporal fusion: consecutive depth frames of a scene that stands still, merged pixel by
+//! pixel into one image with less noise.
+//!
+//! Per pixel: the valid samples (0 = no data is not a sample), their median, the samples
+//! within `outlier_sigmas` σ of the median (σ from the camera's [`NoiseModel`] at that
+//! depth: a flying pixel or a stray match in one frame is dropped, not averaged in), and the
+//! mean of those. A pixel seen in too few frames stays without data rather than trusting a
+//! single reading. With n frames the noise of a still surface shrinks by about √n.
+
+use serde::Deserialize;
+
+use super::NoiseModel;
+
+/// Temporal fusion's parameters (`[perception.fusion]`).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FusionParams {
+    /// A sample further than this many σ from the pixel's median is an outlier.
+    pub outlier_sigmas: f64,
+    /// A pixel needs valid, agreeing samples in at least this share of the frames.
+    pub min_agreeing: f64,
+}
+
+impl Default for FusionParams {
+    fn default() -> Self {
+        Self {
+            outlier_sigmas: 3.0,
+            min_agreeing: 0.5,
+        }
+    }
+}
+
+/// Most frames one fusion takes.
+pub const MAX_FRAMES: usize = 32;
+
+/// A fused depth image.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fused {
+    /// Depth per pixel, m; NaN where there is no data.
+    pub depth_m: Vec<f32>,
+    /// Samples averaged per pixel.
+    pub samples: Vec<u8>,
+}
+
+/// Why frames cannot be fused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FuseError {
+    /// Nothing to fuse, or more than [`MAX_FRAMES`].
+    #[error("{0} frames: fusion takes 1 to {MAX_FRAMES}")]
+    FrameCount(usize),
+    /// The frames are not the same size.
+    #[error("frame {index} has {len} pixels, the first has {first}")]
+    Size {
+        /// Which frame.
+        index: usize,
+        /// Its pixel count.
+        len: usize,
+        /// The first frame's.
+        first: usize,
+    },
+}
+
+/// Fuses `frames` (z16 units of `depth_scale_m`) of a still scene, seen by a camera of focal
+/// length `fx` pixels.
+pub fn fuse(
+    frames: &[&[u16]],
+    depth_scale_m: f32,
+    fx: f64,
+    noise: &NoiseModel,
+    params: &FusionParams,
+) -> Result<Fused, FuseError> {
+    if frames.is_empty() || frames.len() > MAX_FRAMES {
+        return Err(FuseError::FrameCount(frames.len()));
+    }
+    let n = frames[0].len();
+    if let Some((index, f)) = frames.iter().enumerate().find(|(_, f)| f.len() != n) {
+        return Err(FuseError::Size {
+            index,
+            len: f.len(),
+            first: n,
+        });
+    }
+    let needed = ((params.min_agreeing * frames.len() as f64).ceil() as usize).max(1);
+    let scale = depth_scale_m as f64;
+    let mut depth_m = vec![f32::NAN; n];
+    let mut samples = vec![0u8; n];
+    let mut values = [0u16; MAX_FRAMES];
+    for i in 0..n {
+        let mut k = 0;
+        for f in frames {
+            if f[i] != 0 {
+                values[k] = f[i];
+                k += 1;
+            }
+        }
+        if k < needed {
+            continue;
+        }
+        let valid = &mut values[..k];
+        valid.sort_unstable();
+        // The lower median for even counts: a stray far reading does not pull it.
+        let median = valid[(k - 1) / 2] as f64 * scale;
+        let band = params.outlier_sigmas * noise.sigma_m(median, fx);
+        let (mut sum, mut count) = (0.0, 0usize);
+        for &d in valid.iter() {
+            let z = d as f64 * scale;
+            if (z - median).abs() <= band {
+                sum += z;
+                count += 1;
+            }
+        }
+        if count >= needed {
+            depth_m[i] = (sum / count as f64) as f32;
+            samples[i] = count as u8;
+        }
+    }
+    Ok(Fused { depth_m, samples })
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+
+    fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
+        let u1: f64 = 1.0 - rng.random::<f64>();
+        let u2: f64 = rng.random();
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+
+    /// `count` frames of a wall at 1.5 m with D435 noise and 10 % dropouts, in 0.1 mm units.
+    fn frames(count: usize, seed: u64) -> Vec<Vec<u16>> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let sigma = NoiseModel::default().sigma_m(1.5, 420.0);
+        (0..count)
+            .map(|_| {
+                (0..20_000)
+                    .map(|_| {
+                        if rng.random::<f64>() < 0.1 {
+                            0
+                        } else {
+                            ((1.5 + sigma * gaussian(&mut rng)) * 1e4).round() as u16
+                        }
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    fn spread(depth: &[f32]) -> f64 {
+        let v: Vec<f64> = depth
+            .iter()
+            .filter(|d| !d.is_nan())
+            .map(|&d| d as f64)
+            .collect();
+        let mean = v.iter().sum::<f64>() / v.len() as f64;
+        (v.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / v.len() as f64).sqrt()
+    }
+
+    #[test]
+    fn five_still_frames_shrink_the_noise_by_about_root_five() {
+        let f = frames(5, 1);
+        let refs: Vec<&[u16]> = f.iter().map(|f| f.as_slice()).collect();
+        let noise = NoiseModel::default();
+        let one = fuse(&refs[..1], 1e-4, 420.0, &noise, &FusionParams::default()).unwrap();
+        let five = fuse(&refs, 1e-4, 420.0, &noise, &FusionParams::default()).unwrap();
+        let ratio = spread(&one.depth_m) / spread(&five.depth_m);
+        // √5 = 2.24; the 3σ clip trims a little more.
+        assert!((2.0..2.6).contains(&ratio), "noise shrank {ratio:.2}x");
+        // A pixel needs 3 agreeing samples of 5: with 10 % dropouts it loses that with
+        // probability P(3 or more dropouts) = 0.86 %, so about 19,829 of 20,000 keep data.
+        let valid = five.depth_m.iter().filter(|d| !d.is_nan()).count();
+        assert!((19_750..19_900).contains(&valid), "{valid}");
+    }
+
+    #[test]
+    fn a_flying_pixel_in_one_frame_is_dropped_and_a_lone_reading_is_not_trusted() {
+        let noise = NoiseModel::default();
+        let frames: [&[u16]; 5] = [
+            &[15000, 15000, 0],
+            &[15010, 15000, 0],
+            &[14990, 15000, 0],
+            &[15005, 19000, 0],
+            &[15000, 15000, 15000],
+        ];
+        let fused = fuse(&frames, 1e-4, 420.0, &noise, &FusionParams::default()).unwrap();
+        assert!(
+            (fused.depth_m[0] - 1.5001).abs() < 1e-6,
+            "{}",
+            fused.depth_m[0]
+        );
+        assert_eq!(fused.samples[1], 4, "the 1.9 m reading is an outlier");
+        assert!((fused.depth_m[1] - 1.5).abs() < 1e-6);
+        assert!(fused.depth_m[2].is_nan(), "seen once in five frames");
+    }
+
+    #[test]
+    fn mismatched_frames_are_refused() {
+        let noise = NoiseModel::default();
+        let p = FusionParams::default();
+        assert_eq!(
+            fuse(&[], 1e-3, 420.0, &noise, &p),
+            Err(FuseError::FrameCount(0))
+        );
+        let frames: [&[u16]; 2] = [&[1, 2, 3], &[1, 2]];
+        assert_eq!(
+            fuse(&frames, 1e-3, 420.0, &noise, &p),
+            Err(FuseError::Size {
+                index: 1,
+                len: 2,
+                first: 3
+            })
+        );
+    }
+}
