@@ -211,7 +211,7 @@ fn summary(piles: u64, objects: usize, cap_n: f64, out: Option<std::path::PathBu
         std::env::temp_dir().join(format!("stiction-sim-summary-{}", std::process::id()))
     });
     println!(
-        "{:>5} {:>7} {:>8} {:>7} {:>7} {:>7} {:>6} {:>11} {:>13} {:>6} {:>6} {:>9} {:>6}",
+        "{:>5} {:>7} {:>8} {:>7} {:>7} {:>7} {:>6} {:>11} {:>13} {:>6} {:>6} {:>9} {:>6} {:>6}",
         "seed",
         "objects",
         "contacts",
@@ -224,6 +224,7 @@ fn summary(piles: u64, objects: usize, cap_n: f64, out: Option<std::path::PathBu
         "min/mg",
         "capped",
         "drift um",
+        "pen mm",
         "time s"
     );
     let (mut rejected, mut with_stacking, mut all_efforts, mut all_capped, mut total) =
@@ -305,13 +306,14 @@ fn summary(piles: u64, objects: usize, cap_n: f64, out: Option<std::path::PathBu
             format!("{lo:.1}-{hi:.1}")
         };
         println!(
-            "{seed:>5} {:>7} {:>8} {:>7} {stacked:>7} {leaning:>7} {side:>6} {:>11} {:>13} {min_over_weight:>6.2} {capped:>6} {:>9.1} {elapsed:>6.1}",
+            "{seed:>5} {:>7} {:>8} {:>7} {stacked:>7} {leaning:>7} {side:>6} {:>11} {:>13} {min_over_weight:>6.2} {capped:>6} {:>9.1} {:>6.1} {elapsed:>6.1}",
             objects_t.len(),
             contacts.len(),
             between.len(),
             range(&masses),
             range(&efforts),
             drift * 1e6,
+            t["deepest_penetration_m"][0].as_f64().unwrap_or(f64::NAN) * 1e3,
         );
         all_capped += capped;
         total += breakaway.len();

@@ -201,6 +201,39 @@ impl Scene {
         true
     }
 
+    /// The deepest interpenetration of any two touching colliders (of different bodies),
+    /// m (0 when none overlap), and the ids of the two bodies (0 = the ground). A settled
+    /// pile of rigid objects should overlap by no more than the solver's slop (millimetres);
+    /// more means an object tunnelled into another while falling.
+    pub fn deepest_penetration(&self) -> (f64, usize, usize) {
+        let id_of = |c: ColliderHandle| -> usize {
+            let parent = self.world.colliders[c].parent();
+            self.bodies
+                .iter()
+                .find(|b| Some(b.handle) == parent)
+                .map_or(0, |b| b.id)
+        };
+        let mut worst = (0.0, 0, 0);
+        for pair in self.world.narrow_phase.contact_pairs() {
+            let PairContacts::Rigid(rigid) = &pair.contacts else {
+                continue;
+            };
+            let (a, b) = (id_of(pair.collider1), id_of(pair.collider2));
+            if a == b {
+                continue;
+            }
+            for m in &rigid.manifolds {
+                for p in &m.points {
+                    let depth = -(p.dist as f64);
+                    if depth > worst.0 {
+                        worst = (depth, a, b);
+                    }
+                }
+            }
+        }
+        worst
+    }
+
     /// Brings collision detection and scene queries (ray casts) up to date with the bodies'
     /// poses without moving anything: needed after placing bodies by hand, before
     /// rendering (stepping does it too).

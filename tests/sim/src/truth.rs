@@ -84,6 +84,10 @@ pub struct Truth {
     pub objects: Vec<ObjectTruth>,
     /// Object–object and object–ground contacts.
     pub contacts: Vec<ContactTruth>,
+    /// The deepest overlap of two touching colliders, m, and the two ids (0 = ground).
+    /// Several millimetres or more means the engine's soft contacts let an object sink into
+    /// another under load; such a pile's contacts and efforts are less trustworthy.
+    pub deepest_penetration_m: (f64, usize, usize),
     /// The force cap of the hold tests, N.
     pub cap_n: f64,
     /// Breakaway forces along the test directions.
@@ -169,6 +173,7 @@ pub fn truth(pile: &Pile, cap_n: Option<f64>, tolerance_n: f64) -> Truth {
         ground_friction: s.ground_friction,
         objects,
         contacts: contacts(s).iter().map(|c| contact_truth(s, c)).collect(),
+        deepest_penetration_m: s.deepest_penetration(),
         cap_n: cap_n.unwrap_or(0.0),
         breakaway,
     }
