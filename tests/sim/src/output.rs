@@ -77,24 +77,9 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> OutputError + '_ {
 /// The camera as `truth.json` records it.
 #[derive(Debug, Clone, Serialize)]
 pub struct CameraTruth {
-    /// Width, pixels.
-    pub width: u32,
-    /// Height, pixels.
-    pub height: u32,
-    /// fx, fy, ppx, ppy, pixels.
-    pub fx: f64,
-    /// See `fx`.
-    pub fy: f64,
-    /// See `fx`.
-    pub ppx: f64,
-    /// See `fx`.
-    pub ppy: f64,
-    /// Metres per depth unit.
-    pub depth_unit_m: f64,
-    /// The optical frame in the world: translation, m.
-    pub translation: [f64; 3],
-    /// ... and rotation `[x, y, z, w]`.
-    pub rotation_xyzw: [f64; 4],
+    /// Size, intrinsics, depth unit and pose.
+    #[serde(flatten)]
+    pub camera: Camera,
     /// Whether the frames carry this pose.
     pub pose_in_frames: bool,
     /// Label values that are not objects.
@@ -177,15 +162,7 @@ pub fn generate(
     let mut pile = pile::generate(catalogue, options.seed, options.objects)?;
     let cam = options.camera;
     let camera = CameraTruth {
-        width: cam.width,
-        height: cam.height,
-        fx: cam.fx,
-        fy: cam.fy,
-        ppx: cam.ppx,
-        ppy: cam.ppy,
-        depth_unit_m: cam.depth_unit_m,
-        translation: cam.world_from_camera.translation,
-        rotation_xyzw: cam.world_from_camera.rotation_xyzw,
+        camera: cam,
         pose_in_frames: options.pose_known,
         label_ground: render::LABEL_GROUND,
         label_none: render::LABEL_NONE,

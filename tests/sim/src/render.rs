@@ -22,7 +22,7 @@ pub const LABEL_GROUND: u16 = 0;
 pub const LABEL_NONE: u16 = u16::MAX;
 
 /// A pinhole depth camera at a pose.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Camera {
     /// Image width, pixels.
     pub width: u32,
@@ -39,7 +39,17 @@ pub struct Camera {
     /// Metres per depth unit.
     pub depth_unit_m: f64,
     /// The optical frame in the world (z up).
+    #[serde(serialize_with = "pose_fields")]
     pub world_from_camera: Pose,
+}
+
+/// A pose as `{"translation": [..], "rotation_xyzw": [..]}`.
+fn pose_fields<S: serde::Serializer>(pose: &Pose, s: S) -> Result<S::Ok, S::Error> {
+    use serde::ser::SerializeStruct;
+    let mut st = s.serialize_struct("Pose", 2)?;
+    st.serialize_field("translation", &pose.translation)?;
+    st.serialize_field("rotation_xyzw", &pose.rotation_xyzw)?;
+    st.end()
 }
 
 /// Where [`Camera::d435`] looks from and at, m: 1.4 m up and 0.9 m back from the drop patch.
