@@ -10,6 +10,7 @@
 //! and which pixels the second imager cannot see), and [`Noise::apply`] turns that into a
 //! frame with independent noise as often as frames are wanted.
 
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use rand::Rng;
 use rapier3d::prelude::*;
 use stiction_shared::{Intrinsics, Pose};
@@ -120,96 +121,35 @@ impl Camera {
 /// up (+z) as the view allows. Fails when the two points coincide or the view is vertical
 /// (then "up" in the image is undefined; tilt it a little).
 pub fn look_at(eye: [f64; 3], target: [f64; 3]) -> Result<Pose, String> {
-    let forward = normalize(sub(target, eye)).ok_or("eye and target coincide")?;
+    let forward = (Vector3::from(target) - Vector3::from(eye))
+        .try_normalize(1e-9)
+        .ok_or("eye and target coincide")?;
     // Optical x (right) = forward × world up; y (down) = forward × right.
-    let right = normalize(cross(forward, [0.0, 0.0, 1.0]))
+    let right = forward
+        .cross(&Vector3::z())
+        .try_normalize(1e-9)
         .ok_or("the view is vertical: image up is undefined; tilt the camera a little")?;
-    let down = cross(forward, right);
+    let down = forward.cross(&right);
+    let q = UnitQuaternion::from_basis_unchecked(&[right, down, forward]);
     Ok(Pose {
         translation: eye,
-        rotation_xyzw: quaternion_from_columns(right, down, forward),
+        rotation_xyzw: [q.i, q.j, q.k, q.w],
     })
+}
+
+/// The unit quaternion `q` = `[x, y, z, w]` as nalgebra's.
+fn unit_quaternion(q: [f64; 4]) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_quaternion(Quaternion::new(q[3], q[0], q[1], q[2]))
 }
 
 /// Rotates `p` by the unit quaternion `q` = `[x, y, z, w]`.
 pub fn rotate(q: [f64; 4], p: [f64; 3]) -> [f64; 3] {
-    let u = [q[0], q[1], q[2]];
-    let t = cross(u, p).map(|c| 2.0 * c);
-    let ut = cross(u, t);
-    [
-        p[0] + q[3] * t[0] + ut[0],
-        p[1] + q[3] * t[1] + ut[1],
-        p[2] + q[3] * t[2] + ut[2],
-    ]
+    (unit_quaternion(q) * Vector3::from(p)).into()
 }
 
 /// `pose` applied to the point `p`.
 pub fn transform(pose: &Pose, p: [f64; 3]) -> [f64; 3] {
-    let r = rotate(pose.rotation_xyzw, p);
-    [
-        r[0] + pose.translation[0],
-        r[1] + pose.translation[1],
-        r[2] + pose.translation[2],
-    ]
-}
-
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-fn normalize(a: [f64; 3]) -> Option<[f64; 3]> {
-    let n = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
-    (n > 1e-9).then(|| a.map(|c| c / n))
-}
-
-/// The unit quaternion `[x, y, z, w]` of the rotation matrix with columns `x`, `y`, `z`.
-fn quaternion_from_columns(x: [f64; 3], y: [f64; 3], z: [f64; 3]) -> [f64; 4] {
-    // Row-major m[r][c] with columns x, y, z (Shepperd's method).
-    let m = [[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]];
-    let trace = m[0][0] + m[1][1] + m[2][2];
-    let q = if trace > 0.0 {
-        let s = (trace + 1.0).sqrt() * 2.0;
-        [
-            (m[2][1] - m[1][2]) / s,
-            (m[0][2] - m[2][0]) / s,
-            (m[1][0] - m[0][1]) / s,
-            0.25 * s,
-        ]
-    } else if m[0][0] > m[1][1] && m[0][0] > m[2][2] {
-        let s = (1.0 + m[0][0] - m[1][1] - m[2][2]).sqrt() * 2.0;
-        [
-            0.25 * s,
-            (m[0][1] + m[1][0]) / s,
-            (m[0][2] + m[2][0]) / s,
-            (m[2][1] - m[1][2]) / s,
-        ]
-    } else if m[1][1] > m[2][2] {
-        let s = (1.0 + m[1][1] - m[0][0] - m[2][2]).sqrt() * 2.0;
-        [
-            (m[0][1] + m[1][0]) / s,
-            0.25 * s,
-            (m[1][2] + m[2][1]) / s,
-            (m[0][2] - m[2][0]) / s,
-        ]
-    } else {
-        let s = (1.0 + m[2][2] - m[0][0] - m[1][1]).sqrt() * 2.0;
-        [
-            (m[0][2] + m[2][0]) / s,
-            (m[1][2] + m[2][1]) / s,
-            0.25 * s,
-            (m[1][0] - m[0][1]) / s,
-        ]
-    };
-    let n = q.iter().map(|c| c * c).sum::<f64>().sqrt();
-    q.map(|c| c / n)
+    (Vector3::from(rotate(pose.rotation_xyzw, p)) + Vector3::from(pose.translation)).into()
 }
 
 /// One scene as the camera sees it, before noise.
@@ -275,8 +215,12 @@ pub fn render(scene: &Scene, camera: &Camera, baseline_m: f64) -> Clean {
         ];
         // The second imager sees the point if nothing lies between them (a little short of
         // the point, so its own surface does not count).
-        let to_point = sub(point, second);
-        let dist = (to_point.iter().map(|c| c * c).sum::<f64>()).sqrt();
+        let to_point = [
+            point[0] - second[0],
+            point[1] - second[1],
+            point[2] - second[2],
+        ];
+        let dist = Vector3::from(to_point).norm();
         let shadowed = dist > 1e-6 && {
             let back = Ray::new(to_vec(second), to_vec(to_point.map(|c| c / dist)));
             pipeline
@@ -398,15 +342,7 @@ impl Noise {
                         .flatten()
                         .map(|j| clean.depth_m[j])
                         .filter(|&zj| zj > 0.0 && (zj - z).abs() > self.edge_jump_m)
-                        .fold(None, |best: Option<f64>, zj| {
-                            Some(best.map_or(zj, |b| {
-                                if (zj - z).abs() > (b - z).abs() {
-                                    zj
-                                } else {
-                                    b
-                                }
-                            }))
-                        });
+                        .max_by(|a, b| (a - z).abs().total_cmp(&(b - z).abs()));
                     if let Some(far) = far
                         && rng.random::<f64>() < self.flying
                     {
@@ -433,6 +369,26 @@ pub fn gaussian(rng: &mut impl Rng) -> f64 {
     (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
+/// Writes `width` × `height` pixels of `color` at `depth` bits (big-endian samples) as a PNG.
+fn write_png(
+    path: &std::path::Path,
+    width: u32,
+    height: u32,
+    color: png::ColorType,
+    depth: png::BitDepth,
+    data: &[u8],
+) -> std::io::Result<()> {
+    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    let mut encoder = png::Encoder::new(file, width, height);
+    encoder.set_color(color);
+    encoder.set_depth(depth);
+    let mut writer = encoder.write_header().map_err(std::io::Error::other)?;
+    writer
+        .write_image_data(data)
+        .map_err(std::io::Error::other)?;
+    writer.finish().map_err(std::io::Error::other)
+}
+
 /// Writes `labels` (`width` × `height`) as a 16-bit greyscale PNG.
 pub fn write_labels(
     path: &std::path::Path,
@@ -440,16 +396,9 @@ pub fn write_labels(
     height: u32,
     labels: &[u16],
 ) -> std::io::Result<()> {
-    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
-    let mut encoder = png::Encoder::new(file, width, height);
-    encoder.set_color(png::ColorType::Grayscale);
-    encoder.set_depth(png::BitDepth::Sixteen);
-    let mut writer = encoder.write_header().map_err(std::io::Error::other)?;
     let bytes: Vec<u8> = labels.iter().flat_map(|l| l.to_be_bytes()).collect();
-    writer
-        .write_image_data(&bytes)
-        .map_err(std::io::Error::other)?;
-    writer.finish().map_err(std::io::Error::other)
+    let (color, depth) = (png::ColorType::Grayscale, png::BitDepth::Sixteen);
+    write_png(path, width, height, color, depth, &bytes)
 }
 
 /// Reads a label PNG written by [`write_labels`]: (width, height, labels).
@@ -508,15 +457,8 @@ pub fn write_preview(path: &std::path::Path, clean: &Clean, depth: &[u16]) -> st
             rgb[right..right + 3].copy_from_slice(&px);
         }
     }
-    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
-    let mut encoder = png::Encoder::new(file, 2 * clean.width, clean.height);
-    encoder.set_color(png::ColorType::Rgb);
-    encoder.set_depth(png::BitDepth::Eight);
-    let mut writer = encoder.write_header().map_err(std::io::Error::other)?;
-    writer
-        .write_image_data(&rgb)
-        .map_err(std::io::Error::other)?;
-    writer.finish().map_err(std::io::Error::other)
+    let (color, bits) = (png::ColorType::Rgb, png::BitDepth::Eight);
+    write_png(path, 2 * clean.width, clean.height, color, bits, &rgb)
 }
 
 fn hsv(h: f64, s: f64, v: f64) -> [u8; 3] {

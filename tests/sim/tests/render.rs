@@ -208,11 +208,8 @@ fn dropouts_shadows_and_flying_pixels_appear_where_the_model_puts_them() {
     // lies between the two sides.
     let only_flying = Noise {
         flying: 1.0,
-        ..Noise::NONE
-    };
-    let only_flying = Noise {
         edge_jump_m: Noise::D435.edge_jump_m,
-        ..only_flying
+        ..Noise::NONE
     };
     let frame = only_flying.apply(&clean, &cam, &mut rng);
     let w = cam.width as usize;
