@@ -8,10 +8,12 @@ fn main() {
     for seed in 1..=n {
         match stiction_sim::pile::generate(&catalogue, seed, 10) {
             Ok(p) => {
-                let (d, a, b) = p.scene.deepest_penetration();
+                let d = p.scene.deepest_penetration();
                 println!(
-                    "seed {seed:>3}: deepest penetration {:>6.1} mm ({a} into {b})",
-                    d * 1e3
+                    "seed {seed:>3}: deepest penetration {:>6.1} mm ({} into {})",
+                    d.depth_m * 1e3,
+                    d.a,
+                    d.b
                 );
             }
             Err(e) => println!("seed {seed:>3}: {e}"),

@@ -204,6 +204,13 @@ fn generate(options: &stiction_sim::output::Options, out: &std::path::Path) -> E
     ExitCode::SUCCESS
 }
 
+/// "lo-hi" of `values`, one decimal.
+fn range(values: &[f64]) -> String {
+    let lo = values.iter().cloned().fold(f64::INFINITY, f64::min);
+    let hi = values.iter().cloned().fold(0.0, f64::max);
+    format!("{lo:.1}-{hi:.1}")
+}
+
 fn summary(piles: u64, objects: usize, cap_n: f64, out: Option<std::path::PathBuf>) -> ExitCode {
     let catalogue = stiction_sim::catalogue::Catalogue::builtin();
     let temporary = out.is_none();
@@ -243,27 +250,21 @@ fn summary(piles: u64, objects: usize, cap_n: f64, out: Option<std::path::PathBu
             tolerance_n: TOLERANCE_N,
         };
         let dir = root.join(format!("seed-{seed:03}"));
-        if let Err(e) = stiction_sim::output::generate(&catalogue, &options, &dir) {
-            println!("{seed:>5} rejected: {e}");
-            rejected += 1;
-            continue;
-        }
-        let elapsed = started.elapsed().as_secs_f64();
-        let t: serde_json::Value = match std::fs::read(dir.join("truth.json"))
-            .map_err(|e| e.to_string())
-            .and_then(|b| serde_json::from_slice(&b).map_err(|e| e.to_string()))
-        {
-            Ok(t) => t,
+        let sequence = match stiction_sim::output::generate(&catalogue, &options, &dir) {
+            Ok(s) => s,
             Err(e) => {
-                eprintln!("stiction-sim: {}: {e}", dir.display());
-                return ExitCode::FAILURE;
+                println!("{seed:>5} rejected: {e}");
+                rejected += 1;
+                continue;
             }
         };
-        let contacts = t["contacts"].as_array().cloned().unwrap_or_default();
-        let between: Vec<f64> = contacts
+        let elapsed = started.elapsed().as_secs_f64();
+        let t = &sequence.steps[0].ground_truth;
+        let between: Vec<f64> = t
+            .contacts
             .iter()
-            .filter(|c| c["with"].is_u64())
-            .map(|c| c["normal"][2].as_f64().unwrap_or(0.0).abs())
+            .filter(|c| c.with.is_u64())
+            .map(|c| c.normal[2].abs())
             .collect();
         // By the normal's vertical part: stacked (resting on), leaning, side by side.
         let stacked = between.iter().filter(|&&nz| nz > 0.7).count();
@@ -273,61 +274,43 @@ fn summary(piles: u64, objects: usize, cap_n: f64, out: Option<std::path::PathBu
             .count();
         let side = between.iter().filter(|&&nz| nz < 0.3).count();
         with_stacking += usize::from(stacked > 0);
-        let objects_t = t["objects"].as_array().cloned().unwrap_or_default();
-        let f = |o: &serde_json::Value, k: &str| o[k].as_f64().unwrap_or(f64::NAN);
-        let masses: Vec<f64> = objects_t.iter().map(|o| f(o, "mass_kg")).collect();
-        let drift = objects_t
-            .iter()
-            .map(|o| f(o, "drift_m"))
-            .fold(0.0, f64::max);
-        let breakaway = t["breakaway"].as_array().cloned().unwrap_or_default();
-        let efforts: Vec<f64> = breakaway
-            .iter()
-            .filter_map(|b| b["newtons"].as_f64())
-            .collect();
-        let capped = breakaway.iter().filter(|b| b["newtons"].is_null()).count();
+        let masses: Vec<f64> = t.objects.iter().map(|o| o.mass_kg).collect();
+        let drift = t.objects.iter().map(|o| o.drift_m).fold(0.0, f64::max);
+        let efforts: Vec<f64> = t.breakaway.iter().filter_map(|b| b.newtons).collect();
+        let capped = t.breakaway.iter().filter(|b| b.newtons.is_none()).count();
         // The smallest effort of any object relative to its weight.
-        let min_over_weight = objects_t
+        let min_over_weight = t
+            .objects
             .iter()
             .filter_map(|o| {
-                let id = o["id"].as_u64()?;
-                let weight = f(o, "mass_kg") * stiction_sim::physics::G;
-                breakaway
+                let weight = o.mass_kg * stiction_sim::physics::G;
+                t.breakaway
                     .iter()
-                    .filter(|b| b["object"].as_u64() == Some(id))
-                    .filter_map(|b| b["newtons"].as_f64())
+                    .filter(|b| b.object == o.id)
+                    .filter_map(|b| b.newtons)
                     .reduce(f64::min)
                     .map(|m| m / weight)
             })
             .fold(f64::INFINITY, f64::min);
-        let range = |v: &[f64]| {
-            let lo = v.iter().cloned().fold(f64::INFINITY, f64::min);
-            let hi = v.iter().cloned().fold(0.0, f64::max);
-            format!("{lo:.1}-{hi:.1}")
-        };
         println!(
             "{seed:>5} {:>7} {:>8} {:>7} {stacked:>7} {leaning:>7} {side:>6} {:>11} {:>13} {min_over_weight:>6.2} {capped:>6} {:>9.1} {:>6.1} {elapsed:>6.1}",
-            objects_t.len(),
-            contacts.len(),
+            t.objects.len(),
+            t.contacts.len(),
             between.len(),
             range(&masses),
             range(&efforts),
             drift * 1e6,
-            t["deepest_penetration_m"][0].as_f64().unwrap_or(f64::NAN) * 1e3,
+            t.deepest_penetration.depth_m * 1e3,
         );
         all_capped += capped;
-        total += breakaway.len();
+        total += t.breakaway.len();
         all_efforts.extend(efforts);
     }
     println!(
-        "{} piles, {rejected} rejected (never settled); {with_stacking} with objects resting on \
-         objects; efforts {} N; {all_capped} of {total} directions hit the {cap_n} N cap",
+        "{} piles, {rejected} rejected; {with_stacking} with objects resting on objects; \
+         efforts {} N; {all_capped} of {total} directions hit the {cap_n} N cap",
         piles,
-        {
-            let lo = all_efforts.iter().cloned().fold(f64::INFINITY, f64::min);
-            let hi = all_efforts.iter().cloned().fold(0.0, f64::max);
-            format!("{lo:.1}-{hi:.1}")
-        }
+        range(&all_efforts)
     );
     if temporary {
         let _ = std::fs::remove_dir_all(&root);

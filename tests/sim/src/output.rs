@@ -21,7 +21,7 @@ use stiction_shared::{FrameHeader, Pose};
 
 use crate::catalogue::Catalogue;
 use crate::physics::Scene;
-use crate::pile::{self, Pile, PileError};
+use crate::pile::{self, PileError};
 use crate::render::{self, Camera, Clean, Noise};
 use crate::truth::{self, Truth};
 
@@ -101,6 +101,9 @@ pub struct Step {
     pub frames: Vec<u64>,
     /// Its truth file, relative to the output directory.
     pub truth: String,
+    /// What that file holds (the file adds the camera and this step's frames).
+    #[serde(skip)]
+    pub ground_truth: Truth,
     /// Its label image, relative to the output directory.
     pub labels: String,
 }
@@ -180,8 +183,11 @@ pub fn generate(
             format!("step-{step:02}/")
         };
         std::fs::create_dir_all(dir.join(&sub)).map_err(io(dir))?;
-        let preview = dir.join(format!("{sub}preview.png"));
-        let frames = write_frames(&mut capture, &clean, options, step, &preview)?;
+        let (frames, first) = write_frames(&mut capture, &clean, options, step)?;
+        if let Some(first) = first {
+            let preview = dir.join(format!("{sub}preview.png"));
+            render::write_preview(&preview, &clean, &first).map_err(io(&preview))?;
+        }
         let labels = format!("{sub}labels.png");
         let labels_path = dir.join(&labels);
         render::write_labels(&labels_path, clean.width, clean.height, &clean.labels)
@@ -205,6 +211,7 @@ pub fn generate(
             objects: pile.scene.bodies.iter().map(|b| b.id).collect(),
             frames,
             truth: truth_file,
+            ground_truth: t,
             labels,
         });
         if !options.remove_sequence {
@@ -213,9 +220,8 @@ pub fn generate(
         let Some(next) = topmost(&pile.scene) else {
             break;
         };
-        pile.scene.remove(next);
+        pile.remove(next)?;
         removed.push(next);
-        pile = settle_after_removal(pile, next)?;
     }
     capture.finish().map_err(io(&capture_path))?;
     let sequence = Sequence {
@@ -234,38 +240,20 @@ pub fn generate(
     Ok(sequence)
 }
 
-fn settle_after_removal(mut pile: Pile, removed: usize) -> Result<Pile, OutputError> {
-    match pile.scene.settle(0.5, pile::SETTLE_LIMIT_S) {
-        Some(t) => {
-            pile.settle_s = t;
-            Ok(pile)
-        }
-        None => {
-            let (i, speed) = pile.scene.fastest();
-            let kind = pile.scene.bodies[i].item.kind.clone();
-            Err(PileError::NotSettled(
-                pile::SETTLE_LIMIT_S,
-                speed,
-                format!("{kind} (after object {removed} was removed)"),
-            )
-            .into())
-        }
-    }
-}
-
 /// Frames are stamped as if captured at this rate.
 pub const FRAME_RATE_HZ: u64 = 30;
 
-/// Writes `options.frames` noisy frames of `clean`; returns their sequence numbers.
+/// Writes `options.frames` noisy frames of `clean`; returns their sequence numbers and the
+/// first frame.
 fn write_frames(
     capture: &mut CaptureWriter,
     clean: &Clean,
     options: &Options,
     step: usize,
-    preview: &Path,
-) -> Result<Vec<u64>, OutputError> {
+) -> Result<(Vec<u64>, Option<Vec<u16>>), OutputError> {
     let cam = &options.camera;
     let mut sequences = Vec::new();
+    let mut first = None;
     for f in 0..options.frames {
         let sequence = capture.frames() as u64 + 1;
         // Independent noise for every frame, reproducible from (seed, step, frame).
@@ -276,9 +264,6 @@ fn write_frames(
                 .wrapping_add(((step as u64) << 32) | f as u64),
         );
         let depth = options.noise.apply(clean, cam, &mut rng);
-        if f == 0 {
-            render::write_preview(preview, clean, &depth).map_err(io(preview))?;
-        }
         let mut header = FrameHeader::new(
             sequence,
             cam.width,
@@ -288,11 +273,16 @@ fn write_frames(
             options.pose_known.then_some(cam.world_from_camera),
         );
         header.capture_time_ns = (sequence - 1) * 1_000_000_000 / FRAME_RATE_HZ;
-        let path = capture.path().to_owned();
-        capture.write(&header, &depth).map_err(io(&path))?;
+        capture
+            .write(&header, &depth)
+            .map_err(|source| OutputError::Io {
+                path: capture.path().to_owned(),
+                source,
+            })?;
         sequences.push(sequence);
+        first.get_or_insert(depth);
     }
-    Ok(sequences)
+    Ok((sequences, first))
 }
 
 /// The default camera: a D435 at [`render::DEFAULT_EYE`] looking at

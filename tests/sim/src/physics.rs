@@ -35,6 +35,17 @@ pub const BREAKAWAY_DISPLACEMENT_M: f64 = 0.005;
 /// How long the hold test holds each force, s.
 pub const HOLD_S: f64 = 1.0;
 
+/// How deep two bodies overlap.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Penetration {
+    /// Overlap, m (0 when nothing overlaps).
+    pub depth_m: f64,
+    /// One body's id (0 = the ground).
+    pub a: usize,
+    /// The other's.
+    pub b: usize,
+}
+
 /// One object in the world.
 #[derive(Debug, Clone)]
 pub struct Body {
@@ -201,11 +212,10 @@ impl Scene {
         true
     }
 
-    /// The deepest interpenetration of any two touching colliders (of different bodies),
-    /// m (0 when none overlap), and the ids of the two bodies (0 = the ground). A settled
-    /// pile of rigid objects should overlap by no more than the solver's slop (millimetres);
-    /// more means an object tunnelled into another while falling.
-    pub fn deepest_penetration(&self) -> (f64, usize, usize) {
+    /// The deepest interpenetration of any two touching colliders of different bodies. A
+    /// settled pile of rigid objects should overlap by no more than the solver's slop
+    /// (a millimetre or so); more means the soft contacts gave way under load.
+    pub fn deepest_penetration(&self) -> Penetration {
         let id_of = |c: ColliderHandle| -> usize {
             let parent = self.world.colliders[c].parent();
             self.bodies
@@ -213,7 +223,11 @@ impl Scene {
                 .find(|b| Some(b.handle) == parent)
                 .map_or(0, |b| b.id)
         };
-        let mut worst = (0.0, 0, 0);
+        let mut worst = Penetration {
+            depth_m: 0.0,
+            a: 0,
+            b: 0,
+        };
         for pair in self.world.narrow_phase.contact_pairs() {
             let PairContacts::Rigid(rigid) = &pair.contacts else {
                 continue;
@@ -225,8 +239,12 @@ impl Scene {
             for m in &rigid.manifolds {
                 for p in &m.points {
                     let depth = -(p.dist as f64);
-                    if depth > worst.0 {
-                        worst = (depth, a, b);
+                    if depth > worst.depth_m {
+                        worst = Penetration {
+                            depth_m: depth,
+                            a,
+                            b,
+                        };
                     }
                 }
             }

@@ -69,20 +69,36 @@ pub struct Contact {
 /// Generates a pile of `objects` objects from `seed`, deterministically on one machine.
 pub fn generate(catalogue: &Catalogue, seed: u64, objects: usize) -> Result<Pile, PileError> {
     let mut scene = drop_objects(catalogue, seed, objects)?;
-    match scene.settle(0.5, SETTLE_LIMIT_S) {
-        Some(settle_s) => Ok(Pile {
-            seed,
-            scene,
-            settle_s,
-        }),
-        None => {
-            let (i, speed) = scene.fastest();
-            Err(PileError::NotSettled(
-                SETTLE_LIMIT_S,
-                speed,
-                scene.bodies[i].item.kind.clone(),
-            ))
+    let settle_s = settle(&mut scene, "")?;
+    Ok(Pile {
+        seed,
+        scene,
+        settle_s,
+    })
+}
+
+/// Settles `scene` within [`SETTLE_LIMIT_S`]; returns the simulated seconds it took, or the
+/// error naming the object still moving (`context` is added to its description).
+fn settle(scene: &mut Scene, context: &str) -> Result<f64, PileError> {
+    scene.settle(0.5, SETTLE_LIMIT_S).ok_or_else(|| {
+        let (i, speed) = scene.fastest();
+        let kind = &scene.bodies[i].item.kind;
+        PileError::NotSettled(SETTLE_LIMIT_S, speed, format!("{kind}{context}"))
+    })
+}
+
+impl Pile {
+    /// Takes the object with id `id` out and lets the rest settle; `Ok(false)` when there
+    /// is no such object.
+    pub fn remove(&mut self, id: usize) -> Result<bool, PileError> {
+        if !self.scene.remove(id) {
+            return Ok(false);
         }
+        self.settle_s = settle(
+            &mut self.scene,
+            &format!(" (after object {id} was removed)"),
+        )?;
+        Ok(true)
     }
 }
 

@@ -3,7 +3,7 @@
 use serde::Serialize;
 
 use crate::catalogue::ShapeKind;
-use crate::physics::Scene;
+use crate::physics::{Penetration, Scene};
 use crate::pile::{Contact, Pile, contacts, test_directions};
 
 /// The schema name of `truth.json`.
@@ -84,10 +84,10 @@ pub struct Truth {
     pub objects: Vec<ObjectTruth>,
     /// Object–object and object–ground contacts.
     pub contacts: Vec<ContactTruth>,
-    /// The deepest overlap of two touching colliders, m, and the two ids (0 = ground).
-    /// Several millimetres or more means the engine's soft contacts let an object sink into
-    /// another under load; such a pile's contacts and efforts are less trustworthy.
-    pub deepest_penetration_m: (f64, usize, usize),
+    /// The deepest overlap of two touching bodies. Several millimetres or more means the
+    /// engine's soft contacts let an object sink into another under load; such a pile's
+    /// contacts and efforts are less trustworthy.
+    pub deepest_penetration: Penetration,
     /// The force cap of the hold tests, N.
     pub cap_n: f64,
     /// Breakaway forces along the test directions.
@@ -173,7 +173,7 @@ pub fn truth(pile: &Pile, cap_n: Option<f64>, tolerance_n: f64) -> Truth {
         ground_friction: s.ground_friction,
         objects,
         contacts: contacts(s).iter().map(|c| contact_truth(s, c)).collect(),
-        deepest_penetration_m: s.deepest_penetration(),
+        deepest_penetration: s.deepest_penetration(),
         cap_n: cap_n.unwrap_or(0.0),
         breakaway,
     }
