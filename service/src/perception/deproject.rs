@@ -16,6 +16,8 @@
 //! assert_eq!(p, [0.0, 0.0, 1.5]);
 //! let table = RayTable::new(&k, 848, 480).unwrap();
 //! assert_eq!(table.point(424, 240, 1.5), p);
+//! // A daemon keeps the table while frames keep these intrinsics.
+//! assert!(table.matches(&k, 848, 480) && !table.matches(&k, 1280, 720));
 //! ```
 
 use stiction_shared::{DistortionModel, Intrinsics};
@@ -169,26 +171,10 @@ impl RayTable {
         self.width == width && self.height == height && self.intrinsics == *k
     }
 
-    /// Image width, pixels.
-    pub fn width(&self) -> u32 {
-        self.width
-    }
-
-    /// Image height, pixels.
-    pub fn height(&self) -> u32 {
-        self.height
-    }
-
     /// Pixel (u, v) deprojected at `depth_m`.
     pub fn point(&self, u: u32, v: u32, depth_m: f32) -> [f32; 3] {
         let [x, y] = self.rays[(v * self.width + u) as usize];
         [depth_m * x, depth_m * y, depth_m]
-    }
-
-    /// The normalised ray (x, y, 1) of pixel index `i` (row-major).
-    pub fn ray(&self, i: usize) -> [f32; 3] {
-        let [x, y] = self.rays[i];
-        [x, y, 1.0]
     }
 
     /// Every pixel of `depth` (z16 units of `depth_scale_m`) deprojected into `out`: NaN

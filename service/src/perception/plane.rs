@@ -111,7 +111,7 @@ pub fn fit(
         return Err(PlaneError::TooFewPoints(valid.len()));
     }
     let tolerance = |p: &[f32; 3]| -> f64 {
-        let range = dist(p, eye);
+        let range = (v(*p) - Vector3::from(eye)).norm();
         (params.inlier_sigmas * noise.sigma_m(range, fx)).max(params.min_inlier_m)
     };
     let sample: Vec<[f32; 3]> = valid
@@ -130,7 +130,7 @@ pub fn fit(
             continue;
         };
         if let Some(up) = up
-            && dot(plane.normal, up) < cos_tilt
+            && Vector3::from(plane.normal).dot(&Vector3::from(up)) < cos_tilt
         {
             continue;
         }
@@ -150,31 +150,30 @@ pub fn fit(
             required: params.min_support * 100.0,
         });
     };
-    // Refine: least squares on all inliers, twice (the first pass tightens the inlier set).
+    // Refine: least squares on the inliers, twice (the first pass tightens the inlier set),
+    // then count and measure the inliers of the final plane.
     let all_tol: Vec<f64> = valid.iter().map(tolerance).collect();
-    let mut inliers = 0;
-    let mut rms = 0.0;
-    for _ in 0..2 {
-        let members: Vec<[f32; 3]> = valid
+    let members = |plane: &Plane| -> Vec<[f32; 3]> {
+        valid
             .iter()
             .zip(&all_tol)
             .filter(|(p, t)| plane.distance(**p).abs() <= **t)
             .map(|(p, _)| *p)
-            .collect();
-        if members.len() < 3 {
-            break;
-        }
-        if let Some(refined) = least_squares(&members, eye) {
+            .collect()
+    };
+    for _ in 0..2 {
+        if let Some(refined) = least_squares(&members(&plane), eye) {
             plane = refined;
         }
-        inliers = members.len();
-        rms = (members
-            .iter()
-            .map(|p| plane.distance(*p).powi(2))
-            .sum::<f64>()
-            / members.len() as f64)
-            .sqrt();
     }
+    let on_plane = members(&plane);
+    let inliers = on_plane.len();
+    let rms = (on_plane
+        .iter()
+        .map(|p| plane.distance(*p).powi(2))
+        .sum::<f64>()
+        / inliers.max(1) as f64)
+        .sqrt();
     if (inliers as f64) < params.min_support * valid.len() as f64 {
         return Err(PlaneError::NoSupport {
             inliers,
@@ -201,8 +200,12 @@ fn through(a: [f32; 3], b: [f32; 3], c: [f32; 3], eye: [f64; 3]) -> Option<Plane
     Some(facing(n / len, a, eye))
 }
 
-/// The least-squares plane of `points` (centroid and least principal axis).
+/// The least-squares plane of `points` (centroid and least principal axis); `None` for
+/// fewer than three points.
 fn least_squares(points: &[[f32; 3]], eye: [f64; 3]) -> Option<Plane> {
+    if points.len() < 3 {
+        return None;
+    }
     let n = points.len() as f64;
     let centroid = points.iter().map(|p| v(*p)).sum::<Vector3<f64>>() / n;
     let mut cov = Matrix3::zeros();
@@ -232,17 +235,6 @@ fn facing(n: Vector3<f64>, p: Vector3<f64>, eye: [f64; 3]) -> Plane {
 
 fn v(p: [f32; 3]) -> Vector3<f64> {
     Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn dist(p: &[f32; 3], eye: [f64; 3]) -> f64 {
-    ((p[0] as f64 - eye[0]).powi(2)
-        + (p[1] as f64 - eye[1]).powi(2)
-        + (p[2] as f64 - eye[2]).powi(2))
-    .sqrt()
 }
 
 #[cfg(test)]

@@ -129,15 +129,10 @@ mod tests {
         let t = auto_world_from_camera(&ground);
         // The camera centre is 1.5 m above the origin.
         assert!(close(t.apply([0.0; 3]), [0.0, 0.0, 1.5], 1e-12));
-        // Any ground point lands on z = 0.
-        let on_ground = [0.3, 1.5 / tilt.sin(), 0.0];
-        let on_ground = [on_ground[0], on_ground[1] - n[1] * 0.0, on_ground[2]];
-        let d = n[0] * on_ground[0] + n[1] * on_ground[1] + n[2] * on_ground[2] + 1.5;
-        let p = [
-            on_ground[0] - n[0] * d,
-            on_ground[1] - n[1] * d,
-            on_ground[2] - n[2] * d,
-        ];
+        // Any ground point lands on z = 0: take a point and project it onto the plane.
+        let q = [0.3, 2.0, 1.0];
+        let d = n[0] * q[0] + n[1] * q[1] + n[2] * q[2] - ground.offset;
+        let p = [q[0] - n[0] * d, q[1] - n[1] * d, q[2] - n[2] * d];
         assert!(t.apply(p)[2].abs() < 1e-12);
         // The view direction points along +y and down; image right is +x.
         let forward = t.rotate([0.0, 0.0, 1.0]);

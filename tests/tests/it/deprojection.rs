@@ -14,6 +14,15 @@ fn f32_of(v: &serde_json::Value) -> f32 {
     f32::from_bits(v.as_u64().expect("f32 bits") as u32)
 }
 
+/// A JSON array of numbers, as f32.
+fn f32s(v: &serde_json::Value) -> Vec<f32> {
+    v.as_array()
+        .expect("an array")
+        .iter()
+        .map(|x| x.as_f64().expect("a number") as f32)
+        .collect()
+}
+
 fn every_pixel_of_the_recording_deprojects_as_librealsense_does(ext: &str) {
     let (path, meta, _) = realsense_fixture(ext);
     let frames: Vec<_> = recording::open(&path)
@@ -78,36 +87,23 @@ fn every_distortion_model_deprojects_as_librealsense_does() {
         let cases = meta["deprojection"].as_array().unwrap();
         let mut models = Vec::new();
         for case in cases {
-            let k = case["intrinsics"].as_array().unwrap();
-            let c: Vec<f32> = case["coeffs"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|x| x.as_f64().unwrap() as f32)
-                .collect();
+            let k = f32s(&case["intrinsics"]);
+            let c = f32s(&case["coeffs"]);
             let intrinsics = Intrinsics {
-                fx: k[0].as_f64().unwrap() as f32,
-                fy: k[1].as_f64().unwrap() as f32,
-                ppx: k[2].as_f64().unwrap() as f32,
-                ppy: k[3].as_f64().unwrap() as f32,
+                fx: k[0],
+                fy: k[1],
+                ppx: k[2],
+                ppy: k[3],
                 model: case["rs2_model"].as_u64().unwrap() as u32,
                 coeffs: [c[0], c[1], c[2], c[3], c[4]],
             };
             models.push(intrinsics.distortion().unwrap());
             let mut worst = 0.0f32;
             for p in case["points"].as_array().unwrap() {
-                let px = p["pixel"].as_array().unwrap();
-                let pixel = [
-                    px[0].as_f64().unwrap() as f32,
-                    px[1].as_f64().unwrap() as f32,
-                ];
+                let px = f32s(&p["pixel"]);
+                let pixel = [px[0], px[1]];
                 let depth = p["depth"].as_f64().unwrap() as f32;
-                let want: Vec<f32> = p["point"]
-                    .as_array()
-                    .unwrap()
-                    .iter()
-                    .map(|x| x.as_f64().unwrap() as f32)
-                    .collect();
+                let want = f32s(&p["point"]);
                 let got = deproject_pixel(&intrinsics, pixel, depth);
                 for k in 0..3 {
                     worst = worst.max((got[k] - want[k]).abs());
