@@ -17,14 +17,10 @@ fn main() {
     let i = s.index_of(id).unwrap();
     let h = s.bodies[i].handle;
     let name = |c: ColliderHandle| -> String {
-        if c == s.ground {
-            return "ground".into();
+        match s.index_of(s.id_of(c)) {
+            Some(i) => format!("{} {}", s.bodies[i].id, s.bodies[i].item.kind),
+            None => "ground".into(),
         }
-        let p = s.world.colliders[c].parent();
-        s.bodies
-            .iter()
-            .find(|b| Some(b.handle) == p)
-            .map_or("?".into(), |b| format!("{} {}", b.id, b.item.kind))
     };
     for pair in s.world.narrow_phase.contact_pairs() {
         let (p1, p2) = (

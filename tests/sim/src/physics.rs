@@ -187,9 +187,12 @@ impl Scene {
                 .can_sleep(true),
         );
         for c in colliders(item) {
-            self.world
-                .colliders
-                .insert_with_parent(c, handle, &mut self.world.bodies);
+            // Every collider carries its object's id (the ground's carry 0): see `id_of`.
+            self.world.colliders.insert_with_parent(
+                c.user_data(self.next_id as u128),
+                handle,
+                &mut self.world.bodies,
+            );
         }
         self.bodies.push(Body {
             handle,
@@ -216,13 +219,6 @@ impl Scene {
     /// settled pile of rigid objects should overlap by no more than the solver's slop
     /// (a millimetre or so); more means the soft contacts gave way under load.
     pub fn deepest_penetration(&self) -> Penetration {
-        let id_of = |c: ColliderHandle| -> usize {
-            let parent = self.world.colliders[c].parent();
-            self.bodies
-                .iter()
-                .find(|b| Some(b.handle) == parent)
-                .map_or(0, |b| b.id)
-        };
         let mut worst = Penetration {
             depth_m: 0.0,
             a: 0,
@@ -232,7 +228,7 @@ impl Scene {
             let PairContacts::Rigid(rigid) = &pair.contacts else {
                 continue;
             };
-            let (a, b) = (id_of(pair.collider1), id_of(pair.collider2));
+            let (a, b) = (self.id_of(pair.collider1), self.id_of(pair.collider2));
             if a == b {
                 continue;
             }
@@ -257,6 +253,11 @@ impl Scene {
     /// rendering (stepping does it too).
     pub fn refresh(&mut self) {
         self.world.detect_collisions(&(), &());
+    }
+
+    /// The id of the object collider `c` belongs to; 0 for the ground.
+    pub fn id_of(&self, c: ColliderHandle) -> usize {
+        self.world.colliders[c].user_data as usize
     }
 
     /// The index of the object with id `id`.

@@ -144,15 +144,10 @@ pub const TOUCHING_M: f64 = 0.002;
 /// The contact graph of a scene: object–object and object–ground contacts.
 pub fn contacts(scene: &Scene) -> Vec<Contact> {
     let object_of = |c: ColliderHandle| -> Option<Other> {
-        if c == scene.ground {
-            return Some(Other::Ground);
+        match scene.id_of(c) {
+            0 => Some(Other::Ground),
+            id => scene.index_of(id).map(Other::Object),
         }
-        let parent = scene.world.colliders[c].parent()?;
-        scene
-            .bodies
-            .iter()
-            .position(|b| b.handle == parent)
-            .map(Other::Object)
     };
     let friction_of = |o: Other| match o {
         Other::Ground => scene.ground_friction,

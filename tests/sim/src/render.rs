@@ -180,17 +180,8 @@ pub fn render(scene: &Scene, camera: &Camera, baseline_m: f64) -> Clean {
     let pose = camera.world_from_camera;
     let origin = pose.translation;
     let second = transform(&pose, [baseline_m, 0.0, 0.0]);
-    let label_of = |c: ColliderHandle| -> u16 {
-        if c == scene.ground {
-            return LABEL_GROUND;
-        }
-        let parent = scene.world.colliders[c].parent();
-        scene
-            .bodies
-            .iter()
-            .find(|b| Some(b.handle) == parent)
-            .map_or(LABEL_NONE, |b| b.id as u16)
-    };
+    // Object ids start at 1, so the ground's 0 is LABEL_GROUND.
+    let label_of = |c: ColliderHandle| -> u16 { scene.id_of(c) as u16 };
     let to_vec = |p: [f64; 3]| Vector::new(p[0] as Real, p[1] as Real, p[2] as Real);
     let pixel = |pipeline: &QueryPipeline, u: usize, v: usize| -> (f64, u16, bool, f32) {
         let d_cam = camera.ray(u as f64, v as f64);
