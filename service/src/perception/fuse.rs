@@ -167,8 +167,11 @@ mod tests {
         let one = fuse(&refs[..1], 1e-4, 420.0, &noise, &FusionParams::default()).unwrap();
         let five = fuse(&refs, 1e-4, 420.0, &noise, &FusionParams::default()).unwrap();
         let ratio = spread(&one.depth_m) / spread(&five.depth_m);
-        // √5 = 2.24; the 3σ clip trims a little more.
-        assert!((2.0..2.6).contains(&ratio), "noise shrank {ratio:.2}x");
+        eprintln!("5 fused frames: noise {ratio:.3}x smaller");
+        // Not quite √5 = 2.24: with 10 % dropouts a pixel averages 5 samples with p = 0.59,
+        // 4 with p = 0.33 and 3 with p = 0.07, so the expected ratio is
+        // 1/√(0.59/5 + 0.33/4 + 0.07/3) ≈ 2.1.
+        assert!((1.95..2.25).contains(&ratio), "noise shrank {ratio:.2}x");
         // A pixel needs 3 agreeing samples of 5: with 10 % dropouts it loses that with
         // probability P(3 or more dropouts) = 0.86 %, so about 19,829 of 20,000 keep data.
         let valid = five.depth_m.iter().filter(|d| !d.is_nan()).count();

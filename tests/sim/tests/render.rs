@@ -171,6 +171,7 @@ fn depth_noise_grows_with_z_squared_as_the_d435_model_says() {
     assert!(r.len() > 200_000, "{} ground pixels", r.len());
     let mean = r.iter().sum::<f64>() / r.len() as f64;
     let var = r.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / r.len() as f64;
+    eprintln!("normalised residuals: mean {mean:.4}, σ {:.4}", var.sqrt());
     assert!(mean.abs() < 0.02, "mean {mean}");
     // Quantisation adds (1 mm)²/12, under 2 % of the variance beyond 1 m.
     assert!((var.sqrt() - 1.0).abs() < 0.03, "σ ratio {}", var.sqrt());
