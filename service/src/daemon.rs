@@ -30,6 +30,10 @@ use crate::systemd::Systemd;
 pub const STAGE_PUBLISH_TO_RECEIVE: &str = "publish_to_receive";
 /// Time from receipt of a frame to the end of its processing.
 pub const STAGE_INTAKE: &str = "intake";
+/// How often the tick looks for dead processes' iceoryx2 resources. The scan reads every
+/// node's files, a millisecond or more; on every 250 ms tick it lands on a frame's arrival
+/// often enough to show in the p99 latency.
+pub const DEAD_NODE_SCAN: Duration = Duration::from_secs(5);
 
 type FrameSubscriber = Subscriber<ipc::Service, [u16], FrameHeader>;
 type QueryServer = Server<ipc::Service, QueryRequest, (), [u8], ResponseHeader>;
@@ -39,6 +43,8 @@ type QueryServer = Server<ipc::Service, QueryRequest, (), [u8], ResponseHeader>;
 struct State {
     config: DaemonConfig,
     started: Instant,
+    /// When the tick last looked for dead nodes (`None`: not yet).
+    dead_node_scan: Option<Instant>,
     intake: FrameIntake,
     receive_latency: LatencyWindow,
     intake_latency: LatencyWindow,
@@ -56,6 +62,7 @@ impl State {
         Self {
             config,
             started: Instant::now(),
+            dead_node_scan: None,
             intake: FrameIntake::new(log_interval),
             receive_latency: LatencyWindow::new(window),
             intake_latency: LatencyWindow::new(window),
@@ -254,9 +261,15 @@ impl State {
     }
 
     fn housekeeping(&mut self, node: &Node<ipc::Service>, frames: &FrameService) {
-        let cleanup = node.try_cleanup_dead_nodes();
-        if cleanup.cleanups > 0 {
-            info!("cleaned up {} dead iceoryx2 node(s)", cleanup.cleanups);
+        if self
+            .dead_node_scan
+            .is_none_or(|at| at.elapsed() >= DEAD_NODE_SCAN)
+        {
+            self.dead_node_scan = Some(Instant::now());
+            let cleanup = node.try_cleanup_dead_nodes();
+            if cleanup.cleanups > 0 {
+                info!("cleaned up {} dead iceoryx2 node(s)", cleanup.cleanups);
+            }
         }
         let mut alive = Vec::new();
         frames.dynamic_config().list_publishers(|p| {

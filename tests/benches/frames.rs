@@ -6,7 +6,11 @@
 //!     (options after `--`: --seconds S per run, default 4; --repeat R runs per case,
 //!     default 3; --daemon-config TOML, extra
 //!     daemon config with `\n` for newlines; --raw-waitset, the raw receiver waits on a
-//!     WaitSet as the daemon does)
+//!     WaitSet as the daemon does; --no-pin, leave scheduling to the kernel)
+//!
+//! By default the publisher runs on CPU 0 and the receiver (raw child or daemon) on CPU 1,
+//! the same placement for both sides: otherwise the kernel's choice of core, which differs
+//! from run to run, moves the latency more than anything the daemon does.
 //!
 //! Both sides take their timestamps from the same machine-wide CLOCK_MONOTONIC: the
 //! publisher stamps `publish_time_ns` just before `send`, the receiver reads the clock when
@@ -22,6 +26,25 @@ use stiction_client::FramePublisher;
 use stiction_shared::services::{self, Access};
 use stiction_shared::{FrameHeader, Intrinsics, Pose, ServiceNames, monotonic_now_ns};
 use stiction_tests::{Daemon, bin, unique_prefix, wait_for};
+
+/// Restricts process `pid` (or, for `None`, the calling thread) to CPU `cpu`; does nothing
+/// when `cpu` is `None`. Best effort: a machine with one CPU runs the bench unpinned.
+fn pin(pid: Option<u32>, cpu: Option<usize>) {
+    let Some(cpu) = cpu else { return };
+    let mut set = rustix::thread::CpuSet::new();
+    set.set(cpu);
+    let pid = pid.and_then(|p| rustix::process::Pid::from_raw(p as i32));
+    if let Err(e) = rustix::thread::sched_setaffinity(pid, &set) {
+        eprintln!("cannot pin to CPU {cpu}: {e}");
+    }
+}
+
+/// CPUs of the publisher and the receiver (`None`: not pinned).
+#[derive(Clone, Copy)]
+struct Placement {
+    publisher: Option<usize>,
+    receiver: Option<usize>,
+}
 
 fn percentile(samples: &mut [f64], p: f64) -> f64 {
     samples.sort_by(f64::total_cmp);
@@ -149,7 +172,7 @@ struct Row {
     received: u64,
 }
 
-fn raw(case: &Case, waitset: bool) -> Row {
+fn raw(case: &Case, waitset: bool, placement: Placement) -> Row {
     let prefix = unique_prefix("bench-raw");
     let names = ServiceNames::new(&prefix).unwrap();
     let child = Command::new(std::env::current_exe().unwrap())
@@ -158,6 +181,7 @@ fn raw(case: &Case, waitset: bool) -> Row {
         .stdout(Stdio::piped())
         .spawn()
         .unwrap();
+    pin(Some(child.id()), placement.receiver);
     let node = services::create_node("bench-raw-tx", None, false).unwrap();
     let frames = services::frames(&node, &names, Access::OpenOrCreate).unwrap();
     let publisher = frames
@@ -199,10 +223,11 @@ fn raw(case: &Case, waitset: bool) -> Row {
     }
 }
 
-fn daemon(case: &Case, extra_config: &str) -> (Row, u64) {
+fn daemon(case: &Case, extra_config: &str, placement: Placement) -> (Row, u64) {
     // The window holds exactly the measured frames: the warm-up falls out of it.
     let config = format!("[status]\nlatency_window = {}\n{extra_config}", case.frames);
     let daemon = Daemon::start("bench", &config);
+    pin(Some(daemon.process.child.id()), placement.receiver);
     let mut publisher =
         FramePublisher::new(&daemon.names, None, (case.w * case.h) as usize).unwrap();
     let pixels = depth(case.w, case.h, 2);
@@ -257,13 +282,26 @@ fn main() {
         .iter()
         .position(|a| a == "--daemon-config")
         .map_or(String::new(), |i| args[i + 1].replace("\\n", "\n"));
+    let pinned = !args.iter().any(|a| a == "--no-pin")
+        && std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2);
+    let placement = Placement {
+        publisher: pinned.then_some(0),
+        receiver: pinned.then_some(1),
+    };
+    pin(None, placement.publisher);
     bin("stictiond"); // fail early, with what to build, if the daemon is missing
     println!(
         "frame transport, {seconds} s per run, median of {repeat} alternating runs; \
-         latency = publish -> receive, µs; ratio = daemon / raw\n"
+         latency = publish -> receive, µs; ratio = daemon / raw, median [min-max] of \
+         the {repeat} pairs; {}\n",
+        if pinned {
+            "publisher on CPU 0, receiver on CPU 1"
+        } else {
+            "not pinned"
+        }
     );
     println!(
-        "{:>9} {:>3} | {:>11} {:>9} {:>9} {:>4} | {:>11} {:>9} {:>9} {:>7} | {:>9} {:>9}",
+        "{:>9} {:>3} | {:>11} {:>9} {:>9} {:>4} | {:>11} {:>9} {:>9} {:>7} | {:>16} {:>16}",
         "frame",
         "Hz",
         "raw pub p50",
@@ -293,11 +331,11 @@ fn main() {
             let mut dropped = 0;
             let mut raw_lost = 0;
             for _ in 0..repeat {
-                let r = raw(&case, raw_waitset);
+                let r = raw(&case, raw_waitset, placement);
                 // Latest wins for the raw receiver too: count what it did not get.
                 raw_lost += case.frames as u64 - r.received.min(case.frames as u64);
                 raws.push(r);
-                let (d, lost) = daemon(&case, &extra_config);
+                let (d, lost) = daemon(&case, &extra_config, placement);
                 dropped += lost;
                 daemons.push(d);
             }
@@ -305,30 +343,33 @@ fn main() {
                 let mut v: Vec<f64> = rows.iter().map(f).collect();
                 percentile(&mut v, 50.0)
             };
-            let (r_pub, r50, r99) = (
+            // Each raw run and the daemon run right after it form a pair; the spread of the
+            // pairs' ratios shows how much of a difference is the machine's noise.
+            let ratios = |f: fn(&Row) -> f64| {
+                let mut v: Vec<f64> = raws
+                    .iter()
+                    .zip(&daemons)
+                    .map(|(r, d)| f(d) / f(r))
+                    .collect();
+                let m = percentile(&mut v, 50.0);
+                (m, v[0], v[v.len() - 1])
+            };
+            let (q50, lo50, hi50) = ratios(|r| r.latency_p50);
+            let (q99, lo99, hi99) = ratios(|r| r.latency_p99);
+            println!(
+                "{:>9} {:>3} | {:>11.1} {:>9.1} {:>9.1} {:>4} | {:>11.1} {:>9.1} {:>9.1} {:>7} | {:>16} {:>16}",
+                format!("{w}x{h}"),
+                hz,
                 med(&raws, |r| r.publish_p50),
                 med(&raws, |r| r.latency_p50),
                 med(&raws, |r| r.latency_p99),
-            );
-            let (d_pub, d50, d99) = (
+                raw_lost,
                 med(&daemons, |r| r.publish_p50),
                 med(&daemons, |r| r.latency_p50),
                 med(&daemons, |r| r.latency_p99),
-            );
-            println!(
-                "{:>9} {:>3} | {:>11.1} {:>9.1} {:>9.1} {:>4} | {:>11.1} {:>9.1} {:>9.1} {:>7} | {:>9.2} {:>9.2}",
-                format!("{w}x{h}"),
-                hz,
-                r_pub,
-                r50,
-                r99,
-                raw_lost,
-                d_pub,
-                d50,
-                d99,
                 dropped,
-                d50 / r50,
-                d99 / r99
+                format!("{q50:.2} [{lo50:.2}-{hi50:.2}]"),
+                format!("{q99:.2} [{lo99:.2}-{hi99:.2}]"),
             );
         }
     }

@@ -161,6 +161,11 @@ impl Scene {
             gravity: v(0.0, 0.0, -G),
             ..Default::default()
         };
+        // rapier by default keeps a pair's contact points while the pair moves less than
+        // 5 cm ("recycling"): fine for games, but a loaded pile then sinks into stale
+        // contacts, and a 5 mm hold test never sees its contacts change. Truth needs fresh
+        // contacts every step.
+        world.integration_parameters.contact_recycling = false;
         let (_, ground) = world.insert(
             RigidBodyBuilder::fixed().translation(v(0.0, 0.0, -0.5)),
             collider(
@@ -215,33 +220,43 @@ impl Scene {
         true
     }
 
-    /// The deepest interpenetration of any two touching colliders of different bodies. A
-    /// settled pile of rigid objects should overlap by no more than the solver's slop
-    /// (a millimetre or so); more means the soft contacts gave way under load.
+    /// The deepest interpenetration of any two colliders of different bodies (or a body
+    /// and the ground), computed exactly from the colliders' current poses with parry's
+    /// contact query, not read from the engine's contact cache. A settled pile of rigid
+    /// objects should overlap by no more than the solver's slop (a few millimetres); more
+    /// means the soft contacts gave way under load.
     pub fn deepest_penetration(&self) -> Penetration {
         let mut worst = Penetration {
             depth_m: 0.0,
             a: 0,
             b: 0,
         };
-        for pair in self.world.narrow_phase.contact_pairs() {
-            let PairContacts::Rigid(rigid) = &pair.contacts else {
-                continue;
-            };
-            let (a, b) = (self.id_of(pair.collider1), self.id_of(pair.collider2));
-            if a == b {
-                continue;
-            }
-            for m in &rigid.manifolds {
-                for p in &m.points {
-                    let depth = -(p.dist as f64);
-                    if depth > worst.depth_m {
-                        worst = Penetration {
-                            depth_m: depth,
-                            a,
-                            b,
-                        };
-                    }
+        let colliders: Vec<(usize, &Collider, Aabb)> = self
+            .world
+            .colliders
+            .iter()
+            .map(|(h, c)| (self.id_of(h), c, c.compute_aabb()))
+            .collect();
+        for (i, (a, c1, box1)) in colliders.iter().enumerate() {
+            for (b, c2, box2) in &colliders[i + 1..] {
+                if a == b || !box1.intersects(box2) {
+                    continue;
+                }
+                let contact = rapier3d::parry::query::contact(
+                    c1.position(),
+                    c1.shape(),
+                    c2.position(),
+                    c2.shape(),
+                    0.0,
+                );
+                if let Ok(Some(contact)) = contact
+                    && -(contact.dist as f64) > worst.depth_m
+                {
+                    worst = Penetration {
+                        depth_m: -(contact.dist as f64),
+                        a: *a,
+                        b: *b,
+                    };
                 }
             }
         }
