@@ -111,8 +111,6 @@ fn colliders(item: &Item) -> Vec<ColliderBuilder> {
     let [l, b, c] = item.size;
     let mu = item.friction;
     let rho = item.density_kg_m3 as Real;
-    // Cylinders are along rapier's local y; debris cylinders lie along x.
-    let along_x = Pose::from_rotation(Rotation::from_rotation_z(std::f32::consts::FRAC_PI_2));
     let boxes = |parts: Vec<([f64; 3], [f64; 3])>| -> Vec<ColliderBuilder> {
         parts
             .into_iter()
@@ -137,7 +135,8 @@ fn colliders(item: &Item) -> Vec<ColliderBuilder> {
         ShapeKind::Pallet => boxes(pallet_parts(item.size)),
         ShapeKind::Barrier => boxes(barrier_parts(item.size)),
         ShapeKind::Truss => {
-            // Three chords in an equilateral triangle of side b, apex up.
+            // Three chords in an equilateral triangle of side b, apex up, each a prism of
+            // circumradius c along x.
             let h = b * 3f64.sqrt() / 2.0;
             [
                 (-b / 2.0, -h / 3.0),
@@ -146,8 +145,11 @@ fn colliders(item: &Item) -> Vec<ColliderBuilder> {
             ]
             .into_iter()
             .map(|(y, z)| {
-                let at = Pose::from_parts(v(0.0, y, z), along_x.rotation);
-                collider(SharedShape::cylinder((l / 2.0) as Real, c as Real), at, mu).density(rho)
+                // Prisms again: parry's cylinder–cylinder manifolds carry points that lie on
+                // neither chord, and the solver would push on them.
+                // Each weighs what a round chord would, as logs do.
+                collider(prism(l, c), Pose::from_translation(v(0.0, y, z)), mu)
+                    .mass((item.mass_kg() / 3.0) as Real)
             })
             .collect()
         }
@@ -166,6 +168,14 @@ impl Scene {
         // contacts, and a 5 mm hold test never sees its contacts change. Truth needs fresh
         // contacts every step.
         world.integration_parameters.contact_recycling = false;
+        // rapier's defaults (60 Hz steps, 30 Hz soft contacts) let a loaded pile sink up to
+        // 12 mm into itself; at 240 Hz with contacts twice as stiff and a 1 mm slop, the
+        // deepest overlap of 40 ten-object piles is 2.4 mm (`--example penetration`).
+        let ip = &mut world.integration_parameters;
+        ip.dt = 1.0 / 240.0;
+        ip.contact_softness.natural_frequency = 60.0;
+        ip.static_contact_softness.natural_frequency = 120.0;
+        ip.normalized_allowed_linear_error = 0.001;
         let (_, ground) = world.insert(
             RigidBodyBuilder::fixed().translation(v(0.0, 0.0, -0.5)),
             collider(

@@ -18,12 +18,19 @@ pub enum PileError {
     /// The pile was still moving after the time limit.
     #[error("the pile did not settle within {0} s: the {2} still moves at {1:.2e} m/s")]
     NotSettled(f64, f64, String),
+    /// The settled pile overlaps itself more than [`MAX_OVERLAP_M`]: not a state rigid
+    /// objects can be in, so not a truth.
+    #[error("objects {1} and {2} overlap by {0:.1} mm (at most {max} mm allowed){3}", max = MAX_OVERLAP_M * 1e3)]
+    Overlapping(f64, usize, usize, String),
 }
 
 /// Radius of the patch objects are dropped over, m: small enough that they pile up.
 pub const DROP_RADIUS_M: f64 = 0.25;
 /// The longest a pile may take to settle, simulated s.
 pub const SETTLE_LIMIT_S: f64 = 30.0;
+/// The deepest overlap of two objects (or an object and the ground) a settled pile may
+/// have, m; the simulator's contacts keep it under 2.5 mm in practice.
+pub const MAX_OVERLAP_M: f64 = 0.005;
 
 /// A settled pile.
 #[derive(Debug)]
@@ -77,14 +84,25 @@ pub fn generate(catalogue: &Catalogue, seed: u64, objects: usize) -> Result<Pile
     })
 }
 
-/// Settles `scene` within [`SETTLE_LIMIT_S`]; returns the simulated seconds it took, or the
-/// error naming the object still moving (`context` is added to its description).
+/// Settles `scene` within [`SETTLE_LIMIT_S`] and checks it overlaps itself by at most
+/// [`MAX_OVERLAP_M`]; returns the simulated seconds it took, or the error naming the object
+/// still moving or the two that overlap (`context` is added to the description).
 fn settle(scene: &mut Scene, context: &str) -> Result<f64, PileError> {
-    scene.settle(0.5, SETTLE_LIMIT_S).ok_or_else(|| {
+    let t = scene.settle(0.5, SETTLE_LIMIT_S).ok_or_else(|| {
         let (i, speed) = scene.fastest();
         let kind = &scene.bodies[i].item.kind;
         PileError::NotSettled(SETTLE_LIMIT_S, speed, format!("{kind}{context}"))
-    })
+    })?;
+    let overlap = scene.deepest_penetration();
+    if overlap.depth_m > MAX_OVERLAP_M {
+        return Err(PileError::Overlapping(
+            overlap.depth_m * 1e3,
+            overlap.a,
+            overlap.b,
+            context.to_owned(),
+        ));
+    }
+    Ok(t)
 }
 
 impl Pile {
@@ -171,14 +189,23 @@ pub fn contacts(scene: &Scene) -> Vec<Contact> {
             continue;
         }
         let pose1 = scene.world.colliders[pair.collider1].position();
+        let pose2 = scene.world.colliders[pair.collider2].position();
         for m in &rigid.manifolds {
+            // A point is the midpoint of its two surface points; it counts when those are
+            // within TOUCHING_M of each other (a manifold may carry points whose reported
+            // distance says touching while the surface points lie apart).
             let points: Vec<[f64; 3]> = m
                 .points
                 .iter()
-                .filter(|p| (p.dist as f64) <= TOUCHING_M)
-                .map(|p| {
-                    let w = pose1.transform_point(p.local_p1);
-                    [w.x as f64, w.y as f64, w.z as f64]
+                .filter_map(|p| {
+                    let (w1, w2) = (
+                        pose1.transform_point(p.local_p1),
+                        pose2.transform_point(p.local_p2),
+                    );
+                    let touching =
+                        (p.dist as f64) <= TOUCHING_M && ((w1 - w2).length() as f64) <= TOUCHING_M;
+                    let w = (w1 + w2) * 0.5;
+                    touching.then_some([w.x as f64, w.y as f64, w.z as f64])
                 })
                 .collect();
             if points.is_empty() {
