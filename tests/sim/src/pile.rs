@@ -28,6 +28,8 @@ pub enum PileError {
 pub const DROP_RADIUS_M: f64 = 0.25;
 /// The longest a pile may take to settle, simulated s.
 pub const SETTLE_LIMIT_S: f64 = 30.0;
+/// How far a settled pile, woken, may move before it counts as settled, m.
+pub const WAKE_TOLERANCE_M: f64 = 0.001;
 /// The deepest overlap of two objects (or an object and the ground) a settled pile may
 /// have, m; the simulator's contacts keep it under 2.5 mm in practice.
 pub const MAX_OVERLAP_M: f64 = 0.005;
@@ -87,12 +89,40 @@ pub fn generate(catalogue: &Catalogue, seed: u64, objects: usize) -> Result<Pile
 /// Settles `scene` within [`SETTLE_LIMIT_S`] and checks it overlaps itself by at most
 /// [`MAX_OVERLAP_M`]; returns the simulated seconds it took, or the error naming the object
 /// still moving or the two that overlap (`context` is added to the description).
+///
+/// Settled means it stays put awake: the engine puts slow bodies to sleep, and a sleeping
+/// body stays where it is even when what held it moves away. So after it comes to rest the
+/// whole pile is woken and settled again, until a round moves nothing more than
+/// [`WAKE_TOLERANCE_M`].
 fn settle(scene: &mut Scene, context: &str) -> Result<f64, PileError> {
-    let t = scene.settle(0.5, SETTLE_LIMIT_S).ok_or_else(|| {
+    let not_settled = |scene: &Scene| {
         let (i, speed) = scene.fastest();
         let kind = &scene.bodies[i].item.kind;
         PileError::NotSettled(SETTLE_LIMIT_S, speed, format!("{kind}{context}"))
-    })?;
+    };
+    let centres = |scene: &Scene| -> Vec<[f64; 3]> {
+        (0..scene.bodies.len())
+            .map(|i| scene.centre_of_mass(i))
+            .collect()
+    };
+    let mut t = 0.0;
+    let mut round = 0;
+    loop {
+        let before = centres(scene);
+        t += scene
+            .settle(0.5, SETTLE_LIMIT_S - t)
+            .ok_or_else(|| not_settled(scene))?;
+        let moved = before
+            .iter()
+            .zip(centres(scene))
+            .map(|(a, b)| (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt())
+            .fold(0.0, f64::max);
+        if round > 0 && moved <= WAKE_TOLERANCE_M {
+            break;
+        }
+        round += 1;
+        scene.world.wake_up_all(true);
+    }
     let overlap = scene.deepest_penetration();
     if overlap.depth_m > MAX_OVERLAP_M {
         return Err(PileError::Overlapping(
@@ -155,6 +185,9 @@ pub fn drop_objects(catalogue: &Catalogue, seed: u64, objects: usize) -> Result<
     }
     Ok(scene)
 }
+
+/// Manifolds of one pair whose normals are closer than this (cosine; 25°) are one contact.
+pub const SAME_NORMAL_COS: f64 = 0.9;
 
 /// Contact points closer than this count as touching, m.
 pub const TOUCHING_M: f64 = 0.002;
@@ -221,11 +254,16 @@ pub fn contacts(scene: &Scene) -> Vec<Contact> {
                 normal: [n.x as f64, n.y as f64, n.z as f64],
                 friction: pair_friction(friction_of(Other::Object(a)), friction_of(b)),
             };
-            // Compound objects touch through several colliders: one contact per pair.
-            match out
-                .iter_mut()
-                .find(|c| c.a == contact.a && c.b == contact.b)
-            {
+            // Compound objects touch through several colliders: their manifolds with the
+            // same normal make one contact; a pair touching along two faces (a brick on a
+            // pallet's deck and against its side) has two.
+            let same = |c: &Contact| {
+                c.a == contact.a
+                    && c.b == contact.b
+                    && (0..3).map(|k| c.normal[k] * contact.normal[k]).sum::<f64>()
+                        > SAME_NORMAL_COS
+            };
+            match out.iter_mut().find(|c| same(c)) {
                 Some(existing) => existing.points.extend(contact.points),
                 None => out.push(contact),
             }

@@ -1,7 +1,6 @@
 //! Settled piles are physical: nothing overlaps, every object rests on something, and every
 //! point of the contact graph lies on the surfaces of both objects it joins.
 
-use rapier3d::parry::query::PointQuery;
 use rapier3d::prelude::*;
 use stiction_sim::catalogue::Catalogue;
 use stiction_sim::physics::Scene;
