@@ -1,5 +1,6 @@
 //! Helpers for stiction's cross-process tests: the built binaries, unique prefixes, a real
-//! daemon under test, the librealsense fixtures.
+//! daemon under test, the librealsense fixtures; and [`score`], perception against the
+//! simulator's truth (the `stiction-eval` command and its CI subset).
 //!
 //! Anything that could hang is bounded: every wait has a deadline, and every child process
 //! is stopped when its handle drops.
@@ -8,6 +9,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
+
+pub mod eval;
+pub mod score;
 
 use stiction_client::QueryClient;
 use stiction_shared::{ServiceNames, StatusReport};

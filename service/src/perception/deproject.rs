@@ -191,6 +191,18 @@ impl RayTable {
             }
         }));
     }
+
+    /// Every pixel of `depth_m` (metres, NaN = no data, e.g. a fused or smoothed image)
+    /// deprojected into `out`.
+    pub fn deproject_m(&self, depth_m: &[f32], out: &mut Vec<[f32; 3]>) {
+        out.clear();
+        out.extend(
+            depth_m
+                .iter()
+                .zip(&self.rays)
+                .map(|(&z, &[x, y])| [z * x, z * y, z]),
+        );
+    }
 }
 
 #[cfg(test)]

@@ -1,22 +1,34 @@
 //! Perception: from a depth frame to objects with mass and contacts, as a sequence of plain
 //! stages over plain data, each with its parameters in one `…Params` struct of the config.
 //!
-//! Built so far:
-//! * [`deproject`]: pixels to points, exactly as librealsense does it, every distortion model.
+//! The stages, in the order [`analyze`] runs them:
+//! * [`fuse`]: temporal fusion of frames of a still scene;
+//! * [`segment::smooth`]: edge-preserving smoothing of the depth;
+//! * [`deproject`]: pixels to points, exactly as librealsense does it, every distortion model;
 //! * [`world`]: the camera frame to the world frame, from a known pose or found from the
-//!   ground (`auto`).
-//! * [`fuse`]: temporal fusion of frames of a still scene.
-//! * [`plane`]: the support plane.
+//!   ground (`auto`);
+//! * [`plane`]: the support plane;
+//! * cropping to the [`Workspace`];
+//! * [`segment`]: normals, creases and regions: the object candidates.
 //!
-//! Not built yet (issue 4): cropping, normals, segmentation, per-object
-//! fits, contacts.
+//! Not built yet (issue 4): per-object fits, volume and mass, contacts.
+
+use std::time::{Duration, Instant};
 
 use serde::Deserialize;
+use stiction_shared::FrameHeader;
 
 pub mod deproject;
 pub mod fuse;
 pub mod plane;
+pub mod segment;
 pub mod world;
+
+use deproject::RayTable;
+use fuse::{FuseError, FusionParams};
+use plane::{Plane, PlaneError, PlaneParams};
+use segment::{SegmentParams, Segmentation, View};
+use world::Transform;
 
 /// The depth camera's noise, which sets the tolerances of every stage (`[perception.noise]`).
 ///
@@ -45,4 +57,168 @@ impl NoiseModel {
     pub fn sigma_m(&self, z_m: f64, fx: f64) -> f64 {
         z_m * z_m * self.subpixel / (fx * self.baseline_m)
     }
+}
+
+/// The box of the world the pile is in (`[perception.workspace]`); points outside are
+/// ignored. World frame, m.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Workspace {
+    /// The lower corner.
+    pub min_m: [f64; 3],
+    /// The upper corner.
+    pub max_m: [f64; 3],
+}
+
+impl Default for Workspace {
+    fn default() -> Self {
+        Self {
+            min_m: [-1.5, -1.5, -0.2],
+            max_m: [1.5, 1.5, 1.5],
+        }
+    }
+}
+
+impl Workspace {
+    /// Whether `p` is inside.
+    pub fn contains(&self, p: [f32; 3]) -> bool {
+        (0..3).all(|k| (self.min_m[k]..=self.max_m[k]).contains(&(p[k] as f64)))
+    }
+}
+
+/// Every perception parameter (`[perception]`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PerceptionParams {
+    /// The camera's noise.
+    pub noise: NoiseModel,
+    /// Temporal fusion.
+    pub fusion: FusionParams,
+    /// The support plane.
+    pub plane: PlaneParams,
+    /// The workspace box.
+    pub workspace: Workspace,
+    /// Segmentation.
+    pub segment: SegmentParams,
+}
+
+/// Why a frame could not be analysed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PerceptionError {
+    /// The frames could not be fused.
+    #[error("cannot fuse the frames: {0}")]
+    Fuse(#[from] FuseError),
+    /// No support plane was found.
+    #[error("no support plane: {0}")]
+    Plane(#[from] PlaneError),
+    /// The ray table is for another camera.
+    #[error("the ray table is for another camera or size than the frame's")]
+    Rays,
+}
+
+/// What one analysis found.
+#[derive(Debug, Clone)]
+pub struct Analysis {
+    /// The pose used (the frame's, or found from the ground).
+    pub world_from_camera: Transform,
+    /// The support plane, world frame.
+    pub ground: Plane,
+    /// Smoothed depth, m (NaN = no data).
+    pub depth_m: Vec<f32>,
+    /// The points, world frame (NaN = no data).
+    pub points: Vec<[f32; 3]>,
+    /// Labels per pixel.
+    pub segmentation: Segmentation,
+    /// Time per stage.
+    pub timings: Vec<(&'static str, Duration)>,
+}
+
+/// Analyses `frames` (z16, all of one still scene, described by `header`; one frame or
+/// several to fuse), with `rays` the table of the header's intrinsics.
+pub fn analyze(
+    frames: &[&[u16]],
+    header: &FrameHeader,
+    rays: &RayTable,
+    params: &PerceptionParams,
+) -> Result<Analysis, PerceptionError> {
+    let mut timings = Vec::new();
+    let mut clock = Instant::now();
+    let mut lap = |name: &'static str, timings: &mut Vec<(&'static str, Duration)>| {
+        let now = Instant::now();
+        timings.push((name, now - clock));
+        clock = now;
+    };
+    if !rays.matches(&header.intrinsics, header.width, header.height) {
+        return Err(PerceptionError::Rays);
+    }
+    let fx = header.intrinsics.fx as f64;
+    let raw = fuse::fuse(
+        frames,
+        header.depth_scale_m,
+        fx,
+        &params.noise,
+        &params.fusion,
+    )?;
+    lap("fuse", &mut timings);
+    let mut view = View {
+        width: header.width as usize,
+        height: header.height as usize,
+        fx,
+        eye: [0.0; 3],
+        noise: params.noise,
+        frames: frames.len(),
+    };
+    let seg = &params.segment;
+    let depth_m = segment::smooth(
+        &raw.depth_m,
+        &view,
+        seg.smoothing_radius,
+        seg.smoothing_sigmas,
+    );
+    lap("smooth", &mut timings);
+    let mut points = Vec::new();
+    rays.deproject_m(&depth_m, &mut points);
+    lap("deproject", &mut timings);
+    let world_from_camera = match header.pose() {
+        Some(pose) => Transform::from_pose(&pose),
+        None => {
+            let fit = plane::fit(&points, [0.0; 3], None, fx, &params.noise, &params.plane)?;
+            world::auto_world_from_camera(&fit.plane)
+        }
+    };
+    world_from_camera.apply_all(&mut points);
+    view.eye = world_from_camera.apply([0.0; 3]);
+    lap("world", &mut timings);
+    let inside: Vec<bool> = points
+        .iter()
+        .map(|p| !p[0].is_nan() && params.workspace.contains(*p))
+        .collect();
+    let cropped: Vec<[f32; 3]> = points
+        .iter()
+        .zip(&inside)
+        .map(|(p, &i)| if i { *p } else { [f32::NAN; 3] })
+        .collect();
+    lap("crop", &mut timings);
+    let ground = plane::fit(
+        &cropped,
+        view.eye,
+        Some([0.0, 0.0, 1.0]),
+        fx,
+        &params.noise,
+        &params.plane,
+    )?
+    .plane;
+    lap("plane", &mut timings);
+    let normals = segment::normals(&points, &depth_m, &view, seg);
+    lap("normals", &mut timings);
+    let segmentation = segment::segment(&depth_m, &points, &normals, &ground, &inside, &view, seg);
+    lap("segment", &mut timings);
+    Ok(Analysis {
+        world_from_camera,
+        ground,
+        depth_m,
+        points,
+        segmentation,
+        timings,
+    })
 }

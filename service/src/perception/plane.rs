@@ -19,7 +19,10 @@ use super::NoiseModel;
 pub struct PlaneParams {
     /// RANSAC hypotheses.
     pub iterations: usize,
-    /// RANSAC looks at every `sample_stride`-th valid point.
+    /// The fit looks at every `stride`-th point (valid or not) of the cloud: a 848×480
+    /// frame has far more points than a plane needs.
+    pub stride: usize,
+    /// RANSAC looks at every `sample_stride`-th of those.
     pub sample_stride: usize,
     /// A point is on the plane within this many σ of the depth noise at its range...
     pub inlier_sigmas: f64,
@@ -35,7 +38,8 @@ impl Default for PlaneParams {
     fn default() -> Self {
         Self {
             iterations: 200,
-            sample_stride: 7,
+            stride: 3,
+            sample_stride: 13,
             inlier_sigmas: 3.0,
             min_inlier_m: 0.008,
             max_tilt_deg: 25.0,
@@ -66,7 +70,7 @@ impl Plane {
 pub struct PlaneFit {
     /// The plane, its normal pointing towards the camera (up, out of the ground).
     pub plane: Plane,
-    /// Points within tolerance, of all valid points.
+    /// Points within tolerance, of the valid points looked at.
     pub inliers: usize,
     /// Valid points looked at.
     pub valid: usize,
@@ -106,7 +110,12 @@ pub fn fit(
     noise: &NoiseModel,
     params: &PlaneParams,
 ) -> Result<PlaneFit, PlaneError> {
-    let valid: Vec<[f32; 3]> = points.iter().copied().filter(|p| !p[0].is_nan()).collect();
+    let valid: Vec<[f32; 3]> = points
+        .iter()
+        .step_by(params.stride.max(1))
+        .copied()
+        .filter(|p| !p[0].is_nan())
+        .collect();
     if valid.len() < 100 {
         return Err(PlaneError::TooFewPoints(valid.len()));
     }
@@ -241,6 +250,14 @@ fn v(p: [f32; 3]) -> Vector3<f64> {
 mod tests {
     use super::*;
 
+    /// The defaults, looking at every point of these small clouds.
+    fn every_point() -> PlaneParams {
+        PlaneParams {
+            stride: 1,
+            ..PlaneParams::default()
+        }
+    }
+
     /// A noisy ground z = 0 seen from 1.5 m, with a box-shaped bump on it.
     fn ground_with_bump(seed: u64) -> Vec<[f32; 3]> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -302,7 +319,7 @@ mod tests {
             Some([0.0, 0.0, 1.0]),
             420.0,
             &NoiseModel::default(),
-            &PlaneParams::default(),
+            &every_point(),
         )
         .unwrap();
         assert!(fit.plane.normal[2] > 0.999, "{:?}", fit.plane);
@@ -317,7 +334,7 @@ mod tests {
             None,
             420.0,
             &NoiseModel::default(),
-            &PlaneParams::default(),
+            &every_point(),
         )
         .unwrap_err();
         assert_eq!(e, PlaneError::TooFewPoints(10));

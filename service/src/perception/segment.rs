@@ -1,0 +1,414 @@
+//! Segmentation of the organised cloud into object candidates by local convexity, designed
+//! for a stereo camera's noise.
+//!
+//! The idea is LCCP's: where two surfaces meet at a concave edge they are two objects; where
+//! they meet at a convex one they are one. LCCP decides it between supervoxels; here it is
+//! decided between pixels a few pixels apart, on depth smoothed just enough that their
+//! normals are trustworthy, so it needs no supervoxels and runs in one pass over the image:
+//!
+//! 1. [`smooth`]: an edge-preserving average of the depth image (neighbours further than a
+//!    few σ of the depth noise are left out), so the noise shrinks but depth edges stay.
+//! 2. [`normals`]: from the organised neighbourhood, `step` pixels either side.
+//! 3. Ground pixels: within a few σ of the support plane.
+//! 4. Creases: two pixels `step` apart whose normals differ by more than `crease_deg` and
+//!    meet concavely — (n₁ − n₂)·(p₁ − p₂) < 0, LCCP's test — mark the pixel between them.
+//!    A box on another box, a log against a log, a plank leaning on a block all meet at one.
+//! 5. Regions: connected pixels that are neither ground nor crease nor across a depth jump
+//!    (the step between neighbours is larger than the noise and the surface's slope
+//!    allow). Regions smaller than `min_area_m2` are fragments.
+//! 6. Crease and fragment pixels join the adjacent region they continue without a jump,
+//!    growing outward pixel by pixel; what no region reaches is left unlabelled.
+
+use serde::Deserialize;
+
+use super::NoiseModel;
+use super::plane::Plane;
+
+/// The label of a pixel on the support plane.
+pub const GROUND: u32 = 0;
+/// The label of a pixel without data, outside the workspace, or in no object.
+pub const NONE: u32 = u32::MAX;
+
+/// Segmentation parameters (`[perception.segment]`).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SegmentParams {
+    /// Half-width of the smoothing window, pixels (0: no smoothing).
+    pub smoothing_radius: usize,
+    /// Neighbours whose depth differs by more than this many σ are not averaged in.
+    pub smoothing_sigmas: f64,
+    /// Normals and creases look this many pixels either side.
+    pub step: usize,
+    /// A pixel within this many σ of the support plane is ground...
+    pub ground_sigmas: f64,
+    /// ...or within this distance, m.
+    pub ground_min_m: f64,
+    /// Neighbours further apart in depth than this many σ plus `jump_slope` pixel footprints
+    /// per pixel of distance are on different surfaces.
+    pub jump_sigmas: f64,
+    /// The steepest surface slope, in footprints per pixel, that is still one surface.
+    pub jump_slope: f64,
+    /// Two normals `step` apart that differ by more than this and meet concavely are a
+    /// crease, degrees.
+    pub crease_deg: f64,
+    /// Regions smaller than this are fragments, m² (of surface seen).
+    pub min_area_m2: f64,
+}
+
+impl Default for SegmentParams {
+    fn default() -> Self {
+        Self {
+            smoothing_radius: 2,
+            smoothing_sigmas: 2.5,
+            step: 3,
+            ground_sigmas: 3.0,
+            ground_min_m: 0.01,
+            jump_sigmas: 4.0,
+            jump_slope: 3.0,
+            crease_deg: 30.0,
+            min_area_m2: 0.0015,
+        }
+    }
+}
+
+/// What segmentation needs of the camera: the image size, the focal length, where the
+/// camera is (world frame), and its noise.
+#[derive(Debug, Clone, Copy)]
+pub struct View {
+    /// Image width, pixels.
+    pub width: usize,
+    /// Image height, pixels.
+    pub height: usize,
+    /// Focal length, pixels.
+    pub fx: f64,
+    /// The camera centre, world frame.
+    pub eye: [f64; 3],
+    /// The depth noise of one frame.
+    pub noise: NoiseModel,
+    /// How many frames were fused into the depth (1: a single frame): the noise shrinks by
+    /// the square root.
+    pub frames: usize,
+}
+
+impl View {
+    /// σ of one pixel's depth at depth `z`, after fusion (before smoothing), m.
+    pub fn sigma_m(&self, z: f64) -> f64 {
+        self.noise.sigma_m(z, self.fx) / (self.frames.max(1) as f64).sqrt()
+    }
+}
+
+/// The edge-preserving smoothing of a depth image (metres, NaN = no data): a separable mean
+/// over `2·radius + 1` pixels each way, leaving out neighbours more than `sigmas` σ away
+/// from the centre pixel. Its noise is about `2·radius + 1` times smaller where the surface
+/// is smooth.
+pub fn smooth(depth_m: &[f32], view: &View, radius: usize, sigmas: f64) -> Vec<f32> {
+    let (w, h) = (view.width, view.height);
+    if radius == 0 {
+        return depth_m.to_vec();
+    }
+    let gate = |z: f32| (sigmas * view.sigma_m(z as f64)) as f32;
+    let mut across = vec![f32::NAN; depth_m.len()];
+    for v in 0..h {
+        let row = &depth_m[v * w..(v + 1) * w];
+        for u in 0..w {
+            let z = row[u];
+            if z.is_nan() {
+                continue;
+            }
+            let g = gate(z);
+            let (mut sum, mut n) = (0.0f32, 0u32);
+            for &d in &row[u.saturating_sub(radius)..(u + radius + 1).min(w)] {
+                if (d - z).abs() <= g {
+                    sum += d;
+                    n += 1;
+                }
+            }
+            across[v * w + u] = sum / n as f32;
+        }
+    }
+    let mut out = vec![f32::NAN; depth_m.len()];
+    for v in 0..h {
+        for u in 0..w {
+            let z = across[v * w + u];
+            if z.is_nan() {
+                continue;
+            }
+            let g = gate(z);
+            let (mut sum, mut n) = (0.0f32, 0u32);
+            for vv in v.saturating_sub(radius)..(v + radius + 1).min(h) {
+                let d = across[vv * w + u];
+                if (d - z).abs() <= g {
+                    sum += d;
+                    n += 1;
+                }
+            }
+            out[v * w + u] = sum / n as f32;
+        }
+    }
+    out
+}
+
+fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+/// The largest depth step between two pixels `k` apart that is still one surface, m, at
+/// depth `z` (σ already reduced by the smoothing `gain`).
+fn jump(view: &View, params: &SegmentParams, gain: f64, z: f32, k: usize) -> f32 {
+    let z = z as f64;
+    (params.jump_sigmas * view.sigma_m(z) / gain + k as f64 * params.jump_slope * z / view.fx)
+        as f32
+}
+
+/// The smoothing's noise reduction.
+fn gain(params: &SegmentParams) -> f64 {
+    (2 * params.smoothing_radius + 1) as f64
+}
+
+/// Per-pixel unit normals of organised `points` (world frame, NaN = no data), towards the
+/// camera; NaN where the neighbourhood `step` pixels either side has no data or crosses a
+/// depth jump. `depth` is the image the points came from.
+pub fn normals(
+    points: &[[f32; 3]],
+    depth: &[f32],
+    view: &View,
+    params: &SegmentParams,
+) -> Vec<[f32; 3]> {
+    let (w, h, s) = (view.width, view.height, params.step.max(1));
+    let g = gain(params);
+    let mut out = vec![[f32::NAN; 3]; points.len()];
+    let eye = view.eye.map(|c| c as f32);
+    for v in s..h.saturating_sub(s) {
+        for u in s..w.saturating_sub(s) {
+            let i = v * w + u;
+            let z = depth[i];
+            if z.is_nan() {
+                continue;
+            }
+            let limit = jump(view, params, g, z, s);
+            let ok = |j: usize| (depth[j] - z).abs() <= limit;
+            let (l, r, t, b) = (i - s, i + s, i - s * w, i + s * w);
+            // Central differences where both sides continue the surface, else one-sided.
+            let du = match (ok(l), ok(r)) {
+                (true, true) => sub(points[r], points[l]),
+                (false, true) => sub(points[r], points[i]),
+                (true, false) => sub(points[i], points[l]),
+                (false, false) => continue,
+            };
+            let dv = match (ok(t), ok(b)) {
+                (true, true) => sub(points[b], points[t]),
+                (false, true) => sub(points[b], points[i]),
+                (true, false) => sub(points[i], points[t]),
+                (false, false) => continue,
+            };
+            let n = cross(du, dv);
+            let len = dot(n, n).sqrt();
+            if len.is_nan() || len <= 0.0 {
+                continue;
+            }
+            let towards = sub(eye, points[i]);
+            let sign = if dot(n, towards) < 0.0 { -1.0 } else { 1.0 };
+            out[i] = n.map(|c| sign * c / len);
+        }
+    }
+    out
+}
+
+/// A segmentation: a label per pixel ([`GROUND`], [`NONE`], or an object 1..=count).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Segmentation {
+    /// Row-major labels.
+    pub labels: Vec<u32>,
+    /// Number of objects.
+    pub count: u32,
+}
+
+/// Disjoint sets over pixel indices, by size, with path halving.
+struct UnionFind {
+    parent: Vec<u32>,
+    size: Vec<u32>,
+}
+
+impl UnionFind {
+    fn new(n: usize) -> Self {
+        Self {
+            parent: (0..n as u32).collect(),
+            size: vec![1; n],
+        }
+    }
+
+    fn find(&mut self, mut x: u32) -> u32 {
+        while self.parent[x as usize] != x {
+            let p = self.parent[x as usize];
+            self.parent[x as usize] = self.parent[p as usize];
+            x = p;
+        }
+        x
+    }
+
+    fn union(&mut self, a: u32, b: u32) {
+        let (a, b) = (self.find(a), self.find(b));
+        if a == b {
+            return;
+        }
+        let (big, small) = if self.size[a as usize] >= self.size[b as usize] {
+            (a, b)
+        } else {
+            (b, a)
+        };
+        self.parent[small as usize] = big;
+        self.size[big as usize] += self.size[small as usize];
+    }
+}
+
+/// Segments the organised cloud: `depth` (smoothed, metres, NaN = no data), its `points`
+/// and `normals` (world frame), the support plane `ground` (world frame, normal up), and
+/// `inside` (whether each pixel is in the workspace).
+pub fn segment(
+    depth: &[f32],
+    points: &[[f32; 3]],
+    normals: &[[f32; 3]],
+    ground: &Plane,
+    inside: &[bool],
+    view: &View,
+    params: &SegmentParams,
+) -> Segmentation {
+    let (w, h, s) = (view.width, view.height, params.step.max(1));
+    let n = w * h;
+    let g = gain(params);
+    let mut labels = vec![NONE; n];
+    // Candidate object pixels; ground and no-data settle here.
+    let mut object = vec![false; n];
+    for i in 0..n {
+        let z = depth[i];
+        if z.is_nan() || !inside[i] {
+            continue;
+        }
+        let tolerance =
+            (params.ground_sigmas * view.sigma_m(z as f64) / g).max(params.ground_min_m);
+        if ground.distance(points[i]) <= tolerance {
+            labels[i] = GROUND;
+        } else {
+            object[i] = true;
+        }
+    }
+    // Creases.
+    let cos_crease = params.crease_deg.to_radians().cos() as f32;
+    let mut crease = vec![false; n];
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            if !object[i] || normals[i][0].is_nan() {
+                continue;
+            }
+            let limit = jump(view, params, g, depth[i], s);
+            for (du, dv) in [(s, 0), (0, s)] {
+                if u + du >= w || v + dv >= h {
+                    continue;
+                }
+                let j = (v + dv) * w + (u + du);
+                let (ni, nj) = (normals[i], normals[j]);
+                if !object[j] || nj[0].is_nan() || (depth[j] - depth[i]).abs() > limit {
+                    continue;
+                }
+                if dot(ni, nj) < cos_crease && dot(sub(ni, nj), sub(points[i], points[j])) < 0.0 {
+                    crease[(v + dv / 2) * w + (u + du / 2)] = true;
+                }
+            }
+        }
+    }
+    // Regions.
+    let mut sets = UnionFind::new(n);
+    let member = |i: usize| object[i] && !crease[i];
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            if !member(i) {
+                continue;
+            }
+            let limit = jump(view, params, g, depth[i], 1);
+            if u + 1 < w && member(i + 1) && (depth[i + 1] - depth[i]).abs() <= limit {
+                sets.union(i as u32, (i + 1) as u32);
+            }
+            if v + 1 < h && member(i + w) && (depth[i + w] - depth[i]).abs() <= limit {
+                sets.union(i as u32, (i + w) as u32);
+            }
+        }
+    }
+    // Region areas (each pixel sees (z/fx)² of a surface facing the camera).
+    let roots: Vec<u32> = (0..n)
+        .map(|i| if member(i) { sets.find(i as u32) } else { NONE })
+        .collect();
+    let mut area = vec![0.0f64; n];
+    for (&root, &z) in roots.iter().zip(depth) {
+        if root != NONE {
+            area[root as usize] += (z as f64 / view.fx).powi(2);
+        }
+    }
+    let mut id_of_root = vec![0u32; n];
+    let mut count = 0;
+    for (label, &root) in labels.iter_mut().zip(&roots) {
+        if root != NONE && area[root as usize] >= params.min_area_m2 {
+            let id = &mut id_of_root[root as usize];
+            if *id == 0 {
+                count += 1;
+                *id = count;
+            }
+            *label = *id;
+        }
+    }
+    // Crease and fragment pixels join the region they continue, growing outward.
+    let mut frontier: Vec<usize> = (0..n).filter(|&i| object[i] && labels[i] == NONE).collect();
+    loop {
+        let mut taken = Vec::new();
+        for &i in &frontier {
+            let (u, v) = (i % w, i / w);
+            let limit = jump(view, params, g, depth[i], 1);
+            let mut best: Option<(f32, u32)> = None;
+            let mut consider = |j: usize| {
+                let l = labels[j];
+                if l != NONE && l != GROUND {
+                    let d = (depth[j] - depth[i]).abs();
+                    if d <= limit && best.is_none_or(|(bd, _)| d < bd) {
+                        best = Some((d, l));
+                    }
+                }
+            };
+            if u > 0 {
+                consider(i - 1);
+            }
+            if u + 1 < w {
+                consider(i + 1);
+            }
+            if v > 0 {
+                consider(i - w);
+            }
+            if v + 1 < h {
+                consider(i + w);
+            }
+            if let Some((_, l)) = best {
+                taken.push((i, l));
+            }
+        }
+        if taken.is_empty() {
+            break;
+        }
+        for &(i, l) in &taken {
+            labels[i] = l;
+        }
+        frontier.retain(|&i| labels[i] == NONE);
+    }
+    Segmentation { labels, count }
+}

@@ -1,0 +1,205 @@
+//! Perception evaluated on simulated piles: each pile generated, rendered with full D435
+//! noise, analysed from one frame and from fused frames, and scored against its truth.
+
+use std::time::Duration;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use stiction_service::perception::deproject::RayTable;
+use stiction_service::perception::{self, Analysis, PerceptionParams};
+use stiction_shared::FrameHeader;
+use stiction_sim::catalogue::Catalogue;
+use stiction_sim::output::default_camera;
+use stiction_sim::render::{self, Noise};
+
+use crate::score::{self, SegmentationScore};
+
+/// One pile's scores.
+#[derive(Debug, Clone)]
+pub struct PileScore {
+    /// The pile's seed.
+    pub seed: u64,
+    /// From the first frame alone.
+    pub single: SegmentationScore,
+    /// From all the frames, fused.
+    pub fused: SegmentationScore,
+    /// The single-frame analysis's time per stage.
+    pub timings: Vec<(&'static str, Duration)>,
+}
+
+/// A pile, its truth and its analyses.
+#[derive(Debug)]
+pub struct Evaluated {
+    /// The scores.
+    pub score: PileScore,
+    /// The single-frame analysis.
+    pub single: Analysis,
+    /// The fused analysis.
+    pub fused: Analysis,
+    /// The true labels.
+    pub labels: Vec<u16>,
+    /// Each object's kind, by id.
+    pub kinds: std::collections::HashMap<u16, String>,
+}
+
+impl Evaluated {
+    /// Why each visible true object of `analysis` went unmatched: its kind, pixels, and
+    /// the predicted segments holding at least a fifth of it (with their share of it, and
+    /// how much of each segment is other objects).
+    pub fn misses(&self, score: &SegmentationScore, analysis: &Analysis) -> Vec<String> {
+        let labels = &analysis.segmentation.labels;
+        let mut out = Vec::new();
+        let mut ids: Vec<u16> = self.kinds.keys().copied().collect();
+        ids.sort();
+        for id in ids {
+            if score.matches.iter().any(|m| m.0 == id) {
+                continue;
+            }
+            let mine: Vec<usize> = (0..labels.len())
+                .filter(|&i| self.labels[i] == id)
+                .collect();
+            if mine.len() < 50 {
+                continue;
+            }
+            let mut parts: std::collections::HashMap<u32, usize> = Default::default();
+            for &i in &mine {
+                *parts.entry(labels[i]).or_default() += 1;
+            }
+            let mut parts: Vec<(u32, usize)> = parts.into_iter().collect();
+            parts.sort_by_key(|p| std::cmp::Reverse(p.1));
+            let described: Vec<String> = parts
+                .iter()
+                .filter(|(_, n)| *n * 5 >= mine.len())
+                .map(|&(l, n)| {
+                    let name = match l {
+                        0 => "ground".to_string(),
+                        u32::MAX => "none".to_string(),
+                        l => {
+                            let size = labels.iter().filter(|&&x| x == l).count();
+                            format!(
+                                "seg {l} ({:.0}% of seg is others)",
+                                100.0 * (size - n) as f64 / size as f64
+                            )
+                        }
+                    };
+                    format!("{:.0}% {name}", 100.0 * n as f64 / mine.len() as f64)
+                })
+                .collect();
+            out.push(format!(
+                "object {id} {} ({} px): {}",
+                self.kinds[&id],
+                mine.len(),
+                described.join(", ")
+            ));
+        }
+        out
+    }
+}
+
+/// Generates pile `seed` of `objects` objects, renders `frames` noisy frames from the
+/// default camera, and scores the analyses of the first and of all of them.
+pub fn pile(
+    catalogue: &Catalogue,
+    seed: u64,
+    objects: usize,
+    frames: usize,
+    params: &PerceptionParams,
+) -> Result<Evaluated, String> {
+    let pile = stiction_sim::pile::generate(catalogue, seed, objects).map_err(|e| e.to_string())?;
+    let camera = default_camera();
+    let noise = Noise::D435;
+    let clean = render::render(&pile.scene, &camera, noise.baseline_m);
+    let depth: Vec<Vec<u16>> = (0..frames.max(1))
+        .map(|f| {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9) + f as u64);
+            noise.apply(&clean, &camera, &mut rng)
+        })
+        .collect();
+    let header = FrameHeader::new(
+        1,
+        camera.width,
+        camera.height,
+        camera.depth_unit_m as f32,
+        camera.intrinsics(),
+        Some(camera.world_from_camera),
+    );
+    let rays = RayTable::new(&header.intrinsics, header.width, header.height)
+        .map_err(|e| e.to_string())?;
+    let run = |frames: &[&[u16]]| {
+        perception::analyze(frames, &header, &rays, params).map_err(|e| e.to_string())
+    };
+    let single = run(&[&depth[0]])?;
+    let all: Vec<&[u16]> = depth.iter().map(|d| d.as_slice()).collect();
+    let fused = run(&all)?;
+    let grade = |a: &Analysis| {
+        score::segmentation(
+            &a.segmentation.labels,
+            &clean.labels,
+            &clean.depth_m,
+            camera.fx,
+            params.segment.min_area_m2,
+        )
+    };
+    Ok(Evaluated {
+        score: PileScore {
+            seed,
+            single: grade(&single),
+            fused: grade(&fused),
+            timings: single.timings.clone(),
+        },
+        single,
+        fused,
+        labels: clean.labels,
+        kinds: pile
+            .scene
+            .bodies
+            .iter()
+            .map(|b| (b.id as u16, b.item.kind.clone()))
+            .collect(),
+    })
+}
+
+/// A colour for label `l` (ground dark grey, none black).
+fn colour(l: u32) -> [u8; 3] {
+    match l {
+        0 => [60, 60, 60],
+        u32::MAX => [0, 0, 0],
+        l => {
+            let h = (l as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40;
+            [
+                64 + (h & 0xBF) as u8,
+                64 + ((h >> 8) & 0xBF) as u8,
+                64 + ((h >> 16) & 0xBF) as u8,
+            ]
+        }
+    }
+}
+
+/// Writes the true labels (left) and the predicted ones (right) side by side as a PNG.
+pub fn write_comparison(
+    path: &std::path::Path,
+    width: usize,
+    truth: &[u16],
+    predicted: &[u32],
+) -> std::io::Result<()> {
+    let height = truth.len() / width;
+    let mut rgb = Vec::with_capacity(truth.len() * 6);
+    for v in 0..height {
+        for u in 0..width {
+            let t = truth[v * width + u];
+            rgb.extend(colour(if t == u16::MAX { u32::MAX } else { t as u32 }));
+        }
+        for u in 0..width {
+            rgb.extend(colour(predicted[v * width + u]));
+        }
+    }
+    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    let mut encoder = png::Encoder::new(file, 2 * width as u32, height as u32);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder.write_header().map_err(std::io::Error::other)?;
+    writer
+        .write_image_data(&rgb)
+        .map_err(std::io::Error::other)?;
+    Ok(())
+}

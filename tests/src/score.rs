@@ -1,0 +1,103 @@
+//! Scores of perception against the simulator's truth: objects matched by label IoU, the
+//! measures issue 4 asks for.
+
+use std::collections::HashMap;
+
+use stiction_service::perception::segment::{GROUND, NONE};
+
+/// The label PNG's ground and no-hit values (stiction-sim's convention).
+const TRUE_GROUND: u16 = 0;
+const TRUE_NONE: u16 = u16::MAX;
+
+/// How a segmentation compares with the true labels.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SegmentationScore {
+    /// Visible true objects.
+    pub truth: usize,
+    /// Predicted objects.
+    pub predicted: usize,
+    /// (true id, predicted label, IoU) of each match at IoU ≥ 0.5.
+    pub matches: Vec<(u16, u32, f64)>,
+}
+
+impl SegmentationScore {
+    /// Matched objects.
+    pub fn true_positives(&self) -> usize {
+        self.matches.len()
+    }
+
+    /// F1 of the objects at IoU ≥ 0.5 (1 when there is nothing to find and nothing found).
+    pub fn f1(&self) -> f64 {
+        let tp = self.true_positives() as f64;
+        let denominator = (self.truth + self.predicted) as f64;
+        if denominator == 0.0 {
+            1.0
+        } else {
+            2.0 * tp / denominator
+        }
+    }
+
+    /// Adds another image's counts to these.
+    pub fn add(&mut self, other: &SegmentationScore) {
+        self.truth += other.truth;
+        self.predicted += other.predicted;
+        self.matches.extend(other.matches.iter().copied());
+    }
+
+    /// Mean IoU of the matches (NaN without any).
+    pub fn mean_iou(&self) -> f64 {
+        self.matches.iter().map(|m| m.2).sum::<f64>() / self.matches.len() as f64
+    }
+}
+
+/// Scores `predicted` labels against `truth` labels. A true object counts as visible when
+/// the surface it shows is at least `min_area_m2` (each pixel at depth z shows (z/fx)²,
+/// `depth_m` is the true depth), the rule the segmentation itself drops fragments by.
+/// Pixels the truth calls ground or no-hit count for neither side's objects, so an object
+/// that takes in a rim of ground loses IoU for it.
+pub fn segmentation(
+    predicted: &[u32],
+    truth: &[u16],
+    depth_m: &[f64],
+    fx: f64,
+    min_area_m2: f64,
+) -> SegmentationScore {
+    let mut true_area: HashMap<u16, f64> = HashMap::new();
+    let mut true_pixels: HashMap<u16, usize> = HashMap::new();
+    let mut predicted_pixels: HashMap<u32, usize> = HashMap::new();
+    let mut both: HashMap<(u16, u32), usize> = HashMap::new();
+    for ((&p, &t), &z) in predicted.iter().zip(truth).zip(depth_m) {
+        let is_object = t != TRUE_GROUND && t != TRUE_NONE;
+        if is_object {
+            *true_area.entry(t).or_default() += (z / fx).powi(2);
+            *true_pixels.entry(t).or_default() += 1;
+        }
+        if p != GROUND && p != NONE {
+            *predicted_pixels.entry(p).or_default() += 1;
+            if is_object {
+                *both.entry((t, p)).or_default() += 1;
+            }
+        }
+    }
+    let visible: Vec<u16> = true_area
+        .iter()
+        .filter(|(_, a)| **a >= min_area_m2)
+        .map(|(t, _)| *t)
+        .collect();
+    let mut candidates: Vec<(u16, u32, f64)> = both
+        .iter()
+        .filter(|((t, _), _)| visible.contains(t))
+        .map(|(&(t, p), &n)| {
+            let union = true_pixels[&t] + predicted_pixels[&p] - n;
+            (t, p, n as f64 / union as f64)
+        })
+        .filter(|m| m.2 >= 0.5)
+        .collect();
+    // At IoU ≥ 0.5 a match is unique either way; sorting makes the order deterministic.
+    candidates.sort_by(|a, b| b.2.total_cmp(&a.2));
+    SegmentationScore {
+        truth: visible.len(),
+        predicted: predicted_pixels.len(),
+        matches: candidates,
+    }
+}
