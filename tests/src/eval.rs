@@ -10,6 +10,7 @@ use stiction_service::perception::{self, Analysis, PerceptionParams};
 use stiction_shared::FrameHeader;
 use stiction_sim::catalogue::Catalogue;
 use stiction_sim::output::default_camera;
+use stiction_sim::physics::Scene;
 use stiction_sim::render::{self, Noise};
 
 use crate::score::{self, SegmentationScore};
@@ -106,9 +107,20 @@ pub fn pile(
     params: &PerceptionParams,
 ) -> Result<Evaluated, String> {
     let pile = stiction_sim::pile::generate(catalogue, seed, objects).map_err(|e| e.to_string())?;
+    scene(&pile.scene, seed, frames, params)
+}
+
+/// Renders `frames` noisy frames of `scene` from the default camera (noise seeded by
+/// `seed`), and scores the analyses of the first and of all of them.
+pub fn scene(
+    scene: &Scene,
+    seed: u64,
+    frames: usize,
+    params: &PerceptionParams,
+) -> Result<Evaluated, String> {
     let camera = default_camera();
     let noise = Noise::D435;
-    let clean = render::render(&pile.scene, &camera, noise.baseline_m);
+    let clean = render::render(scene, &camera, noise.baseline_m);
     let depth: Vec<Vec<u16>> = (0..frames.max(1))
         .map(|f| {
             let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9) + f as u64);
@@ -150,8 +162,7 @@ pub fn pile(
         single,
         fused,
         labels: clean.labels,
-        kinds: pile
-            .scene
+        kinds: scene
             .bodies
             .iter()
             .map(|b| (b.id as u16, b.item.kind.clone()))

@@ -18,6 +18,11 @@
 //!    allow). Regions smaller than `min_area_m2` are fragments.
 //! 6. Crease and fragment pixels join the adjacent region they continue without a jump,
 //!    growing outward pixel by pixel; what no region reaches is left unlabelled.
+//! 7. Regions whose common boundary is, on average over all its pixel pairs, not concave
+//!    are merged: a crease test between two pixels can be fooled by noise, the mean over a
+//!    boundary hardly.
+//! 8. The visible parts of a compound object (pallet boards, truss chords: parallel,
+//!    equally long, ends aligned, side by side) are merged.
 
 use serde::Deserialize;
 
@@ -53,6 +58,19 @@ pub struct SegmentParams {
     pub crease_deg: f64,
     /// Regions smaller than this are fragments, m² (of surface seen).
     pub min_area_m2: f64,
+    /// Two regions whose boundary's mean concavity (LCCP's (n₁ − n₂)·(p₁ − p₂), per metre
+    /// of distance: −1 across a right-angled crease) is above minus this are merged...
+    pub merge_concavity: f64,
+    /// ...when their boundary has at least this many pixel pairs.
+    pub merge_min_pairs: u32,
+    /// Parts of one compound (step 8) are parallel within this, degrees...
+    pub parts_parallel_deg: f64,
+    /// ...have their ends within this of each other, m...
+    pub parts_end_m: f64,
+    /// ...are at most this far apart across, m...
+    pub parts_max_gap_m: f64,
+    /// ...and at least this long (and three times longer than wide), m.
+    pub parts_min_length_m: f64,
 }
 
 impl Default for SegmentParams {
@@ -67,6 +85,12 @@ impl Default for SegmentParams {
             jump_slope: 3.0,
             crease_deg: 30.0,
             min_area_m2: 0.0015,
+            merge_concavity: 0.15,
+            merge_min_pairs: 20,
+            parts_parallel_deg: 6.0,
+            parts_end_m: 0.05,
+            parts_max_gap_m: 0.35,
+            parts_min_length_m: 0.3,
         }
     }
 }
@@ -324,7 +348,11 @@ pub fn segment(
                     continue;
                 }
                 if dot(ni, nj) < cos_crease && dot(sub(ni, nj), sub(points[i], points[j])) < 0.0 {
-                    crease[(v + dv / 2) * w + (u + du / 2)] = true;
+                    // Every pixel from one to the other: a crease line with a gap would
+                    // let the regions on its two sides grow into one.
+                    for k in 0..=s {
+                        crease[(v + dv * k / s) * w + (u + du * k / s)] = true;
+                    }
                 }
             }
         }
@@ -410,5 +438,215 @@ pub fn segment(
         }
         frontier.retain(|&i| labels[i] == NONE);
     }
-    Segmentation { labels, count }
+    let convex = merge_convex(labels, count, depth, points, normals, view, params);
+    merge_parts(convex, points, params)
+}
+
+/// The shape of a region that [`merge_parts`] compares.
+#[derive(Debug, Clone, Copy)]
+struct Part {
+    centroid: nalgebra::Vector3<f64>,
+    /// Unit major axis.
+    axis: nalgebra::Vector3<f64>,
+    /// Extent along the axis, from the centroid: (min, max), m.
+    along: (f64, f64),
+    /// Extent across (along the second axis), m.
+    width: f64,
+}
+
+fn parts(labels: &[u32], count: u32, points: &[[f32; 3]]) -> Vec<Option<Part>> {
+    use nalgebra::{Matrix3, Vector3};
+    let n = count as usize + 1;
+    let mut sum = vec![Vector3::zeros(); n];
+    let mut pixels = vec![0usize; n];
+    for (&l, p) in labels.iter().zip(points) {
+        if l != NONE && l != GROUND {
+            sum[l as usize] += Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            pixels[l as usize] += 1;
+        }
+    }
+    let centroid: Vec<Vector3<f64>> = (0..n).map(|l| sum[l] / pixels[l].max(1) as f64).collect();
+    let mut scatter = vec![Matrix3::zeros(); n];
+    for (&l, p) in labels.iter().zip(points) {
+        if l != NONE && l != GROUND {
+            let d = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64) - centroid[l as usize];
+            scatter[l as usize] += d * d.transpose();
+        }
+    }
+    let axes: Vec<Option<(Vector3<f64>, Vector3<f64>)>> = (0..n)
+        .map(|l| {
+            if l == 0 || pixels[l] < 10 {
+                return None;
+            }
+            let e = scatter[l].symmetric_eigen();
+            let mut order = [0, 1, 2];
+            order.sort_by(|&a, &b| e.eigenvalues[b].total_cmp(&e.eigenvalues[a]));
+            Some((
+                e.eigenvectors.column(order[0]).into_owned(),
+                e.eigenvectors.column(order[1]).into_owned(),
+            ))
+        })
+        .collect();
+    let mut extent = vec![(f64::INFINITY, f64::NEG_INFINITY, 0.0f64, 0.0f64); n];
+    for (&l, p) in labels.iter().zip(points) {
+        if l == NONE || l == GROUND {
+            continue;
+        }
+        if let Some((a, b)) = axes[l as usize] {
+            let d = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64) - centroid[l as usize];
+            let e = &mut extent[l as usize];
+            let (x, y) = (d.dot(&a), d.dot(&b));
+            e.0 = e.0.min(x);
+            e.1 = e.1.max(x);
+            e.2 = e.2.min(y);
+            e.3 = e.3.max(y);
+        }
+    }
+    (0..n)
+        .map(|l| {
+            axes[l].map(|(axis, _)| Part {
+                centroid: centroid[l],
+                axis,
+                along: (extent[l].0, extent[l].1),
+                width: extent[l].3 - extent[l].2,
+            })
+        })
+        .collect()
+}
+
+/// Step 8: the visible parts of one compound object — a pallet's deck boards, a truss's
+/// chords — are separate regions with nothing between them but gaps. Long, slender regions
+/// that are parallel, as long as each other, with their ends aligned and close side by
+/// side are taken as parts of one object: loose debris of equal length lying exactly side
+/// by side is rarer than a pallet.
+fn merge_parts(mut seg: Segmentation, points: &[[f32; 3]], params: &SegmentParams) -> Segmentation {
+    let parts = parts(&seg.labels, seg.count, points);
+    let cos_parallel = params.parts_parallel_deg.to_radians().cos();
+    let tol = params.parts_end_m;
+    let slender = |p: &Part| {
+        let length = p.along.1 - p.along.0;
+        length >= params.parts_min_length_m && length >= 3.0 * p.width
+    };
+    let mut sets = UnionFind::new(seg.count as usize + 1);
+    for a in 1..=seg.count as usize {
+        let Some(pa) = parts[a].filter(slender) else {
+            continue;
+        };
+        for b in a + 1..=seg.count as usize {
+            let Some(pb) = parts[b].filter(slender) else {
+                continue;
+            };
+            if pa.axis.dot(&pb.axis).abs() < cos_parallel {
+                continue;
+            }
+            // b's extent along a's axis, from a's centroid.
+            let offset = (pb.centroid - pa.centroid).dot(&pa.axis);
+            let sign = pa.axis.dot(&pb.axis).signum();
+            let (b0, b1) = if sign > 0.0 {
+                (offset + pb.along.0, offset + pb.along.1)
+            } else {
+                (offset - pb.along.1, offset - pb.along.0)
+            };
+            let aligned = (b0 - pa.along.0).abs() <= tol && (b1 - pa.along.1).abs() <= tol;
+            let across = pb.centroid - pa.centroid - pa.axis * offset;
+            if aligned && across.norm() <= params.parts_max_gap_m {
+                sets.union(a as u32, b as u32);
+            }
+        }
+    }
+    let mut new_id = vec![0u32; seg.count as usize + 1];
+    let mut count = 0;
+    for l in 1..=seg.count {
+        let root = sets.find(l) as usize;
+        if new_id[root] == 0 {
+            count += 1;
+            new_id[root] = count;
+        }
+        new_id[l as usize] = new_id[root];
+    }
+    for l in seg.labels.iter_mut() {
+        if *l != NONE && *l != GROUND {
+            *l = new_id[*l as usize];
+        }
+    }
+    seg.count = count;
+    seg
+}
+
+/// Step 7: regions that meet along a boundary that is, on the whole, not concave are one
+/// object. A crease found between two pixels can be noise; the boundary between two
+/// regions is hundreds of pixel pairs, and a real crease is concave along all of it.
+fn merge_convex(
+    mut labels: Vec<u32>,
+    count: u32,
+    depth: &[f32],
+    points: &[[f32; 3]],
+    normals: &[[f32; 3]],
+    view: &View,
+    params: &SegmentParams,
+) -> Segmentation {
+    let (w, h, s) = (view.width, view.height, params.step.max(1));
+    let g = gain(params);
+    // Per pair of regions (smaller label first): Σ concavity, pair count.
+    let mut boundary: std::collections::HashMap<(u32, u32), (f64, u32)> = Default::default();
+    let is_object = |l: u32| l != NONE && l != GROUND;
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            let a = labels[i];
+            if !is_object(a) || normals[i][0].is_nan() {
+                continue;
+            }
+            let limit = jump(view, params, g, depth[i], s);
+            for (du, dv) in [(s, 0), (0, s)] {
+                if u + du >= w || v + dv >= h {
+                    continue;
+                }
+                let j = (v + dv) * w + (u + du);
+                let b = labels[j];
+                if !is_object(b) || b == a || normals[j][0].is_nan() {
+                    continue;
+                }
+                if (depth[j] - depth[i]).abs() > limit {
+                    continue;
+                }
+                let d = sub(points[i], points[j]);
+                let len = dot(d, d).sqrt();
+                if len <= 0.0 {
+                    continue;
+                }
+                // LCCP's measure, per unit distance: about −1 across a right-angled
+                // concave crease, +1 across a convex edge, 0 on a plane.
+                let c = dot(sub(normals[i], normals[j]), d) / len;
+                let entry = boundary.entry((a.min(b), a.max(b))).or_default();
+                entry.0 += c as f64;
+                entry.1 += 1;
+            }
+        }
+    }
+    let mut sets = UnionFind::new(count as usize + 1);
+    for (&(a, b), &(sum, n)) in &boundary {
+        if n >= params.merge_min_pairs && sum / n as f64 >= -params.merge_concavity {
+            sets.union(a, b);
+        }
+    }
+    let mut new_id = vec![0u32; count as usize + 1];
+    let mut merged = 0;
+    for l in 1..=count {
+        let root = sets.find(l) as usize;
+        if new_id[root] == 0 {
+            merged += 1;
+            new_id[root] = merged;
+        }
+        new_id[l as usize] = new_id[root];
+    }
+    for l in labels.iter_mut() {
+        if is_object(*l) {
+            *l = new_id[*l as usize];
+        }
+    }
+    Segmentation {
+        labels,
+        count: merged,
+    }
 }

@@ -5,5 +5,6 @@ mod bad_frames;
 mod cli;
 mod daemon;
 mod deprojection;
+mod perception;
 mod pipeline;
 mod recordings;
