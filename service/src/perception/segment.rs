@@ -532,8 +532,8 @@ fn merge_parts(mut seg: Segmentation, points: &[[f32; 3]], params: &SegmentParam
         let Some(pa) = parts[a].filter(slender) else {
             continue;
         };
-        for b in a + 1..=seg.count as usize {
-            let Some(pb) = parts[b].filter(slender) else {
+        for (b, pb) in parts.iter().enumerate().skip(a + 1) {
+            let Some(pb) = pb.filter(slender) else {
                 continue;
             };
             if pa.axis.dot(&pb.axis).abs() < cos_parallel {
