@@ -41,9 +41,50 @@ pub struct Evaluated {
     pub labels: Vec<u16>,
     /// Each object's kind, by id.
     pub kinds: std::collections::HashMap<u16, String>,
+    /// Each object's true mass (kg) and its material's density (kg/m³), by id.
+    pub masses: std::collections::HashMap<u16, (f64, f64)>,
+}
+
+/// A matched object's mass estimate next to the truth.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MassCheck {
+    /// The true mass, kg.
+    pub true_kg: f64,
+    /// Estimated volume × the true material's density, kg.
+    pub estimated_kg: f64,
+    /// Whether the true mass lies in the interval the estimate gives with that density.
+    pub inside: bool,
+    /// The object's kind.
+    pub kind: String,
 }
 
 impl Evaluated {
+    /// The mass estimate of every matched object of `analysis`, with the density prior set
+    /// to the object's true material (as issue 4 asks), widened by the volume band.
+    pub fn masses(
+        &self,
+        score: &SegmentationScore,
+        analysis: &Analysis,
+        params: &PerceptionParams,
+    ) -> Vec<MassCheck> {
+        let [b0, b1] = params.objects.volume_band;
+        score
+            .matches
+            .iter()
+            .filter_map(|&(id, label, _)| {
+                let o = analysis.objects.iter().find(|o| o.label == label)?;
+                let (true_kg, rho) = self.masses[&id];
+                let estimated_kg = o.volume_m3 * rho;
+                Some(MassCheck {
+                    true_kg,
+                    estimated_kg,
+                    inside: (b0 * estimated_kg..=b1 * estimated_kg).contains(&true_kg),
+                    kind: self.kinds[&id].clone(),
+                })
+            })
+            .collect()
+    }
+
     /// Why each visible true object of `analysis` went unmatched: its kind, pixels, and
     /// the predicted segments holding at least a fifth of it (with their share of it, and
     /// how much of each segment is other objects).
@@ -166,6 +207,12 @@ pub fn scene(
             .bodies
             .iter()
             .map(|b| (b.id as u16, b.item.kind.clone()))
+            .collect(),
+        masses: (0..scene.bodies.len())
+            .map(|i| {
+                let b = &scene.bodies[i];
+                (b.id as u16, (scene.mass(i), b.item.density_kg_m3))
+            })
             .collect(),
     })
 }

@@ -9,9 +9,10 @@
 //!   ground (`auto`);
 //! * [`plane`]: the support plane;
 //! * cropping to the [`Workspace`];
-//! * [`segment`]: normals, creases and regions: the object candidates.
+//! * [`segment`]: normals, creases and regions: the object candidates;
+//! * [`objects`]: per object, principal axes, an oriented box, volume and mass.
 //!
-//! Not built yet (issue 4): per-object fits, volume and mass, contacts.
+//! Not built yet (issue 4): cuboid and cylinder fits, contacts.
 
 use std::time::{Duration, Instant};
 
@@ -20,12 +21,14 @@ use stiction_shared::FrameHeader;
 
 pub mod deproject;
 pub mod fuse;
+pub mod objects;
 pub mod plane;
 pub mod segment;
 pub mod world;
 
 use deproject::RayTable;
 use fuse::{FuseError, FusionParams};
+use objects::{Object, ObjectParams};
 use plane::{Plane, PlaneError, PlaneParams};
 use segment::{SegmentParams, Segmentation, View};
 use world::Transform;
@@ -100,6 +103,8 @@ pub struct PerceptionParams {
     pub workspace: Workspace,
     /// Segmentation.
     pub segment: SegmentParams,
+    /// Per-object fits, volume and mass.
+    pub objects: ObjectParams,
 }
 
 /// Why a frame could not be analysed.
@@ -129,6 +134,8 @@ pub struct Analysis {
     pub points: Vec<[f32; 3]>,
     /// Labels per pixel.
     pub segmentation: Segmentation,
+    /// The objects.
+    pub objects: Vec<Object>,
     /// Time per stage.
     pub timings: Vec<(&'static str, Duration)>,
 }
@@ -213,12 +220,15 @@ pub fn analyze(
     lap("normals", &mut timings);
     let segmentation = segment::segment(&depth_m, &points, &normals, &ground, &inside, &view, seg);
     lap("segment", &mut timings);
+    let objects = objects::describe(&segmentation, &points, &ground, &params.objects);
+    lap("objects", &mut timings);
     Ok(Analysis {
         world_from_camera,
         ground,
         depth_m,
         points,
         segmentation,
+        objects,
         timings,
     })
 }

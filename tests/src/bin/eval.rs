@@ -93,6 +93,7 @@ fn perception(
     let (mut single, mut fused) = (SegmentationScore::default(), SegmentationScore::default());
     let mut rejected = 0;
     let mut times = Vec::new();
+    let (mut mass_errors, mut mass_signed, mut inside) = (Vec::new(), Vec::new(), 0usize);
     let mut stages: Vec<(&'static str, Vec<f64>)> = Vec::new();
     for seed in first..first + piles {
         let e = match eval::pile(&catalogue, seed, objects, frames, params) {
@@ -146,6 +147,18 @@ fn perception(
                 println!("        missed (fused): {line}");
             }
         }
+        let m = e.masses(f, &e.fused, params);
+        for c in &m {
+            if verbose {
+                println!(
+                    "        mass (fused): {} true {:.2} kg, estimated {:.2} kg",
+                    c.kind, c.true_kg, c.estimated_kg
+                );
+            }
+            mass_errors.push((c.estimated_kg - c.true_kg).abs() / c.true_kg);
+            mass_signed.push((c.estimated_kg - c.true_kg) / c.true_kg);
+            inside += usize::from(c.inside);
+        }
         single.add(s);
         fused.add(f);
     }
@@ -168,5 +181,22 @@ fn perception(
         })
         .collect();
     println!("median ms per stage, single frame: {}", medians.join(", "));
+    let checked = mass_errors.len();
+    mass_errors.sort_by(f64::total_cmp);
+    mass_signed.sort_by(f64::total_cmp);
+    let at = |v: &[f64], q: f64| {
+        v.get((q * (v.len().max(1) - 1) as f64) as usize)
+            .copied()
+            .unwrap_or(f64::NAN)
+    };
+    println!(
+        "mass of {checked} matched objects (fused, true material density): median |error| {:.1} %, \
+         signed error p10/p50/p90 {:+.0}/{:+.0}/{:+.0} %, true mass inside the interval for {:.0} %",
+        100.0 * at(&mass_errors, 0.5),
+        100.0 * at(&mass_signed, 0.1),
+        100.0 * at(&mass_signed, 0.5),
+        100.0 * at(&mass_signed, 0.9),
+        100.0 * inside as f64 / checked.max(1) as f64
+    );
     ExitCode::SUCCESS
 }

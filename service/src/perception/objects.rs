@@ -1,0 +1,195 @@
+//! Per object: centroid and principal axes, a tight oriented box, and the volume down to
+//! whatever the object rests on, then the mass interval from a density prior.
+//!
+//! **Volume.** The camera sees an object's top; what is below is hidden. The volume is the
+//! column under the seen top surface down to the support: the ground plane, or the top of
+//! the object beneath where that object's footprint reaches. The column is gathered on a
+//! horizontal grid of `grid_m` cells: per cell, the highest point of the object seen there.
+//! An object seen down to some height is taken to reach no lower: its lowest seen point
+//! bounds its columns from below (a plank lying across others is as thick as its seen
+//! edge). A column over-fills what curves away below its widest line (under a log's
+//! belly) and what is hollow, and under-fills what an object hides of itself; the interval the mass is given in is meant
+//! to cover both (see [`ObjectParams::volume_band`]).
+
+use nalgebra::{Matrix3, Vector3};
+use serde::Deserialize;
+
+use super::plane::Plane;
+use super::segment::{GROUND, NONE, Segmentation};
+
+/// Per-object parameters (`[perception.objects]`).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObjectParams {
+    /// Density prior, kg/m³: [lowest, expected, highest].
+    pub density_kg_m3: [f64; 3],
+    /// Cell of the horizontal grid the volume is summed on, m.
+    pub grid_m: f64,
+    /// The volume lies within [volume × band₀, volume × band₁]: the mass interval's
+    /// allowance for what the camera cannot see.
+    pub volume_band: [f64; 2],
+}
+
+impl Default for ObjectParams {
+    fn default() -> Self {
+        Self {
+            density_kg_m3: [400.0, 700.0, 2400.0],
+            grid_m: 0.01,
+            volume_band: [0.6, 1.3],
+        }
+    }
+}
+
+/// One object candidate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Object {
+    /// Its label in the segmentation.
+    pub label: u32,
+    /// Pixels seen.
+    pub pixels: usize,
+    /// Centroid of the seen points, world frame, m.
+    pub centroid: [f64; 3],
+    /// Principal axes of the seen points (unit, largest spread first).
+    pub axes: [[f64; 3]; 3],
+    /// Centre of the oriented box: the seen points along the principal axes, extended
+    /// down to the support.
+    pub box_centre: [f64; 3],
+    /// The box's horizontal axes (unit; major first) and its size along them and up, m.
+    pub box_axes: [[f64; 2]; 2],
+    /// Size: along the major horizontal axis, the minor one, and height to the support, m.
+    pub box_size: [f64; 3],
+    /// Volume down to the support, m³.
+    pub volume_m3: f64,
+    /// Mass: [lowest, expected, highest], kg.
+    pub mass_kg: [f64; 3],
+}
+
+/// Describes every object of `seg`, from its `points` (world frame), resting on `ground`
+/// (world frame, normal up) or on each other.
+pub fn describe(
+    seg: &Segmentation,
+    points: &[[f32; 3]],
+    ground: &Plane,
+    params: &ObjectParams,
+) -> Vec<Object> {
+    let n = seg.count as usize + 1;
+    let p64 = |p: &[f32; 3]| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+    // Heights above the ground, and the centroid and scatter of each object's points.
+    let mut sum = vec![Vector3::zeros(); n];
+    let mut count = vec![0usize; n];
+    for (&l, p) in seg.labels.iter().zip(points) {
+        if l != NONE && l != GROUND {
+            sum[l as usize] += p64(p);
+            count[l as usize] += 1;
+        }
+    }
+    let centroid: Vec<Vector3<f64>> = (0..n).map(|l| sum[l] / count[l].max(1) as f64).collect();
+    let mut scatter = vec![Matrix3::zeros(); n];
+    // Horizontal scatter (for the box's yaw).
+    let mut flat = vec![[0.0f64; 3]; n];
+    for (&l, p) in seg.labels.iter().zip(points) {
+        if l != NONE && l != GROUND {
+            let d = p64(p) - centroid[l as usize];
+            scatter[l as usize] += d * d.transpose();
+            let f = &mut flat[l as usize];
+            f[0] += d.x * d.x;
+            f[1] += d.x * d.y;
+            f[2] += d.y * d.y;
+        }
+    }
+    // The major horizontal axis of each object.
+    let yaw: Vec<[f64; 2]> = flat
+        .iter()
+        .map(|&[xx, xy, yy]| {
+            let angle = 0.5 * (2.0 * xy).atan2(xx - yy);
+            [angle.cos(), angle.sin()]
+        })
+        .collect();
+    // Extents along the horizontal axes, and the top height per grid cell.
+    let cell = params.grid_m;
+    let mut lo = vec![[f64::INFINITY; 2]; n];
+    let mut hi = vec![[f64::NEG_INFINITY; 2]; n];
+    let mut top = vec![f64::NEG_INFINITY; n];
+    let mut heights: Vec<Vec<f32>> = vec![Vec::new(); n];
+    let mut cells: std::collections::HashMap<(u32, i32, i32), f64> = Default::default();
+    for (&l, p) in seg.labels.iter().zip(points) {
+        if l == NONE || l == GROUND {
+            continue;
+        }
+        let li = l as usize;
+        let q = p64(p);
+        let h = ground.distance(*p);
+        let d = q - centroid[li];
+        let [cx, cy] = yaw[li];
+        let (a, b) = (d.x * cx + d.y * cy, -d.x * cy + d.y * cx);
+        lo[li] = [lo[li][0].min(a), lo[li][1].min(b)];
+        hi[li] = [hi[li][0].max(a), hi[li][1].max(b)];
+        top[li] = top[li].max(h);
+        heights[li].push(h as f32);
+        let key = (l, (q.x / cell).floor() as i32, (q.y / cell).floor() as i32);
+        let e = cells.entry(key).or_insert(f64::NEG_INFINITY);
+        *e = e.max(h);
+    }
+    // What lies under a cell of object l: the highest other object whose box footprint
+    // covers the cell and whose top is below this cell's top.
+    let covers = |m: usize, x: f64, y: f64| {
+        let d = Vector3::new(x, y, 0.0) - Vector3::new(centroid[m].x, centroid[m].y, 0.0);
+        let [cx, cy] = yaw[m];
+        let (a, b) = (d.x * cx + d.y * cy, -d.x * cy + d.y * cx);
+        (lo[m][0]..=hi[m][0]).contains(&a) && (lo[m][1]..=hi[m][1]).contains(&b)
+    };
+    // An object seen down to some height reaches no lower than that: the lowest seen point
+    // (the second percentile, against stray pixels) bounds every column from below.
+    let bottom: Vec<f64> = heights
+        .iter_mut()
+        .map(|h| {
+            if h.is_empty() {
+                return 0.0;
+            }
+            h.sort_by(f32::total_cmp);
+            h[(h.len() - 1) * 2 / 100] as f64
+        })
+        .collect();
+    let mut volume = vec![0.0f64; n];
+    for (&(l, i, j), &h) in &cells {
+        let (x, y) = ((i as f64 + 0.5) * cell, (j as f64 + 0.5) * cell);
+        let support = (1..n)
+            .filter(|&m| m != l as usize && count[m] > 0 && top[m] < h && covers(m, x, y))
+            .map(|m| top[m])
+            .fold(bottom[l as usize].max(0.0), f64::max);
+        volume[l as usize] += (h - support).max(0.0) * cell * cell;
+    }
+    (1..n)
+        .filter(|&l| count[l] > 0)
+        .map(|l| {
+            let e = scatter[l].symmetric_eigen();
+            let mut order = [0, 1, 2];
+            order.sort_by(|&a, &b| e.eigenvalues[b].total_cmp(&e.eigenvalues[a]));
+            let axes = order.map(|k| {
+                let c = e.eigenvectors.column(k);
+                [c.x, c.y, c.z]
+            });
+            let [cx, cy] = yaw[l];
+            let (ma, mb) = ((lo[l][0] + hi[l][0]) / 2.0, (lo[l][1] + hi[l][1]) / 2.0);
+            let c = centroid[l];
+            let v = volume[l];
+            let [d0, d1, d2] = params.density_kg_m3;
+            let [b0, b1] = params.volume_band;
+            Object {
+                label: l as u32,
+                pixels: count[l],
+                centroid: [c.x, c.y, c.z],
+                axes,
+                box_centre: [
+                    c.x + ma * cx - mb * cy,
+                    c.y + ma * cy + mb * cx,
+                    top[l] / 2.0,
+                ],
+                box_axes: [[cx, cy], [-cy, cx]],
+                box_size: [hi[l][0] - lo[l][0], hi[l][1] - lo[l][1], top[l]],
+                volume_m3: v,
+                mass_kg: [v * b0 * d0, v * d1, v * b1 * d2],
+            }
+        })
+        .collect()
+}
