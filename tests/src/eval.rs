@@ -85,6 +85,42 @@ impl Evaluated {
             .collect()
     }
 
+    /// What each unmatched predicted segment of `analysis` covers: its pixels and the true
+    /// labels making up most of it.
+    pub fn false_positives(&self, score: &SegmentationScore, analysis: &Analysis) -> Vec<String> {
+        let labels = &analysis.segmentation.labels;
+        let mut out = Vec::new();
+        for l in 1..=analysis.segmentation.count {
+            if score.matches.iter().any(|m| m.1 == l) {
+                continue;
+            }
+            let mut parts: std::collections::HashMap<u16, usize> = Default::default();
+            let mut size = 0;
+            for (i, &x) in labels.iter().enumerate() {
+                if x == l {
+                    *parts.entry(self.labels[i]).or_default() += 1;
+                    size += 1;
+                }
+            }
+            let mut parts: Vec<(u16, usize)> = parts.into_iter().collect();
+            parts.sort_by_key(|p| std::cmp::Reverse(p.1));
+            let described: Vec<String> = parts
+                .iter()
+                .take(2)
+                .map(|&(t, n)| {
+                    let name = match t {
+                        0 => "ground".to_string(),
+                        u16::MAX => "none".to_string(),
+                        t => format!("{} {t}", self.kinds.get(&t).map_or("?", |k| k.as_str())),
+                    };
+                    format!("{:.0}% {name}", 100.0 * n as f64 / size as f64)
+                })
+                .collect();
+            out.push(format!("seg {l} ({size} px): {}", described.join(", ")));
+        }
+        out
+    }
+
     /// Why each visible true object of `analysis` went unmatched: its kind, pixels, and
     /// the predicted segments holding at least a fifth of it (with their share of it, and
     /// how much of each segment is other objects).

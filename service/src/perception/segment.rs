@@ -23,6 +23,8 @@
 //!    boundary hardly.
 //! 8. The visible parts of a compound object (pallet boards, truss chords: parallel,
 //!    equally long, ends aligned, side by side) are merged.
+//! 9. A small region nearly touching a larger neighbour in space joins it (a side seen
+//!    edge-on, cut off by its own steepness).
 
 use serde::Deserialize;
 
@@ -71,6 +73,10 @@ pub struct SegmentParams {
     pub parts_max_gap_m: f64,
     /// ...and at least this long (and three times longer than wide), m.
     pub parts_min_length_m: f64,
+    /// A region smaller than this (m² seen) joins a larger neighbour (step 9)...
+    pub absorb_area_m2: f64,
+    /// ...when the median gap across their image boundary is at most this, m.
+    pub absorb_gap_m: f64,
 }
 
 impl Default for SegmentParams {
@@ -91,6 +97,8 @@ impl Default for SegmentParams {
             parts_end_m: 0.05,
             parts_max_gap_m: 0.35,
             parts_min_length_m: 0.3,
+            absorb_area_m2: 0.006,
+            absorb_gap_m: 0.03,
         }
     }
 }
@@ -439,7 +447,96 @@ pub fn segment(
         frontier.retain(|&i| labels[i] == NONE);
     }
     let convex = merge_convex(labels, count, depth, points, normals, view, params);
-    merge_parts(convex, points, params)
+    let parts = merge_parts(convex, points, params);
+    absorb_small(parts, depth, points, view, params)
+}
+
+/// Step 9: a small region beside a larger one, nearly touching it in space, is a piece of
+/// it: a side seen edge-on, cut off by its own steepness. It joins the neighbour it shares
+/// the longest image boundary with, when the median gap across that boundary is at most
+/// `absorb_gap_m`.
+fn absorb_small(
+    mut seg: Segmentation,
+    depth: &[f32],
+    points: &[[f32; 3]],
+    view: &View,
+    params: &SegmentParams,
+) -> Segmentation {
+    let (w, h) = (view.width, view.height);
+    let n = seg.count as usize + 1;
+    let is_object = |l: u32| l != NONE && l != GROUND;
+    let mut area = vec![0.0f64; n];
+    for (&l, &z) in seg.labels.iter().zip(depth) {
+        if is_object(l) {
+            area[l as usize] += (z as f64 / view.fx).powi(2);
+        }
+    }
+    // Gaps across each boundary, per (small, other) pair.
+    let mut gaps: std::collections::HashMap<(u32, u32), Vec<f32>> = Default::default();
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            let a = seg.labels[i];
+            if !is_object(a) {
+                continue;
+            }
+            for j in [i + 1, i + w] {
+                if (j == i + 1 && u + 1 >= w) || (j == i + w && v + 1 >= h) {
+                    continue;
+                }
+                let b = seg.labels[j];
+                if !is_object(b) || b == a {
+                    continue;
+                }
+                let d = sub(points[i], points[j]);
+                let gap = dot(d, d).sqrt();
+                for (small, other) in [(a, b), (b, a)] {
+                    if area[small as usize] < params.absorb_area_m2
+                        && area[other as usize] > area[small as usize]
+                    {
+                        gaps.entry((small, other)).or_default().push(gap);
+                    }
+                }
+            }
+        }
+    }
+    let mut into = vec![0u32; n];
+    let mut best_len = vec![0usize; n];
+    for ((small, other), mut g) in gaps {
+        g.sort_by(f32::total_cmp);
+        let median = g[g.len() / 2] as f64;
+        if median <= params.absorb_gap_m && g.len() > best_len[small as usize] {
+            best_len[small as usize] = g.len();
+            into[small as usize] = other;
+        }
+    }
+    // Follow chains (a small piece into a piece that itself joins another).
+    let target = |mut l: u32| {
+        for _ in 0..n {
+            if into[l as usize] == 0 {
+                break;
+            }
+            l = into[l as usize];
+        }
+        l
+    };
+    let mut new_id = vec![0u32; n];
+    let mut count = 0;
+    for l in 1..n as u32 {
+        let t = target(l) as usize;
+        if new_id[t] == 0 {
+            count += 1;
+            new_id[t] = count;
+        }
+        new_id[l as usize] = new_id[t];
+    }
+    for l in seg.labels.iter_mut() {
+        if is_object(*l) {
+            *l = new_id[*l as usize];
+        }
+    }
+    seg.count = count;
+    seg
 }
 
 /// The shape of a region that [`merge_parts`] compares.

@@ -146,6 +146,9 @@ fn perception(
             for line in e.misses(f, &e.fused) {
                 println!("        missed (fused): {line}");
             }
+            for line in e.false_positives(f, &e.fused) {
+                println!("        extra (fused): {line}");
+            }
         }
         let m = e.masses(f, &e.fused, params);
         for c in &m {
