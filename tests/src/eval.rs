@@ -269,12 +269,14 @@ fn colour(l: u32) -> [u8; 3] {
     }
 }
 
-/// Writes the true labels (left) and the predicted ones (right) side by side as a PNG.
+/// Writes the true labels (left) and the predicted ones (right, crease pixels white) side
+/// by side as a PNG.
 pub fn write_comparison(
     path: &std::path::Path,
     width: usize,
     truth: &[u16],
     predicted: &[u32],
+    creases: &[bool],
 ) -> std::io::Result<()> {
     let height = truth.len() / width;
     let mut rgb = Vec::with_capacity(truth.len() * 6);
@@ -284,7 +286,12 @@ pub fn write_comparison(
             rgb.extend(colour(if t == u16::MAX { u32::MAX } else { t as u32 }));
         }
         for u in 0..width {
-            rgb.extend(colour(predicted[v * width + u]));
+            let i = v * width + u;
+            if creases.get(i).copied().unwrap_or(false) {
+                rgb.extend([255, 255, 255]);
+            } else {
+                rgb.extend(colour(predicted[i]));
+            }
         }
     }
     let file = std::io::BufWriter::new(std::fs::File::create(path)?);

@@ -56,8 +56,12 @@ pub struct SegmentParams {
     /// The steepest surface slope, in footprints per pixel, that is still one surface.
     pub jump_slope: f64,
     /// Two normals `step` apart that differ by more than this and meet concavely are a
-    /// crease, degrees.
+    /// crease, degrees...
     pub crease_deg: f64,
+    /// ...concavely enough: LCCP's (n₁ − n₂)·(p₁ − p₂) below minus this times |p₁ − p₂|
+    /// (about −1 across a right-angled crease; noise between normals 30° apart reaches at
+    /// most ±0.52).
+    pub crease_concavity: f32,
     /// Regions smaller than this are fragments, m² (of surface seen).
     pub min_area_m2: f64,
     /// Two regions whose boundary's mean concavity (LCCP's (n₁ − n₂)·(p₁ − p₂), per metre
@@ -90,6 +94,7 @@ impl Default for SegmentParams {
             jump_sigmas: 4.0,
             jump_slope: 3.0,
             crease_deg: 30.0,
+            crease_concavity: 0.0,
             min_area_m2: 0.0015,
             merge_concavity: 0.15,
             merge_min_pairs: 20,
@@ -147,15 +152,8 @@ pub fn smooth(depth_m: &[f32], view: &View, radius: usize, sigmas: f64) -> Vec<f
             if z.is_nan() {
                 continue;
             }
-            let g = gate(z);
-            let (mut sum, mut n) = (0.0f32, 0u32);
-            for &d in &row[u.saturating_sub(radius)..(u + radius + 1).min(w)] {
-                if (d - z).abs() <= g {
-                    sum += d;
-                    n += 1;
-                }
-            }
-            across[v * w + u] = sum / n as f32;
+            let window = &row[u.saturating_sub(radius)..(u + radius + 1).min(w)];
+            across[v * w + u] = gated_mean(window.iter().copied(), z, gate(z));
         }
     }
     let mut out = vec![f32::NAN; depth_m.len()];
@@ -165,19 +163,24 @@ pub fn smooth(depth_m: &[f32], view: &View, radius: usize, sigmas: f64) -> Vec<f
             if z.is_nan() {
                 continue;
             }
-            let g = gate(z);
-            let (mut sum, mut n) = (0.0f32, 0u32);
-            for vv in v.saturating_sub(radius)..(v + radius + 1).min(h) {
-                let d = across[vv * w + u];
-                if (d - z).abs() <= g {
-                    sum += d;
-                    n += 1;
-                }
-            }
-            out[v * w + u] = sum / n as f32;
+            let window =
+                (v.saturating_sub(radius)..(v + radius + 1).min(h)).map(|vv| across[vv * w + u]);
+            out[v * w + u] = gated_mean(window, z, gate(z));
         }
     }
     out
+}
+
+/// The mean of the values of `window` (NaN = no data) within `gate` of `centre`.
+fn gated_mean(window: impl Iterator<Item = f32>, centre: f32, gate: f32) -> f32 {
+    let (mut sum, mut n) = (0.0f32, 0u32);
+    for d in window {
+        if (d - centre).abs() <= gate {
+            sum += d;
+            n += 1;
+        }
+    }
+    sum / n as f32
 }
 
 fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
@@ -265,6 +268,8 @@ pub struct Segmentation {
     pub labels: Vec<u32>,
     /// Number of objects.
     pub count: u32,
+    /// Whether each pixel was found on a crease (step 4), for pictures and diagnosis.
+    pub creases: Vec<bool>,
 }
 
 /// Disjoint sets over pixel indices, by size, with path halving.
@@ -355,7 +360,12 @@ pub fn segment(
                 if !object[j] || nj[0].is_nan() || (depth[j] - depth[i]).abs() > limit {
                     continue;
                 }
-                if dot(ni, nj) < cos_crease && dot(sub(ni, nj), sub(points[i], points[j])) < 0.0 {
+                let d = sub(points[i], points[j]);
+                let len = dot(d, d).sqrt();
+                if len > 0.0
+                    && dot(ni, nj) < cos_crease
+                    && dot(sub(ni, nj), d) < -params.crease_concavity * len
+                {
                     // Every pixel from one to the other: a crease line with a gap would
                     // let the regions on its two sides grow into one.
                     for k in 0..=s {
@@ -448,7 +458,9 @@ pub fn segment(
     }
     let convex = merge_convex(labels, count, depth, points, normals, view, params);
     let parts = merge_parts(convex, points, params);
-    absorb_small(parts, depth, points, view, params)
+    let mut seg = absorb_small(parts, depth, points, view, params);
+    seg.creases = crease;
+    seg
 }
 
 /// Step 9: a small region beside a larger one, nearly touching it in space, is a piece of
@@ -745,5 +757,6 @@ fn merge_convex(
     Segmentation {
         labels,
         count: merged,
+        creases: Vec::new(),
     }
 }

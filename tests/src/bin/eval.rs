@@ -109,7 +109,13 @@ fn perception(
             for (name, a) in [("single", &e.single), ("fused", &e.fused)] {
                 let path = dir.join(format!("seed-{seed}-{name}.png"));
                 if let Err(err) = std::fs::create_dir_all(dir).and_then(|_| {
-                    eval::write_comparison(&path, width, &e.labels, &a.segmentation.labels)
+                    eval::write_comparison(
+                        &path,
+                        width,
+                        &e.labels,
+                        &a.segmentation.labels,
+                        &a.segmentation.creases,
+                    )
                 }) {
                     eprintln!("cannot write {}: {err}", path.display());
                     return ExitCode::FAILURE;
