@@ -46,6 +46,8 @@ pub struct SegmentParams {
     pub smoothing_sigmas: f64,
     /// Normals and creases look this many pixels either side.
     pub step: usize,
+    /// Normals are averaged over this many pixels either side (0: not at all).
+    pub normal_radius: usize,
     /// A pixel within this many σ of the support plane is ground...
     pub ground_sigmas: f64,
     /// ...or within this distance, m.
@@ -89,11 +91,12 @@ impl Default for SegmentParams {
             smoothing_radius: 2,
             smoothing_sigmas: 2.5,
             step: 3,
+            normal_radius: 3,
             ground_sigmas: 3.0,
             ground_min_m: 0.01,
             jump_sigmas: 4.0,
             jump_slope: 3.0,
-            crease_deg: 30.0,
+            crease_deg: 20.0,
             crease_concavity: 0.0,
             min_area_m2: 0.0015,
             merge_concavity: 0.15,
@@ -258,7 +261,58 @@ pub fn normals(
             out[i] = n.map(|c| sign * c / len);
         }
     }
-    out
+    smooth_normals(&out, depth, view, params)
+}
+
+/// Averages each normal with its neighbours' within `normal_radius` pixels (separably,
+/// leaving out neighbours across a depth jump), and renormalises: a normal from differences
+/// a few pixels long is noisy by some 10° on a D435 frame, enough to fake a crease.
+fn smooth_normals(
+    normals: &[[f32; 3]],
+    depth: &[f32],
+    view: &View,
+    params: &SegmentParams,
+) -> Vec<[f32; 3]> {
+    let r = params.normal_radius;
+    if r == 0 {
+        return normals.to_vec();
+    }
+    let (w, h) = (view.width, view.height);
+    let g = gain(params);
+    let pass = |input: &[[f32; 3]], horizontal: bool| -> Vec<[f32; 3]> {
+        let mut out = vec![[f32::NAN; 3]; input.len()];
+        for v in 0..h {
+            for u in 0..w {
+                let i = v * w + u;
+                if input[i][0].is_nan() {
+                    continue;
+                }
+                let limit = jump(view, params, g, depth[i], r);
+                let mut acc = [0.0f32; 3];
+                let (lo, hi, pos) = if horizontal {
+                    (u.saturating_sub(r), (u + r + 1).min(w), u)
+                } else {
+                    (v.saturating_sub(r), (v + r + 1).min(h), v)
+                };
+                let _ = pos;
+                for k in lo..hi {
+                    let j = if horizontal { v * w + k } else { k * w + u };
+                    let n = input[j];
+                    if n[0].is_nan() || (depth[j] - depth[i]).abs() > limit {
+                        continue;
+                    }
+                    acc = [acc[0] + n[0], acc[1] + n[1], acc[2] + n[2]];
+                }
+                let len = dot(acc, acc).sqrt();
+                if len > 0.0 {
+                    out[i] = acc.map(|c| c / len);
+                }
+            }
+        }
+        out
+    };
+    let across = pass(normals, true);
+    pass(&across, false)
 }
 
 /// A segmentation: a label per pixel ([`GROUND`], [`NONE`], or an object 1..=count).
