@@ -45,6 +45,8 @@ pub struct DaemonConfig {
     pub status: StatusParams,
     /// `[camera]`
     pub camera: CameraConfig,
+    /// `[perception]`
+    pub perception: crate::perception::PerceptionParams,
 }
 
 /// `[frames]`: intake of depth frames.
@@ -149,6 +151,9 @@ impl DaemonConfig {
         self.camera
             .check()
             .map_err(|(key, reason)| (format!("camera.{key}"), reason))?;
+        self.perception
+            .check()
+            .map_err(|(key, reason)| (format!("perception.{key}"), reason))?;
         Ok(())
     }
 
@@ -211,6 +216,28 @@ mod tests {
         );
         let e = parse("[daemon]\nprefix = \"a b\"\n").unwrap_err();
         assert!(e.starts_with("test.toml: daemon.prefix:"), "{e}");
+        let e = parse("[perception.segment]\nstep = 0\n").unwrap_err();
+        assert_eq!(
+            e,
+            "test.toml: perception.segment.step: must be between 1 and 20, got 0"
+        );
+        let e = parse("[perception.objects]\ndensity_kg_m3 = [700.0, 400.0, 900.0]\n").unwrap_err();
+        assert!(
+            e.starts_with("test.toml: perception.objects.density_kg_m3: must be"),
+            "{e}"
+        );
+        let e = parse("[perception.segment]\nstepp = 3\n").unwrap_err();
+        assert!(
+            e.starts_with("test.toml: perception.segment.stepp: unknown field"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn the_shipped_config_has_the_built_in_perception_defaults() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/stictiond.toml");
+        let c = DaemonConfig::load(&path).unwrap();
+        assert_eq!(c.perception, crate::perception::PerceptionParams::default());
     }
 
     #[test]

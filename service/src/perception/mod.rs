@@ -107,6 +107,116 @@ pub struct PerceptionParams {
     pub objects: ObjectParams,
 }
 
+impl PerceptionParams {
+    /// Checks every value's range; on failure, the key's path under `[perception]` and why.
+    pub fn check(&self) -> Result<(), (String, String)> {
+        fn within(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), (String, String)> {
+            if v.is_finite() && (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err((
+                    key.into(),
+                    format!("must be between {lo} and {hi}, got {v}"),
+                ))
+            }
+        }
+        let n = &self.noise;
+        within("noise.subpixel", n.subpixel, 1e-4, 10.0)?;
+        within("noise.baseline_m", n.baseline_m, 1e-3, 1.0)?;
+        let f = &self.fusion;
+        within("fusion.outlier_sigmas", f.outlier_sigmas, 0.5, 100.0)?;
+        within("fusion.min_agreeing", f.min_agreeing, 0.0, 1.0)?;
+        let p = &self.plane;
+        within("plane.iterations", p.iterations as f64, 1.0, 100_000.0)?;
+        within("plane.stride", p.stride as f64, 1.0, 1000.0)?;
+        within("plane.sample_stride", p.sample_stride as f64, 1.0, 1000.0)?;
+        within("plane.inlier_sigmas", p.inlier_sigmas, 0.1, 100.0)?;
+        within("plane.min_inlier_m", p.min_inlier_m, 0.0, 1.0)?;
+        within("plane.max_tilt_deg", p.max_tilt_deg, 0.0, 90.0)?;
+        within("plane.min_support", p.min_support, 0.0, 1.0)?;
+        let w = &self.workspace;
+        for k in 0..3 {
+            if !(w.min_m[k].is_finite() && w.max_m[k].is_finite() && w.min_m[k] < w.max_m[k]) {
+                return Err((
+                    "workspace".into(),
+                    format!(
+                        "min_m must be below max_m on every axis, got {:?} and {:?}",
+                        w.min_m, w.max_m
+                    ),
+                ));
+            }
+        }
+        let s = &self.segment;
+        within(
+            "segment.smoothing_radius",
+            s.smoothing_radius as f64,
+            0.0,
+            10.0,
+        )?;
+        within("segment.smoothing_sigmas", s.smoothing_sigmas, 0.1, 100.0)?;
+        within("segment.step", s.step as f64, 1.0, 20.0)?;
+        within("segment.normal_radius", s.normal_radius as f64, 0.0, 10.0)?;
+        within("segment.ground_sigmas", s.ground_sigmas, 0.0, 100.0)?;
+        within("segment.ground_min_m", s.ground_min_m, 0.0, 1.0)?;
+        within("segment.jump_sigmas", s.jump_sigmas, 0.0, 100.0)?;
+        within("segment.jump_slope", s.jump_slope, 0.0, 100.0)?;
+        within("segment.crease_deg", s.crease_deg, 0.0, 180.0)?;
+        within(
+            "segment.crease_concavity",
+            s.crease_concavity as f64,
+            0.0,
+            2.0,
+        )?;
+        within("segment.min_area_m2", s.min_area_m2, 0.0, 10.0)?;
+        within("segment.merge_concavity", s.merge_concavity, -2.0, 2.0)?;
+        within(
+            "segment.merge_min_pairs",
+            s.merge_min_pairs as f64,
+            1.0,
+            1e9,
+        )?;
+        within(
+            "segment.parts_parallel_deg",
+            s.parts_parallel_deg,
+            0.0,
+            90.0,
+        )?;
+        within("segment.parts_end_m", s.parts_end_m, 0.0, 10.0)?;
+        within("segment.parts_max_gap_m", s.parts_max_gap_m, 0.0, 10.0)?;
+        within(
+            "segment.parts_min_length_m",
+            s.parts_min_length_m,
+            0.0,
+            100.0,
+        )?;
+        within("segment.absorb_area_m2", s.absorb_area_m2, 0.0, 10.0)?;
+        within("segment.absorb_gap_m", s.absorb_gap_m, 0.0, 1.0)?;
+        let o = &self.objects;
+        let [lo, mid, hi] = o.density_kg_m3;
+        if !(lo > 0.0 && lo <= mid && mid <= hi && hi.is_finite()) {
+            return Err((
+                "objects.density_kg_m3".into(),
+                format!(
+                    "must be [lowest, expected, highest] with 0 < lowest <= expected <= highest, got {:?}",
+                    o.density_kg_m3
+                ),
+            ));
+        }
+        within("objects.grid_m", o.grid_m, 1e-3, 1.0)?;
+        let [b0, b1] = o.volume_band;
+        if !(b0 > 0.0 && b0 <= 1.0 && b1 >= 1.0 && b1.is_finite()) {
+            return Err((
+                "objects.volume_band".into(),
+                format!(
+                    "must be [low, high] with 0 < low <= 1 <= high, got {:?}",
+                    o.volume_band
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// Why a frame could not be analysed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PerceptionError {
