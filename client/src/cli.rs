@@ -26,10 +26,12 @@ pub struct ClientConfig {
     pub daemon: DaemonSection,
     /// `[camera]`.
     pub camera: CameraConfig,
+    /// `[perception]` (for `stiction analyze`).
+    pub perception: stiction_service::perception::PerceptionParams,
 }
 
 impl ClientConfig {
-    /// Reads `[daemon]` and `[camera]` of `file` (or of [`SYSTEM_CONFIG`] when `file` is
+    /// Reads `[daemon]`, `[camera]` and `[perception]` of `file` (or of [`SYSTEM_CONFIG`] when `file` is
     /// `None` and it exists; else defaults). Other tables are the daemon's to check.
     pub fn load(file: Option<&Path>) -> anyhow::Result<Self> {
         let file: Option<PathBuf> = file.map(Path::to_owned).or_else(|| {
@@ -62,7 +64,19 @@ impl ClientConfig {
         camera
             .check()
             .map_err(|(k, r)| anyhow::anyhow!("{}: camera.{k}: {r}", file.display()))?;
-        Ok(Self { daemon, camera })
+        let perception: stiction_service::perception::PerceptionParams = section("perception")
+            .try_into()
+            .map_err(|e: toml::de::Error| {
+                anyhow::anyhow!("{}: perception: {}", file.display(), e.message())
+            })?;
+        perception
+            .check()
+            .map_err(|(k, r)| anyhow::anyhow!("{}: perception.{k}: {r}", file.display()))?;
+        Ok(Self {
+            daemon,
+            camera,
+            perception,
+        })
     }
 
     /// The service names, with `prefix` (from the command line) taking precedence.

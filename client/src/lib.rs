@@ -6,6 +6,7 @@
 //! * [`recording`]: read librealsense `.bag`/`.db3` and stiction captures; write captures.
 //! * [`replay`]: publish a recording as if it were the camera.
 
+pub mod analyze;
 pub mod cli;
 #[cfg(feature = "realsense")]
 pub mod driver;

@@ -7,12 +7,13 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use stiction_client::analyze::{self, AnalyzeError, AnalyzeOptions};
 use stiction_client::cli::{self, ClientConfig, EXIT_FAILURE, EXIT_RECORDING, EXIT_USAGE};
 use stiction_client::record::{self, Limit};
 use stiction_client::recording::RecordingError;
 use stiction_client::replay::{self, Pacing, ReplayError, ReplayOptions};
 use stiction_client::{FramePublisher, QueryClient, QueryError};
-use stiction_shared::{Pose, ServiceNames, StatusReport};
+use stiction_shared::{Pose, PoseSetting, ServiceNames, StatusReport};
 
 /// The recording `stiction demo` replays: a small pile, 424×240, six frames, written by
 /// librealsense (tests/fixtures/make_recordings.py --demo).
@@ -80,6 +81,26 @@ enum Cmd {
     },
     /// Start a daemon, replay a small bundled recording through it, and show its status.
     Demo,
+    /// Find the objects in a recording, offline, with the daemon's perception: a table, or
+    /// the stiction.model/1 JSON.
+    Analyze {
+        /// The recording (.bag, .db3 or .stcap).
+        recording: PathBuf,
+        /// Fuse the first N frames (1..=32).
+        #[arg(long, value_name = "N", default_value_t = 1)]
+        frames: usize,
+        /// Camera pose "tx ty tz qx qy qz qw" (metres, unit quaternion) or "auto" (from
+        /// the support plane) [default: the frames' pose, else the config's].
+        #[arg(long, value_name = "POSE", allow_hyphen_values = true)]
+        world_from_camera: Option<String>,
+        /// Write the object labels here: a 16-bit PNG the size of the depth image,
+        /// pixel = object id, 0 = none.
+        #[arg(long, value_name = "FILE.png")]
+        labels: Option<PathBuf>,
+        /// Machine output (stiction.model/1 JSON) on stdout.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// An error with the exit code it maps to.
@@ -195,6 +216,49 @@ fn run(args: Args) -> Result<(), Failure> {
             );
         }
         Cmd::Demo => demo(ipc_config)?,
+        Cmd::Analyze {
+            recording,
+            frames,
+            world_from_camera,
+            labels,
+            json,
+        } => {
+            if !(1..=32).contains(&frames) {
+                return Err(usage(anyhow::anyhow!(
+                    "--frames must be between 1 and 32, got {frames}"
+                )));
+            }
+            let pose = world_from_camera
+                .map(|p| {
+                    PoseSetting::parse(&p).map_err(|e| anyhow::anyhow!("--world-from-camera: {e}"))
+                })
+                .transpose()
+                .map_err(usage)?;
+            let options = AnalyzeOptions {
+                recording,
+                frames,
+                pose,
+                config_pose: config.camera.world_from_camera,
+                params: config.perception,
+            };
+            let report = analyze::analyze(&options).map_err(|e| {
+                let code = match e {
+                    AnalyzeError::Perception { .. } => EXIT_FAILURE,
+                    _ => EXIT_RECORDING,
+                };
+                Failure(code, e.into())
+            })?;
+            if let Some(path) = &labels {
+                report.write_labels(path).map_err(|e| {
+                    anyhow::anyhow!("{}: cannot write the labels: {e}", path.display())
+                })?;
+            }
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report.json())?);
+            } else {
+                print!("{}", report.table());
+            }
+        }
     }
     Ok(())
 }

@@ -43,3 +43,119 @@ fn a_stack_and_a_log_are_three_objects_in_one_noisy_frame_and_in_fused_frames() 
         println!("{name}: IoU {:?}", score.matches);
     }
 }
+
+#[test]
+fn analyze_prints_the_model_and_writes_the_labels_of_a_simulated_capture() {
+    use std::time::Duration;
+    use stiction_sim::output::{self, Options};
+    use stiction_sim::render::Noise;
+    use stiction_tests::run;
+
+    let dir = tempfile::tempdir().unwrap();
+    let options = Options {
+        seed: 3,
+        objects: 4,
+        frames: 3,
+        camera: output::default_camera(),
+        noise: Noise::D435,
+        pose_known: true,
+        remove_sequence: false,
+        cap_n: None,
+        tolerance_n: 0.05,
+    };
+    let catalogue = stiction_sim::catalogue::Catalogue::builtin();
+    let seq = output::generate(&catalogue, &options, dir.path()).unwrap();
+    let capture = dir.path().join(&seq.capture);
+    let labels = dir.path().join("predicted.png");
+    let out = run(
+        "stiction",
+        &[
+            "analyze",
+            capture.to_str().unwrap(),
+            "--frames",
+            "3",
+            "--json",
+            "--labels",
+            labels.to_str().unwrap(),
+        ],
+        Duration::from_secs(60),
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let model: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(model["schema"], "stiction.model/1");
+    assert_eq!(model["source"]["frames_used"], 3);
+    assert_eq!(model["source"]["width"], 848);
+    let normal = model["support_plane"]["normal"].as_array().unwrap();
+    assert!(normal[2].as_f64().unwrap() > 0.999, "{normal:?}");
+    let objects = model["objects"].as_array().unwrap();
+    assert!(!objects.is_empty());
+    for o in objects {
+        let m = &o["mass_kg"];
+        let (lo, mid, hi) = (
+            m["min"].as_f64().unwrap(),
+            m["expected"].as_f64().unwrap(),
+            m["max"].as_f64().unwrap(),
+        );
+        assert!(0.0 < lo && lo <= mid && mid <= hi, "{o}");
+        // Mechanics is not built: no effort is made up.
+        assert!(
+            o["effort"].is_null() && o["effort_reason"].is_string(),
+            "{o}"
+        );
+    }
+    assert!(model["best"].is_null());
+    // The labels are the objects', the size of the depth image.
+    let (w, h, pixels) = stiction_sim::render::read_labels(&labels).unwrap();
+    assert_eq!((w, h), (848, 480));
+    let ids: Vec<u64> = objects.iter().map(|o| o["id"].as_u64().unwrap()).collect();
+    for &p in &pixels {
+        assert!(
+            p == 0 || ids.contains(&(p as u64)),
+            "label {p} is no object"
+        );
+    }
+    for o in objects {
+        let id = o["id"].as_u64().unwrap() as u16;
+        let count = pixels.iter().filter(|&&p| p == id).count();
+        assert_eq!(count as u64, o["pixels"].as_u64().unwrap(), "object {id}");
+    }
+}
+
+#[test]
+fn analyze_names_what_is_wrong_with_its_arguments_and_recordings() {
+    use std::time::Duration;
+    use stiction_tests::run;
+
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("missing.bag");
+    let out = run(
+        "stiction",
+        &["analyze", missing.to_str().unwrap()],
+        Duration::from_secs(10),
+    );
+    assert_eq!(out.status.code(), Some(3));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("missing.bag"));
+    let out = run(
+        "stiction",
+        &["analyze", missing.to_str().unwrap(), "--frames", "0"],
+        Duration::from_secs(10),
+    );
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--frames"));
+    let out = run(
+        "stiction",
+        &[
+            "analyze",
+            missing.to_str().unwrap(),
+            "--world-from-camera",
+            "0 0 1 2 0 0 0",
+        ],
+        Duration::from_secs(10),
+    );
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--world-from-camera"));
+}
