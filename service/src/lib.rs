@@ -14,5 +14,6 @@ pub mod config;
 pub mod daemon;
 pub mod intake;
 pub mod latency;
+pub mod mechanics;
 pub mod perception;
 pub mod systemd;

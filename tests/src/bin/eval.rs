@@ -21,6 +21,21 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The mechanics model on the simulator's true geometry against its hold tests.
+    Mechanics {
+        /// Piles (seeds first-seed, first-seed + 1, ...).
+        #[arg(long, default_value_t = 20)]
+        piles: u64,
+        /// The first seed.
+        #[arg(long, default_value_t = 1)]
+        first_seed: u64,
+        /// Objects per pile.
+        #[arg(long, default_value_t = 10)]
+        objects: usize,
+        /// Force cap of the hold tests and the model, N.
+        #[arg(long, default_value_t = 500.0)]
+        cap_n: f64,
+    },
     /// Segmentation against the simulator's labels, single frames and fused frames.
     Perception {
         /// Piles (seeds first-seed, first-seed + 1, ...).
@@ -51,6 +66,12 @@ enum Command {
 
 fn main() -> ExitCode {
     match Cli::parse().command {
+        Command::Mechanics {
+            piles,
+            first_seed,
+            objects,
+            cap_n,
+        } => mechanics(first_seed, piles, objects, cap_n),
         Command::Perception {
             piles,
             first_seed,
@@ -206,6 +227,76 @@ fn perception(
         100.0 * at(&mass_signed, 0.5),
         100.0 * at(&mass_signed, 0.9),
         100.0 * inside as f64 / checked.max(1) as f64
+    );
+    ExitCode::SUCCESS
+}
+
+fn mechanics(first: u64, piles: u64, objects: usize, cap_n: f64) -> ExitCode {
+    use stiction_tests::mechanics_eval;
+    let catalogue = Catalogue::builtin();
+    println!(
+        "mechanics (pile model, true geometry) against hold tests, {objects} objects, 13 \
+         directions, cap {cap_n} N; relative error |model - truth| / truth\n"
+    );
+    println!(
+        "{:>5} {:>6} {:>6} {:>7} {:>7} {:>7} {:>8} {:>8} {:>6}",
+        "seed", "pairs", "both", "med %", "p90 %", "max %", "cap both", "failed", "time s"
+    );
+    let mut all = Vec::new();
+    let (mut capped_both, mut mismatched_cap, mut failed) = (0, 0, 0);
+    for seed in first..first + piles {
+        let started = std::time::Instant::now();
+        let pile = match stiction_sim::pile::generate(&catalogue, seed, objects) {
+            Ok(p) => p,
+            Err(e) => {
+                println!("{seed:>5} rejected: {e}");
+                continue;
+            }
+        };
+        let truth = stiction_sim::truth::truth(&pile, Some(cap_n), 0.05);
+        let compared = mechanics_eval::compare(&truth);
+        let mut errors = Vec::new();
+        let (mut cb, mut f) = (0, 0);
+        for c in &compared {
+            match (c.truth_n, c.model_n) {
+                (Some(t), Ok(Some(m))) => errors.push((m - t).abs() / t.max(1e-9)),
+                (None, Ok(None)) => cb += 1,
+                (_, Err(())) => f += 1,
+                _ => mismatched_cap += 1,
+            }
+        }
+        capped_both += cb;
+        failed += f;
+        errors.sort_by(f64::total_cmp);
+        let at = |q: f64| {
+            errors
+                .get(((errors.len().max(1) - 1) as f64 * q) as usize)
+                .copied()
+                .unwrap_or(f64::NAN)
+        };
+        println!(
+            "{seed:>5} {:>6} {:>6} {:>7.1} {:>7.1} {:>7.1} {cb:>8} {f:>8} {:>6.1}",
+            compared.len(),
+            errors.len(),
+            100.0 * at(0.5),
+            100.0 * at(0.9),
+            100.0 * at(1.0),
+            started.elapsed().as_secs_f64()
+        );
+        all.extend(errors);
+    }
+    all.sort_by(f64::total_cmp);
+    let at = |q: f64| {
+        all.get(((all.len().max(1) - 1) as f64 * q) as usize)
+            .copied()
+            .unwrap_or(f64::NAN)
+    };
+    println!(
+        "\n{} object-directions with both finite: median error {:.1} %, p90 {:.1} %; {capped_both} \
+         capped in both, {mismatched_cap} capped in one only, {failed} not computed",
+        all.len(),
+        100.0 * at(0.5),
+        100.0 * at(0.9)
     );
     ExitCode::SUCCESS
 }
