@@ -123,6 +123,11 @@ fn settle(scene: &mut Scene, context: &str) -> Result<f64, PileError> {
         round += 1;
         scene.world.wake_up_all(true);
     }
+    // One more step with every body awake, so every contact carries the impulse the
+    // solver needs to hold the pile (a sleeping body's contacts are not solved), which is
+    // how the contact graph tells a loaded contact from a near miss.
+    scene.world.wake_up_all(true);
+    scene.world.step();
     let overlap = scene.deepest_penetration();
     if overlap.depth_m > MAX_OVERLAP_M {
         return Err(PileError::Overlapping(
@@ -189,7 +194,12 @@ pub fn drop_objects(catalogue: &Catalogue, seed: u64, objects: usize) -> Result<
 /// Manifolds of one pair whose normals are closer than this (cosine; 25°) are one contact.
 pub const SAME_NORMAL_COS: f64 = 0.9;
 
-/// Contact points closer than this count as touching, m.
+/// The two surface points of a contact point may be this much further apart than its
+/// distance says, m.
+pub const CONSISTENT_M: f64 = 0.002;
+
+/// Contact points with a gap larger than this never count as touching, m (those the
+/// engine pushes on have gaps below a millimetre).
 pub const TOUCHING_M: f64 = 0.002;
 
 /// The contact graph of a scene: object–object and object–ground contacts.
@@ -224,9 +234,11 @@ pub fn contacts(scene: &Scene) -> Vec<Contact> {
         let pose1 = scene.world.colliders[pair.collider1].position();
         let pose2 = scene.world.colliders[pair.collider2].position();
         for m in &rigid.manifolds {
-            // A point is the midpoint of its two surface points; it counts when those are
-            // within TOUCHING_M of each other (a manifold may carry points whose reported
-            // distance says touching while the surface points lie apart).
+            // A point is the midpoint of its two surface points. It counts when the engine
+            // pushes on it (a nonzero impulse in the last step) or the surfaces touch or
+            // overlap there, and when its two surface points are as far apart as its
+            // distance says (a manifold may carry points whose reported distance says
+            // touching while the surface points lie apart).
             let points: Vec<[f64; 3]> = m
                 .points
                 .iter()
@@ -235,8 +247,10 @@ pub fn contacts(scene: &Scene) -> Vec<Contact> {
                         pose1.transform_point(p.local_p1),
                         pose2.transform_point(p.local_p2),
                     );
-                    let touching =
-                        (p.dist as f64) <= TOUCHING_M && ((w1 - w2).length() as f64) <= TOUCHING_M;
+                    let dist = p.dist as f64;
+                    let consistent = ((w1 - w2).length() as f64) <= dist.abs() + CONSISTENT_M;
+                    let loaded = p.data.impulse > 0.0 || dist <= 0.0;
+                    let touching = consistent && loaded && dist <= TOUCHING_M;
                     let w = (w1 + w2) * 0.5;
                     touching.then_some([w.x as f64, w.y as f64, w.z as f64])
                 })

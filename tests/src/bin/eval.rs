@@ -259,7 +259,18 @@ fn mechanics(first: u64, piles: u64, objects: usize, cap_n: f64) -> ExitCode {
         let (mut cb, mut f) = (0, 0);
         for c in &compared {
             match (c.truth_n, c.model_n) {
-                (Some(t), Ok(Some(m))) => errors.push((m - t).abs() / t.max(1e-9)),
+                (Some(t), Ok(Some(m))) => {
+                    errors.push((m - t).abs() / t.max(1e-9));
+                    if std::env::var_os("STICTION_EVAL_VERBOSE").is_some()
+                        && (m - t).abs() > 0.15 * t
+                    {
+                        let o = truth.objects.iter().find(|o| o.id == c.object).unwrap();
+                        println!(
+                            "        object {} {} ({:.1} kg) along [{:.2} {:.2} {:.2}]: truth {t:.1} N, model {m:.1} N",
+                            o.id, o.kind, o.mass_kg, c.direction[0], c.direction[1], c.direction[2]
+                        );
+                    }
+                }
                 (None, Ok(None)) => cb += 1,
                 (_, Err(())) => f += 1,
                 _ => mismatched_cap += 1,
