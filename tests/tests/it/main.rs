@@ -5,6 +5,7 @@ mod bad_frames;
 mod cli;
 mod daemon;
 mod deprojection;
+mod mechanics;
 mod perception;
 mod pipeline;
 mod recordings;
