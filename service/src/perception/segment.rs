@@ -586,22 +586,7 @@ fn absorb_small(
         }
         l
     };
-    let mut new_id = vec![0u32; n];
-    let mut count = 0;
-    for l in 1..n as u32 {
-        let t = target(l) as usize;
-        if new_id[t] == 0 {
-            count += 1;
-            new_id[t] = count;
-        }
-        new_id[l as usize] = new_id[t];
-    }
-    for l in seg.labels.iter_mut() {
-        if is_object(*l) {
-            *l = new_id[*l as usize];
-        }
-    }
-    seg.count = count;
+    seg.count = relabel(&mut seg.labels, seg.count, target);
     seg
 }
 
@@ -717,22 +702,7 @@ fn merge_parts(mut seg: Segmentation, points: &[[f32; 3]], params: &SegmentParam
             }
         }
     }
-    let mut new_id = vec![0u32; seg.count as usize + 1];
-    let mut count = 0;
-    for l in 1..=seg.count {
-        let root = sets.find(l) as usize;
-        if new_id[root] == 0 {
-            count += 1;
-            new_id[root] = count;
-        }
-        new_id[l as usize] = new_id[root];
-    }
-    for l in seg.labels.iter_mut() {
-        if *l != NONE && *l != GROUND {
-            *l = new_id[*l as usize];
-        }
-    }
-    seg.count = count;
+    seg.count = relabel(&mut seg.labels, seg.count, |l| sets.find(l));
     seg
 }
 
@@ -793,24 +763,32 @@ fn merge_convex(
             sets.union(a, b);
         }
     }
-    let mut new_id = vec![0u32; count as usize + 1];
-    let mut merged = 0;
-    for l in 1..=count {
-        let root = sets.find(l) as usize;
-        if new_id[root] == 0 {
-            merged += 1;
-            new_id[root] = merged;
-        }
-        new_id[l as usize] = new_id[root];
-    }
-    for l in labels.iter_mut() {
-        if is_object(*l) {
-            *l = new_id[*l as usize];
-        }
-    }
+    let merged = relabel(&mut labels, count, |l| sets.find(l));
     Segmentation {
         labels,
         count: merged,
         creases: Vec::new(),
     }
+}
+
+/// Renumbers the objects of `labels` (1..=count) so that each takes the number of its
+/// group, `root(label)` naming the group, numbered 1.. in order of first label; returns the
+/// number of groups. Ground and no-data pixels stay as they are.
+fn relabel(labels: &mut [u32], count: u32, mut root: impl FnMut(u32) -> u32) -> u32 {
+    let mut new_id = vec![0u32; count as usize + 1];
+    let mut groups = 0;
+    for l in 1..=count {
+        let r = root(l) as usize;
+        if new_id[r] == 0 {
+            groups += 1;
+            new_id[r] = groups;
+        }
+        new_id[l as usize] = new_id[r];
+    }
+    for l in labels.iter_mut() {
+        if *l != NONE && *l != GROUND {
+            *l = new_id[*l as usize];
+        }
+    }
+    groups
 }
