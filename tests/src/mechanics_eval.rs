@@ -16,6 +16,10 @@ pub struct Compared {
     pub truth_n: Option<f64>,
     /// The model, N (`None`: resists the cap; `Err`: could not be computed).
     pub model_n: Result<Option<f64>, ()>,
+    /// Whether the model could not stand from the true contacts and was relaxed.
+    pub relaxed: bool,
+    /// Then, the id of the object that needed the most slack.
+    pub unbalanced: Option<usize>,
 }
 
 /// The `pile` model of a pile's truth: every object a body, every true contact point a
@@ -65,13 +69,18 @@ pub fn compare(truth: &Truth) -> Vec<Compared> {
                 .iter()
                 .position(|o| o.id == b.object)
                 .expect("breakaway of a known object");
+            let effort = mechanics::effort(&model, i, b.direction, truth.cap_n);
             Compared {
                 object: b.object,
                 direction: b.direction,
                 truth_n: b.newtons,
-                model_n: mechanics::effort(&model, i, b.direction, truth.cap_n)
-                    .map(|e| e.newtons)
-                    .map_err(|_| ()),
+                relaxed: effort.as_ref().is_ok_and(|e| e.relaxed),
+                unbalanced: effort
+                    .as_ref()
+                    .ok()
+                    .and_then(|e| e.unbalanced)
+                    .map(|k| truth.objects[k].id),
+                model_n: effort.map(|e| e.newtons).map_err(|_| ()),
             }
         })
         .collect()

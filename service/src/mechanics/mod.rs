@@ -15,9 +15,11 @@
 //! opposite on the other one), and G_ik f = (f, (p_k − c_i) × f). The ground and bodies
 //! outside the model are fixed. λ = cap means "not extractable this way within the cap".
 //!
+//! A pile that cannot stand as modelled (noisy geometry, a missed contact) is solved again
+//! with a costly slack on every equilibrium row, and the effort says it was relaxed.
+//!
 //! Not built yet (issue 5): the `paper` model, the minimum over directions (Fibonacci
-//! sphere and refinement), grasp points and wrist torque, mass intervals, relaxation of
-//! piles that cannot stand.
+//! sphere and refinement), grasp points and wrist torque, mass intervals.
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
@@ -77,6 +79,13 @@ pub struct Effort {
     /// The largest force the pile resists along the direction, N; `None` when it resists
     /// even the cap.
     pub newtons: Option<f64>,
+    /// Whether the pile could not stand as modelled and was relaxed: its equilibrium was
+    /// allowed `slack` of imbalance. A relaxed effort is an estimate to flag, not to trust.
+    pub relaxed: bool,
+    /// The imbalance allowed, summed over the equilibrium rows, N and N·m (0 unless relaxed).
+    pub slack: f64,
+    /// The body that needed the most of it (`None` unless relaxed).
+    pub unbalanced: Option<usize>,
 }
 
 /// Why an effort could not be computed.
@@ -85,8 +94,8 @@ pub enum MechanicsError {
     /// A body or contact index, a direction or a value is unusable.
     #[error("invalid model: {0}")]
     Invalid(String),
-    /// The bodies cannot be in equilibrium even without a pull.
-    #[error("the pile cannot stand as modelled (no equilibrium at zero force): {0:?}")]
+    /// The bodies cannot be in equilibrium even without a pull, and relaxing failed too.
+    #[error("the pile cannot stand as modelled, even relaxed: {0:?}")]
     CannotStand(SolverStatus),
     /// The solver failed.
     #[error("the solver stopped with {0:?}")]
@@ -136,6 +145,29 @@ pub fn effort(
             return Err(MechanicsError::Invalid(format!("contact {k}: {c:?}")));
         }
     }
+    match solve(model, target, d, cap_n, None)? {
+        Some(effort) => Ok(effort),
+        // The pile cannot stand as modelled: relax it, say so, never answer silently.
+        None => solve(model, target, d, cap_n, Some(SLACK_COST))?
+            .ok_or(MechanicsError::CannotStand(SolverStatus::PrimalInfeasible)),
+    }
+}
+
+/// The cost of one newton (or newton-metre) of equilibrium slack against one newton of
+/// effort, when a pile that cannot stand is relaxed: large, so slack is spent only where
+/// the pile cannot otherwise stand, never to raise the effort.
+pub const SLACK_COST: f64 = 1000.0;
+
+/// Builds and solves the SOCP; with `relax`, every equilibrium row gets a slack of that
+/// cost. `Ok(None)` when it is infeasible (only without `relax`).
+fn solve(
+    model: &Model,
+    target: usize,
+    d: Vector3<f64>,
+    cap_n: f64,
+    relax: Option<f64>,
+) -> Result<Option<Effort>, MechanicsError> {
+    let nb = model.bodies.len();
     // Variables: λ, then (a, β1, β2) per contact.
     let nc = model.contacts.len();
     let nx = 1 + 3 * nc;
@@ -179,6 +211,19 @@ pub fn effort(
         }
     }
     let equilibrium_rows = 6 * nb;
+    // Slack: σ⁺ − σ⁻ on every equilibrium row, both ≥ 0, after the contact variables.
+    let slack0 = nx;
+    let nslack = if relax.is_some() {
+        2 * equilibrium_rows
+    } else {
+        0
+    };
+    for r in 0..nslack / 2 {
+        rows.extend([r, r]);
+        cols.extend([slack0 + 2 * r, slack0 + 2 * r + 1]);
+        vals.extend([1.0, -1.0]);
+    }
+    let nx = nx + nslack;
     // 0 ≤ λ ≤ cap (nonnegative cone): s = λ, s = cap − λ.
     let r = equilibrium_rows;
     rows.extend([r, r + 1]);
@@ -187,9 +232,16 @@ pub fn effort(
     b.extend([0.0, cap_n]);
     // Friction cones: s = (μ a, β1, β2) ∈ SOC(3).
     let mut cones: Vec<SupportedConeT<f64>> =
-        vec![ZeroConeT(equilibrium_rows), NonnegativeConeT(2)];
+        vec![ZeroConeT(equilibrium_rows), NonnegativeConeT(2 + nslack)];
+    for k in 0..nslack {
+        rows.push(equilibrium_rows + 2 + k);
+        cols.push(slack0 + k);
+        vals.push(-1.0);
+        b.push(0.0);
+    }
+    let cone_rows = equilibrium_rows + 2 + nslack;
     for (k, c) in model.contacts.iter().enumerate() {
-        let r = equilibrium_rows + 2 + 3 * k;
+        let r = cone_rows + 3 * k;
         rows.extend([r, r + 1, r + 2]);
         cols.extend([1 + 3 * k, 2 + 3 * k, 3 + 3 * k]);
         vals.extend([-c.mu, -1.0, -1.0]);
@@ -201,6 +253,9 @@ pub fn effort(
     let p = CscMatrix::zeros((nx, nx));
     let mut q = vec![0.0; nx];
     q[0] = -1.0;
+    if let Some(cost) = relax {
+        q[slack0..].fill(cost);
+    }
     let settings = DefaultSettings {
         verbose: false,
         ..DefaultSettings::default()
@@ -210,13 +265,30 @@ pub fn effort(
     solver.solve();
     match solver.solution.status {
         SolverStatus::Solved | SolverStatus::AlmostSolved => {
-            let lambda = solver.solution.x[0];
-            Ok(Effort {
+            let x = &solver.solution.x;
+            let lambda = x[0];
+            let slack = &x[slack0..];
+            // Per body: its 6 rows × (σ⁺, σ⁻).
+            let per_body: Vec<f64> = slack
+                .chunks(12)
+                .map(|c| c.iter().map(|v| v.max(0.0)).sum())
+                .collect();
+            let unbalanced = per_body
+                .iter()
+                .enumerate()
+                .max_by(|a, b| a.1.total_cmp(b.1))
+                .map(|(i, _)| i);
+            Ok(Some(Effort {
                 newtons: (lambda < cap_n * (1.0 - 1e-6)).then_some(lambda.max(0.0)),
-            })
+                slack: per_body.iter().sum(),
+                relaxed: relax.is_some(),
+                unbalanced,
+            }))
         }
-        SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
-            Err(MechanicsError::CannotStand(solver.solution.status))
+        SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible
+            if relax.is_none() =>
+        {
+            Ok(None)
         }
         status => Err(MechanicsError::Solver(status)),
     }
@@ -345,15 +417,20 @@ mod tests {
             effort(&m, 0, [2.0, 0.0, 0.0], 100.0),
             Err(MechanicsError::Invalid(_))
         ));
-        // Nothing holds a body up: it cannot stand.
+        // Nothing holds a body up: it cannot stand; relaxed, its weight is the slack.
         let floating = Model {
             bodies: m.bodies.clone(),
             contacts: Vec::new(),
         };
-        assert!(matches!(
-            effort(&floating, 0, [1.0, 0.0, 0.0], 100.0),
-            Err(MechanicsError::CannotStand(_))
-        ));
+        let e = effort(&floating, 0, [1.0, 0.0, 0.0], 100.0).unwrap();
+        assert!(e.relaxed && e.unbalanced == Some(0), "{e:?}");
+        assert!((e.slack - 10.0 * G).abs() < 0.01 * 10.0 * G, "{e:?}");
+        // A pile that stands is never relaxed.
+        let e = effort(&m, 0, [1.0, 0.0, 0.0], 100.0).unwrap();
+        assert!(
+            !e.relaxed && e.slack == 0.0 && e.unbalanced.is_none(),
+            "{e:?}"
+        );
         // Held down beyond the cap: not extractable this way.
         assert_eq!(effort(&m, 0, [0.0, 0.0, 1.0], 50.0).unwrap().newtons, None);
     }

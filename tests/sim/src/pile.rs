@@ -194,6 +194,11 @@ pub fn drop_objects(catalogue: &Catalogue, seed: u64, objects: usize) -> Result<
 /// Manifolds of one pair whose normals are closer than this (cosine; 25°) are one contact.
 pub const SAME_NORMAL_COS: f64 = 0.9;
 
+/// A contact point with a gap up to this counts as resting on, pushed or not, m: the
+/// solver's slop (`normalized_allowed_linear_error`); a leaning block's second ground
+/// point can rest at 0.5 mm with no impulse in a given step.
+pub const RESTING_GAP_M: f64 = 0.001;
+
 /// The two surface points of a contact point may be this much further apart than its
 /// distance says, m.
 pub const CONSISTENT_M: f64 = 0.002;
@@ -235,8 +240,8 @@ pub fn contacts(scene: &Scene) -> Vec<Contact> {
         let pose2 = scene.world.colliders[pair.collider2].position();
         for m in &rigid.manifolds {
             // A point is the midpoint of its two surface points. It counts when the engine
-            // pushes on it (a nonzero impulse in the last step) or the surfaces touch or
-            // overlap there, and when its two surface points are as far apart as its
+            // pushes on it (a nonzero impulse in the last step) or the gap there is within
+            // the solver's slop (soft contacts share a resting load between steps), and when its two surface points are as far apart as its
             // distance says (a manifold may carry points whose reported distance says
             // touching while the surface points lie apart).
             let points: Vec<[f64; 3]> = m
@@ -249,7 +254,7 @@ pub fn contacts(scene: &Scene) -> Vec<Contact> {
                     );
                     let dist = p.dist as f64;
                     let consistent = ((w1 - w2).length() as f64) <= dist.abs() + CONSISTENT_M;
-                    let loaded = p.data.impulse > 0.0 || dist <= 0.0;
+                    let loaded = p.data.impulse > 0.0 || dist <= RESTING_GAP_M;
                     let touching = consistent && loaded && dist <= TOUCHING_M;
                     let w = (w1 + w2) * 0.5;
                     touching.then_some([w.x as f64, w.y as f64, w.z as f64])

@@ -239,11 +239,20 @@ fn mechanics(first: u64, piles: u64, objects: usize, cap_n: f64) -> ExitCode {
          directions, cap {cap_n} N; relative error |model - truth| / truth\n"
     );
     println!(
-        "{:>5} {:>6} {:>6} {:>7} {:>7} {:>7} {:>8} {:>8} {:>6}",
-        "seed", "pairs", "both", "med %", "p90 %", "max %", "cap both", "failed", "time s"
+        "{:>5} {:>6} {:>6} {:>7} {:>7} {:>7} {:>8} {:>8} {:>7} {:>6}",
+        "seed",
+        "pairs",
+        "both",
+        "med %",
+        "p90 %",
+        "max %",
+        "cap both",
+        "failed",
+        "relaxed",
+        "time s"
     );
     let mut all = Vec::new();
-    let (mut capped_both, mut mismatched_cap, mut failed) = (0, 0, 0);
+    let (mut capped_both, mut mismatched_cap, mut failed, mut relaxed) = (0, 0, 0, 0);
     for seed in first..first + piles {
         let started = std::time::Instant::now();
         let pile = match stiction_sim::pile::generate(&catalogue, seed, objects) {
@@ -256,8 +265,19 @@ fn mechanics(first: u64, piles: u64, objects: usize, cap_n: f64) -> ExitCode {
         let truth = stiction_sim::truth::truth(&pile, Some(cap_n), 0.05);
         let compared = mechanics_eval::compare(&truth);
         let mut errors = Vec::new();
-        let (mut cb, mut f) = (0, 0);
+        let (mut cb, mut f, mut rx) = (0, 0, 0);
+        let mut unbalanced: std::collections::BTreeMap<usize, usize> = Default::default();
         for c in &compared {
+            if c.relaxed {
+                // A pile the model cannot hold up from the true contacts: flagged, counted,
+                // not scored.
+                rx += 1;
+                if let Some(id) = c.unbalanced {
+                    *unbalanced.entry(id).or_insert(0) += 1;
+                }
+                continue;
+            }
+
             match (c.truth_n, c.model_n) {
                 (Some(t), Ok(Some(m))) => {
                     errors.push((m - t).abs() / t.max(1e-9));
@@ -278,6 +298,15 @@ fn mechanics(first: u64, piles: u64, objects: usize, cap_n: f64) -> ExitCode {
         }
         capped_both += cb;
         failed += f;
+        relaxed += rx;
+        for (id, n) in &unbalanced {
+            let o = truth.objects.iter().find(|o| o.id == *id).unwrap();
+            println!(
+                "        relaxed {n} times, most slack on object {id} ({}, drift {:.0} um)",
+                o.kind,
+                o.drift_m * 1e6
+            );
+        }
         errors.sort_by(f64::total_cmp);
         let at = |q: f64| {
             errors
@@ -286,7 +315,7 @@ fn mechanics(first: u64, piles: u64, objects: usize, cap_n: f64) -> ExitCode {
                 .unwrap_or(f64::NAN)
         };
         println!(
-            "{seed:>5} {:>6} {:>6} {:>7.1} {:>7.1} {:>7.1} {cb:>8} {f:>8} {:>6.1}",
+            "{seed:>5} {:>6} {:>6} {:>7.1} {:>7.1} {:>7.1} {cb:>8} {f:>8} {rx:>7} {:>6.1}",
             compared.len(),
             errors.len(),
             100.0 * at(0.5),
@@ -304,7 +333,8 @@ fn mechanics(first: u64, piles: u64, objects: usize, cap_n: f64) -> ExitCode {
     };
     println!(
         "\n{} object-directions with both finite: median error {:.1} %, p90 {:.1} %; {capped_both} \
-         capped in both, {mismatched_cap} capped in one only, {failed} not computed",
+         capped in both, {mismatched_cap} capped in one only, {failed} not computed, \
+         {relaxed} relaxed (the model could not stand; not scored)",
         all.len(),
         100.0 * at(0.5),
         100.0 * at(0.9)
