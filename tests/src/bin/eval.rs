@@ -19,34 +19,34 @@ struct Cli {
     command: Command,
 }
 
+/// Which simulated piles.
+#[derive(clap::Args)]
+struct PileSet {
+    /// Piles (seeds first-seed, first-seed + 1, ...).
+    #[arg(long, default_value_t = 20)]
+    piles: u64,
+    /// The first seed.
+    #[arg(long, default_value_t = 1)]
+    first_seed: u64,
+    /// Objects per pile.
+    #[arg(long, default_value_t = 10)]
+    objects: usize,
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// The mechanics model on the simulator's true geometry against its hold tests.
     Mechanics {
-        /// Piles (seeds first-seed, first-seed + 1, ...).
-        #[arg(long, default_value_t = 20)]
-        piles: u64,
-        /// The first seed.
-        #[arg(long, default_value_t = 1)]
-        first_seed: u64,
-        /// Objects per pile.
-        #[arg(long, default_value_t = 10)]
-        objects: usize,
+        #[command(flatten)]
+        set: PileSet,
         /// Force cap of the hold tests and the model, N.
         #[arg(long, default_value_t = 500.0)]
         cap_n: f64,
     },
     /// Segmentation against the simulator's labels, single frames and fused frames.
     Perception {
-        /// Piles (seeds first-seed, first-seed + 1, ...).
-        #[arg(long, default_value_t = 20)]
-        piles: u64,
-        /// The first seed.
-        #[arg(long, default_value_t = 1)]
-        first_seed: u64,
-        /// Objects per pile.
-        #[arg(long, default_value_t = 10)]
-        objects: usize,
+        #[command(flatten)]
+        set: PileSet,
         /// Frames fused.
         #[arg(long, default_value_t = 5)]
         frames: usize,
@@ -66,16 +66,11 @@ enum Command {
 
 fn main() -> ExitCode {
     match Cli::parse().command {
-        Command::Mechanics {
-            piles,
-            first_seed,
-            objects,
-            cap_n,
-        } => mechanics(first_seed, piles, objects, cap_n),
+        Command::Mechanics { set, cap_n } => {
+            mechanics(set.first_seed, set.piles, set.objects, cap_n)
+        }
         Command::Perception {
-            piles,
-            first_seed,
-            objects,
+            set,
             frames,
             images,
             params,
@@ -88,7 +83,15 @@ fn main() -> ExitCode {
                     return ExitCode::from(2);
                 }
             };
-            perception(first_seed, piles, objects, frames, images, &params, verbose)
+            perception(
+                set.first_seed,
+                set.piles,
+                set.objects,
+                frames,
+                images,
+                &params,
+                verbose,
+            )
         }
     }
 }
