@@ -289,12 +289,11 @@ fn smooth_normals(
                 }
                 let limit = jump(view, params, g, depth[i], r);
                 let mut acc = [0.0f32; 3];
-                let (lo, hi, pos) = if horizontal {
-                    (u.saturating_sub(r), (u + r + 1).min(w), u)
+                let (lo, hi) = if horizontal {
+                    (u.saturating_sub(r), (u + r + 1).min(w))
                 } else {
-                    (v.saturating_sub(r), (v + r + 1).min(h), v)
+                    (v.saturating_sub(r), (v + r + 1).min(h))
                 };
-                let _ = pos;
                 for k in lo..hi {
                     let j = if horizontal { v * w + k } else { k * w + u };
                     let n = input[j];
@@ -364,6 +363,66 @@ impl UnionFind {
     }
 }
 
+/// Two pixels `step` apart, seen by [`step_pairs`].
+struct StepPair {
+    /// The first pixel's index.
+    i: usize,
+    /// The second's.
+    j: usize,
+    /// From the first to the second, (right, down), pixels.
+    offset: (usize, usize),
+    /// Cosine of the angle between their normals.
+    cos: f32,
+    /// LCCP's measure per unit distance, (n_i − n_j)·(p_i − p_j) / |p_i − p_j|: about −1
+    /// across a right-angled concave crease, +1 across a convex edge, 0 on a plane.
+    concavity: f32,
+}
+
+/// Visits every pair of pixels `step` apart (rightwards and downwards) that both pass
+/// `keep`, both have normals, and lie on one surface (no depth jump between them).
+fn step_pairs(
+    depth: &[f32],
+    points: &[[f32; 3]],
+    normals: &[[f32; 3]],
+    view: &View,
+    params: &SegmentParams,
+    keep: impl Fn(usize) -> bool,
+    mut visit: impl FnMut(StepPair),
+) {
+    let (w, h, s) = (view.width, view.height, params.step.max(1));
+    let g = gain(params);
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            if !keep(i) || normals[i][0].is_nan() {
+                continue;
+            }
+            let limit = jump(view, params, g, depth[i], s);
+            for (du, dv) in [(s, 0), (0, s)] {
+                if u + du >= w || v + dv >= h {
+                    continue;
+                }
+                let j = (v + dv) * w + (u + du);
+                if !keep(j) || normals[j][0].is_nan() || (depth[j] - depth[i]).abs() > limit {
+                    continue;
+                }
+                let d = sub(points[i], points[j]);
+                let len = dot(d, d).sqrt();
+                if len <= 0.0 {
+                    continue;
+                }
+                visit(StepPair {
+                    i,
+                    j,
+                    offset: (du, dv),
+                    cos: dot(normals[i], normals[j]),
+                    concavity: dot(sub(normals[i], normals[j]), d) / len,
+                });
+            }
+        }
+    }
+}
+
 /// Segments the organised cloud: `depth` (smoothed, metres, NaN = no data), its `points`
 /// and `normals` (world frame), the support plane `ground` (world frame, normal up), and
 /// `inside` (whether each pixel is in the workspace).
@@ -396,39 +455,27 @@ pub fn segment(
         }
     }
     // Creases.
-    let cos_crease = params.crease_deg.to_radians().cos() as f32;
+    let cos_crease = params.crease_deg.to_radians().cos();
     let mut crease = vec![false; n];
-    for v in 0..h {
-        for u in 0..w {
-            let i = v * w + u;
-            if !object[i] || normals[i][0].is_nan() {
-                continue;
-            }
-            let limit = jump(view, params, g, depth[i], s);
-            for (du, dv) in [(s, 0), (0, s)] {
-                if u + du >= w || v + dv >= h {
-                    continue;
-                }
-                let j = (v + dv) * w + (u + du);
-                let (ni, nj) = (normals[i], normals[j]);
-                if !object[j] || nj[0].is_nan() || (depth[j] - depth[i]).abs() > limit {
-                    continue;
-                }
-                let d = sub(points[i], points[j]);
-                let len = dot(d, d).sqrt();
-                if len > 0.0
-                    && dot(ni, nj) < cos_crease
-                    && dot(sub(ni, nj), d) < -params.crease_concavity * len
-                {
-                    // Every pixel from one to the other: a crease line with a gap would
-                    // let the regions on its two sides grow into one.
-                    for k in 0..=s {
-                        crease[(v + dv * k / s) * w + (u + du * k / s)] = true;
-                    }
+    let cos_crease = cos_crease as f32;
+    step_pairs(
+        depth,
+        points,
+        normals,
+        view,
+        params,
+        |i| object[i],
+        |pair| {
+            if pair.cos < cos_crease && pair.concavity < -params.crease_concavity {
+                // Every pixel from one to the other: a crease line with a gap would let the
+                // regions on its two sides grow into one.
+                let (u, v, (du, dv)) = (pair.i % w, pair.i / w, pair.offset);
+                for k in 0..=s {
+                    crease[(v + dv * k / s) * w + (u + du * k / s)] = true;
                 }
             }
-        }
-    }
+        },
+    );
     // Regions.
     let mut sets = UnionFind::new(n);
     let member = |i: usize| object[i] && !crease[i];
@@ -718,45 +765,25 @@ fn merge_convex(
     view: &View,
     params: &SegmentParams,
 ) -> Segmentation {
-    let (w, h, s) = (view.width, view.height, params.step.max(1));
-    let g = gain(params);
     // Per pair of regions (smaller label first): Σ concavity, pair count.
     let mut boundary: std::collections::HashMap<(u32, u32), (f64, u32)> = Default::default();
     let is_object = |l: u32| l != NONE && l != GROUND;
-    for v in 0..h {
-        for u in 0..w {
-            let i = v * w + u;
-            let a = labels[i];
-            if !is_object(a) || normals[i][0].is_nan() {
-                continue;
-            }
-            let limit = jump(view, params, g, depth[i], s);
-            for (du, dv) in [(s, 0), (0, s)] {
-                if u + du >= w || v + dv >= h {
-                    continue;
-                }
-                let j = (v + dv) * w + (u + du);
-                let b = labels[j];
-                if !is_object(b) || b == a || normals[j][0].is_nan() {
-                    continue;
-                }
-                if (depth[j] - depth[i]).abs() > limit {
-                    continue;
-                }
-                let d = sub(points[i], points[j]);
-                let len = dot(d, d).sqrt();
-                if len <= 0.0 {
-                    continue;
-                }
-                // LCCP's measure, per unit distance: about −1 across a right-angled
-                // concave crease, +1 across a convex edge, 0 on a plane.
-                let c = dot(sub(normals[i], normals[j]), d) / len;
+    step_pairs(
+        depth,
+        points,
+        normals,
+        view,
+        params,
+        |i| is_object(labels[i]),
+        |pair| {
+            let (a, b) = (labels[pair.i], labels[pair.j]);
+            if a != b {
                 let entry = boundary.entry((a.min(b), a.max(b))).or_default();
-                entry.0 += c as f64;
+                entry.0 += pair.concavity as f64;
                 entry.1 += 1;
             }
-        }
-    }
+        },
+    );
     let mut sets = UnionFind::new(count as usize + 1);
     for (&(a, b), &(sum, n)) in &boundary {
         if n >= params.merge_min_pairs && sum / n as f64 >= -params.merge_concavity {

@@ -42,6 +42,9 @@ enum Command {
         /// Force cap of the hold tests and the model, N.
         #[arg(long, default_value_t = 500.0)]
         cap_n: f64,
+        /// List every object-direction the model misses by more than 15 %.
+        #[arg(long)]
+        verbose: bool,
     },
     /// Segmentation against the simulator's labels, single frames and fused frames.
     Perception {
@@ -66,9 +69,11 @@ enum Command {
 
 fn main() -> ExitCode {
     match Cli::parse().command {
-        Command::Mechanics { set, cap_n } => {
-            mechanics(set.first_seed, set.piles, set.objects, cap_n)
-        }
+        Command::Mechanics {
+            set,
+            cap_n,
+            verbose,
+        } => mechanics(set.first_seed, set.piles, set.objects, cap_n, verbose),
         Command::Perception {
             set,
             frames,
@@ -234,7 +239,7 @@ fn perception(
     ExitCode::SUCCESS
 }
 
-fn mechanics(first: u64, piles: u64, objects: usize, cap_n: f64) -> ExitCode {
+fn mechanics(first: u64, piles: u64, objects: usize, cap_n: f64, verbose: bool) -> ExitCode {
     use stiction_tests::mechanics_eval;
     let catalogue = Catalogue::builtin();
     println!(
@@ -284,9 +289,7 @@ fn mechanics(first: u64, piles: u64, objects: usize, cap_n: f64) -> ExitCode {
             match (c.truth_n, c.model_n) {
                 (Some(t), Ok(Some(m))) => {
                     errors.push((m - t).abs() / t.max(1e-9));
-                    if std::env::var_os("STICTION_EVAL_VERBOSE").is_some()
-                        && (m - t).abs() > 0.15 * t
-                    {
+                    if verbose && (m - t).abs() > 0.15 * t {
                         let o = truth.objects.iter().find(|o| o.id == c.object).unwrap();
                         println!(
                             "        object {} {} ({:.1} kg) along [{:.2} {:.2} {:.2}]: truth {t:.1} N, model {m:.1} N",
