@@ -51,6 +51,7 @@ pub fn model_of(truth: &Truth) -> Model {
                 point: p,
                 normal: c.normal,
                 mu: c.friction,
+                max_normal_n: None,
             });
         }
     }

@@ -1,32 +1,40 @@
-//! Mechanics: the extraction effort of an object along a direction, as the second-order
-//! cone program of MECHANICS.md (`pile` model, force and torque rows), solved by clarabel.
+//! Mechanics: the extraction effort of every object, the *wrench space stiction manifold*
+//! of the seed paper, as the second-order cone programs of MECHANICS.md, solved by clarabel.
 //!
 //! Along a unit direction d, the effort is the largest λ for which every body of the model
 //! can still be in static equilibrium under gravity, its contact forces (each in its exact
-//! Coulomb cone) and, on the target, the force λd at its centre of mass:
+//! Coulomb cone) and, on the target, the pull λd:
 //!
 //! ```text
-//! max λ  s.t.  Σ_k G_ik f_k + [i = T] λ (d, 0) = (0, 0, m_i g, 0, 0, 0)   for every body i
-//!              ‖(β_k1, β_k2)‖ ≤ μ_k a_k                                  for every contact k
+//! max λ  s.t.  Σ_k G_ik f_k + [i = T] λ w_d = (0, 0, m_i g, 0, 0, 0)   for every body i
+//!              ‖(β_k1, β_k2)‖ ≤ μ_k a_k                                for every contact k
 //!              0 ≤ λ ≤ cap
 //! ```
 //!
 //! with f_k = a_k n_k + β_k1 t_k1 + β_k2 t_k2 acting on the body its normal points into (the
-//! opposite on the other one), and G_ik f = (f, (p_k − c_i) × f). The ground and bodies
-//! outside the model are fixed. λ = cap means "not extractable this way within the cap".
+//! opposite on the other one), G_ik f = (f, (p_k − c_i) × f), and w_d = (d, (r − c_T) × d)
+//! for a pull at r. The ground and bodies outside the model are fixed. λ = cap means "not
+//! extractable this way within the cap". The solver may choose any admissible contact
+//! forces, so the effort is an upper bound on the breakaway force.
 //!
-//! A pile that cannot stand as modelled (noisy geometry, a missed contact) is solved again
-//! with a costly slack on every equilibrium row, and the effort says it was relaxed.
+//! - [`socp`]: the problem, built once per object and re-aimed by its λ column;
+//! - [`manifold`]: sampled on a Fibonacci sphere, its minimum refined along the duals;
+//! - [`paper`]: the seed paper's model, and its closed-form support function;
+//! - [`assess`]: mass intervals, wrist torque, end-effector limits, the ranking.
 //!
-//! Not built yet (issue 5): the `paper` model, the minimum over directions (Fibonacci
-//! sphere and refinement), grasp points and wrist torque, mass intervals.
+//! A pile that cannot stand as modelled (noisy geometry, a missed contact) is solved with a
+//! costly slack on every equilibrium row, and every effort says it was relaxed.
 
-use clarabel::algebra::CscMatrix;
-use clarabel::solver::{
-    DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SecondOrderConeT, SolverStatus,
-    SupportedConeT, ZeroConeT,
-};
-use nalgebra::Vector3;
+use clarabel::solver::SolverStatus;
+
+pub mod assess;
+pub mod manifold;
+pub mod paper;
+pub mod socp;
+
+pub use assess::{Assessment, Limits, MassIntervals, MechanicsParams, ModelKind, assess, rank};
+pub use manifold::{Manifold, Sample, SearchParams};
+pub use socp::{Hit, Problem, Rows, SLACK_COST};
 
 /// Gravity, m/s².
 pub const G: f64 = 9.81;
@@ -62,6 +70,9 @@ pub struct Contact {
     pub normal: [f64; 3],
     /// Friction coefficient.
     pub mu: f64,
+    /// The most the normal force can be, N (`None`: unbounded). The `paper` model bounds a
+    /// load by the weight it carries.
+    pub max_normal_n: Option<f64>,
 }
 
 /// Bodies and their contacts.
@@ -94,209 +105,32 @@ pub enum MechanicsError {
     /// A body or contact index, a direction or a value is unusable.
     #[error("invalid model: {0}")]
     Invalid(String),
-    /// The bodies cannot be in equilibrium even without a pull, and relaxing failed too.
-    #[error("the pile cannot stand as modelled, even relaxed: {0:?}")]
+    /// The bodies cannot be in equilibrium even without a pull (only without relaxation).
+    #[error("the pile cannot stand as modelled: {0:?}")]
     CannotStand(SolverStatus),
     /// The solver failed.
     #[error("the solver stopped with {0:?}")]
     Solver(SolverStatus),
 }
 
-/// Two unit tangents completing `n` to an orthonormal frame.
-fn tangents(n: Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
-    let helper = if n.x.abs() < 0.9 {
-        Vector3::x()
-    } else {
-        Vector3::y()
-    };
-    let t1 = n.cross(&helper).normalize();
-    (t1, n.cross(&t1))
-}
-
 /// The effort of pulling body `target` of `model` along unit `direction` at its centre of
-/// mass, capped at `cap_n`.
+/// mass (force and torque rows), capped at `cap_n`. Builds the problem for one direction;
+/// to aim it many ways, build a [`Problem`] once.
 pub fn effort(
     model: &Model,
     target: usize,
     direction: [f64; 3],
     cap_n: f64,
 ) -> Result<Effort, MechanicsError> {
-    let nb = model.bodies.len();
-    if target >= nb {
-        return Err(MechanicsError::Invalid(format!(
-            "target {target} of {nb} bodies"
-        )));
-    }
-    let d = Vector3::from(direction);
-    if (d.norm() - 1.0).abs() >= 1e-6 || d.iter().any(|v| v.is_nan()) {
-        return Err(MechanicsError::Invalid(format!(
-            "direction {direction:?} is not a unit vector"
-        )));
-    }
-    if !cap_n.is_finite() || cap_n <= 0.0 {
-        return Err(MechanicsError::Invalid(format!("cap {cap_n} N")));
-    }
-    for (k, c) in model.contacts.iter().enumerate() {
-        let bad_other = matches!(c.b, Other::Body(j) if j >= nb || j == c.a);
-        let n = Vector3::from(c.normal);
-        let unit = (n.norm() - 1.0).abs() < 1e-6;
-        let point_ok = c.point.iter().all(|v| v.is_finite());
-        if c.a >= nb || bad_other || !unit || !point_ok || c.mu.is_nan() || c.mu < 0.0 {
-            return Err(MechanicsError::Invalid(format!("contact {k}: {c:?}")));
-        }
-    }
-    match solve(model, target, d, cap_n, None)? {
-        Some(effort) => Ok(effort),
-        // The pile cannot stand as modelled: relax it, say so, never answer silently.
-        None => solve(model, target, d, cap_n, Some(SLACK_COST))?
-            .ok_or(MechanicsError::CannotStand(SolverStatus::PrimalInfeasible)),
-    }
-}
-
-/// The cost of one newton (or newton-metre) of equilibrium slack against one newton of
-/// effort, when a pile that cannot stand is relaxed: large, so slack is spent only where
-/// the pile cannot otherwise stand, never to raise the effort.
-pub const SLACK_COST: f64 = 1000.0;
-
-/// Builds and solves the SOCP; with `relax`, every equilibrium row gets a slack of that
-/// cost. `Ok(None)` when it is infeasible (only without `relax`).
-fn solve(
-    model: &Model,
-    target: usize,
-    d: Vector3<f64>,
-    cap_n: f64,
-    relax: Option<f64>,
-) -> Result<Option<Effort>, MechanicsError> {
-    let nb = model.bodies.len();
-    // Variables: λ, then (a, β1, β2) per contact.
-    let nc = model.contacts.len();
-    let nx = 1 + 3 * nc;
-    let (mut rows, mut cols, mut vals) = (Vec::new(), Vec::new(), Vec::new());
-    let mut b = Vec::new();
-    // Equilibrium: 6 rows per body (zero cone).
-    for (i, body) in model.bodies.iter().enumerate() {
-        let r0 = 6 * i;
-        b.extend([0.0, 0.0, body.mass_kg * G, 0.0, 0.0, 0.0]);
-        if i == target {
-            for (k, dk) in d.iter().enumerate() {
-                rows.push(r0 + k);
-                cols.push(0);
-                vals.push(*dk);
-            }
-        }
-        let c_i = Vector3::from(body.centre_of_mass);
-        for (k, c) in model.contacts.iter().enumerate() {
-            let sign = if c.a == i {
-                1.0
-            } else if c.b == Other::Body(i) {
-                -1.0
-            } else {
-                continue;
-            };
-            let n = Vector3::from(c.normal);
-            let (t1, t2) = tangents(n);
-            let arm = Vector3::from(c.point) - c_i;
-            for (v, axis) in [n, t1, t2].iter().enumerate() {
-                let f = axis * sign;
-                let torque = arm.cross(&f);
-                for row in 0..3 {
-                    rows.push(r0 + row);
-                    cols.push(1 + 3 * k + v);
-                    vals.push(f[row]);
-                    rows.push(r0 + 3 + row);
-                    cols.push(1 + 3 * k + v);
-                    vals.push(torque[row]);
-                }
-            }
-        }
-    }
-    let equilibrium_rows = 6 * nb;
-    // Slack: σ⁺ − σ⁻ on every equilibrium row, both ≥ 0, after the contact variables.
-    let slack0 = nx;
-    let nslack = if relax.is_some() {
-        2 * equilibrium_rows
-    } else {
-        0
-    };
-    for r in 0..nslack / 2 {
-        rows.extend([r, r]);
-        cols.extend([slack0 + 2 * r, slack0 + 2 * r + 1]);
-        vals.extend([1.0, -1.0]);
-    }
-    let nx = nx + nslack;
-    // 0 ≤ λ ≤ cap (nonnegative cone): s = λ, s = cap − λ.
-    let r = equilibrium_rows;
-    rows.extend([r, r + 1]);
-    cols.extend([0, 0]);
-    vals.extend([-1.0, 1.0]);
-    b.extend([0.0, cap_n]);
-    // Friction cones: s = (μ a, β1, β2) ∈ SOC(3).
-    let mut cones: Vec<SupportedConeT<f64>> =
-        vec![ZeroConeT(equilibrium_rows), NonnegativeConeT(2 + nslack)];
-    for k in 0..nslack {
-        rows.push(equilibrium_rows + 2 + k);
-        cols.push(slack0 + k);
-        vals.push(-1.0);
-        b.push(0.0);
-    }
-    let cone_rows = equilibrium_rows + 2 + nslack;
-    for (k, c) in model.contacts.iter().enumerate() {
-        let r = cone_rows + 3 * k;
-        rows.extend([r, r + 1, r + 2]);
-        cols.extend([1 + 3 * k, 2 + 3 * k, 3 + 3 * k]);
-        vals.extend([-c.mu, -1.0, -1.0]);
-        b.extend([0.0, 0.0, 0.0]);
-        cones.push(SecondOrderConeT(3));
-    }
-    let m = b.len();
-    let a = CscMatrix::new_from_triplets(m, nx, rows, cols, vals);
-    let p = CscMatrix::zeros((nx, nx));
-    let mut q = vec![0.0; nx];
-    q[0] = -1.0;
-    if let Some(cost) = relax {
-        q[slack0..].fill(cost);
-    }
-    let settings = DefaultSettings {
-        verbose: false,
-        ..DefaultSettings::default()
-    };
-    let mut solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings)
-        .map_err(|e| MechanicsError::Invalid(format!("{e:?}")))?;
-    solver.solve();
-    match solver.solution.status {
-        SolverStatus::Solved | SolverStatus::AlmostSolved => {
-            let x = &solver.solution.x;
-            let lambda = x[0];
-            let slack = &x[slack0..];
-            // Per body: its 6 rows × (σ⁺, σ⁻).
-            let per_body: Vec<f64> = slack
-                .chunks(12)
-                .map(|c| c.iter().map(|v| v.max(0.0)).sum())
-                .collect();
-            let unbalanced = per_body
-                .iter()
-                .enumerate()
-                .max_by(|a, b| a.1.total_cmp(b.1))
-                .map(|(i, _)| i);
-            Ok(Some(Effort {
-                newtons: (lambda < cap_n * (1.0 - 1e-6)).then_some(lambda.max(0.0)),
-                slack: per_body.iter().sum(),
-                relaxed: relax.is_some(),
-                unbalanced,
-            }))
-        }
-        SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible
-            if relax.is_none() =>
-        {
-            Ok(None)
-        }
-        status => Err(MechanicsError::Solver(status)),
-    }
+    socp::unit(direction)?;
+    let mut problem = Problem::new(model, target, Rows::ForceTorque, None, cap_n)?;
+    Ok(problem.along(direction)?.effort)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Vector3;
 
     const MU: f64 = 0.5;
 
@@ -311,6 +145,7 @@ mod tests {
                 point: [x + sx * hx, y + sy * hy, z0],
                 normal: [0.0, 0.0, 1.0],
                 mu: MU,
+                max_normal_n: None,
             })
             .collect()
     }
@@ -382,6 +217,7 @@ mod tests {
                 point: [-0.15, y, z],
                 normal: [1.0, 0.0, 0.0],
                 mu: 0.0,
+                max_normal_n: None,
             });
         }
         // Pulled towards −x the bottom box drags the top one into the wall.
@@ -433,5 +269,192 @@ mod tests {
         );
         // Held down beyond the cap: not extractable this way.
         assert_eq!(effort(&m, 0, [0.0, 0.0, 1.0], 50.0).unwrap().newtons, None);
+    }
+
+    fn params() -> MechanicsParams {
+        MechanicsParams::default()
+    }
+
+    #[test]
+    fn the_search_finds_the_least_effort_and_its_direction() {
+        let m = single();
+        let a = assess(&m, 0, &MassIntervals::exact(&m), None, &[], &params()).unwrap();
+        let least = MU * 10.0 * G / (1.0 + MU * MU).sqrt();
+        close(a.newtons[1].unwrap(), least);
+        // At elevation atan μ, in any horizontal heading (the box's corners make it round
+        // enough: every heading costs the same).
+        let d = a.direction;
+        let elevation = d[2].atan2((d[0] * d[0] + d[1] * d[1]).sqrt());
+        assert!((elevation - MU.atan()).abs() < 0.02, "{d:?}");
+        // Every sample costs at least the minimum; the samples do not find it alone.
+        let samples = &a.manifold.samples;
+        assert_eq!(samples.len(), params().search.samples);
+        assert!(
+            samples
+                .iter()
+                .all(|s| s.newtons.is_none_or(|n| n >= least * 0.995))
+        );
+        // The top box of a stack alone, and the stack's bottom, the same way.
+        let st = stacked();
+        let top = assess(&st, 1, &MassIntervals::exact(&st), None, &[], &params()).unwrap();
+        close(
+            top.newtons[1].unwrap(),
+            MU * 5.0 * G / (1.0 + MU * MU).sqrt(),
+        );
+    }
+
+    #[test]
+    fn re_aiming_along_the_supporting_normal_never_climbs() {
+        let m = stacked();
+        let mut p = Problem::new(&m, 0, Rows::ForceTorque, None, 1000.0).unwrap();
+        for d in manifold::fibonacci(40) {
+            let hit = p.along(d).unwrap();
+            let Some(start) = hit.effort.newtons else {
+                continue;
+            };
+            let (found, _, _) = manifold::refine(&mut p, d, hit, 8).unwrap();
+            assert!(found.newtons.unwrap() <= start * (1.0 + 1e-6), "{d:?}");
+            // And where it stops no other direction is cheaper than the true least.
+        }
+    }
+
+    #[test]
+    fn mass_intervals_scale_the_effort() {
+        let m = stacked();
+        let masses = MassIntervals {
+            low: vec![5.0, 2.5],
+            expected: vec![10.0, 5.0],
+            high: vec![20.0, 10.0],
+        };
+        let a = assess(&m, 0, &masses, None, &[[1.0, 0.0, 0.0]], &params()).unwrap();
+        let [low, mid, high] = a.newtons.map(Option::unwrap);
+        close(low, mid / 2.0);
+        close(high, mid * 2.0);
+        close(a.along[0].newtons.unwrap(), MU * 15.0 * G);
+        assert!(mid <= a.along[0].newtons.unwrap());
+    }
+
+    #[test]
+    fn an_off_centre_lift_tips_the_box_and_the_wrist_carries_the_torque() {
+        // Pulled up 0.1 m off centre, the box tips about its far bottom edge (x = −0.2):
+        // λ·0.3 = m g·0.2.
+        let m = single();
+        let r = [0.1, 0.0, 0.2];
+        let mut p = Problem::new(&m, 0, Rows::ForceTorque, Some(r), 1000.0).unwrap();
+        let up = p.along([0.0, 0.0, 1.0]).unwrap().effort.newtons.unwrap();
+        close(up, 10.0 * G * 0.2 / 0.3);
+        let a = assess(&m, 0, &MassIntervals::exact(&m), Some(r), &[], &params()).unwrap();
+        let d = Vector3::from(a.direction);
+        let arm = Vector3::from(r) - Vector3::new(0.0, 0.0, 0.1);
+        close(a.torque_nm, a.newtons[2].unwrap() * arm.cross(&d).norm());
+        assert!(a.torque_nm > 0.0);
+    }
+
+    #[test]
+    fn limits_decide_feasibility_and_the_ranking() {
+        let st = stacked();
+        let all: Vec<Assessment> = (0..2)
+            .map(|t| assess(&st, t, &MassIntervals::exact(&st), None, &[], &params()).unwrap())
+            .collect();
+        // The top box (about 22 N) is cheaper than the stack's bottom.
+        let roomy = Limits::default();
+        assert_eq!(rank(&all, &roomy), vec![1, 0]);
+        // A gripper of 10 N can do neither; of 30 N only the top box.
+        let weak = Limits {
+            max_force_n: 10.0,
+            ..roomy
+        };
+        assert!(all.iter().all(|a| !a.feasible(&weak)));
+        let mid = Limits {
+            max_force_n: 30.0,
+            ..roomy
+        };
+        assert!(all[1].feasible(&mid) && !all[0].feasible(&mid));
+        // Bad limits are named.
+        let mut bad = params();
+        bad.limits.max_force_n = 2000.0;
+        assert_eq!(bad.check().unwrap_err().0, "cap_n");
+    }
+
+    #[test]
+    fn the_paper_model_bounds_loads_by_the_weight_they_carry() {
+        let st = stacked();
+        // The top box carries its own weight; the bottom its own and the top's.
+        let w = paper::carried_weights(&st);
+        close(w[1], 5.0 * G);
+        close(w[0], 15.0 * G);
+        let pm = paper::model(&st, 0).unwrap();
+        assert_eq!(pm.bodies.len(), 1);
+        assert_eq!(pm.contacts.len(), 2);
+        // Sideways the paper counts the top box's weight twice (its load's friction and
+        // the extra ground friction): μ(m1 + 2 m2) g.
+        let mut p = Problem::new(&pm, 0, Rows::Force, None, 1000.0).unwrap();
+        close(
+            p.along([1.0, 0.0, 0.0]).unwrap().effort.newtons.unwrap(),
+            MU * 20.0 * G,
+        );
+        // Straight up: its weight and the load's.
+        close(
+            p.along([0.0, 0.0, 1.0]).unwrap().effort.newtons.unwrap(),
+            15.0 * G,
+        );
+    }
+
+    #[test]
+    fn the_solver_agrees_with_the_closed_form_support_function() {
+        // A box under a load leaning in from the side, on the ground: force-only, one body.
+        let mut st = stacked();
+        st.bodies[1].centre_of_mass = [0.12, 0.05, 0.275];
+        let pm = paper::model(&st, 0).unwrap();
+        let mut p = Problem::new(&pm, 0, Rows::Force, None, 1000.0).unwrap();
+        // Along each direction, the solver's supporting normal u certifies its effort:
+        // h(u) / (u·d) equals it, and no other normal gives less.
+        let normals = manifold::fibonacci(2000);
+        for d in manifold::fibonacci(30) {
+            let hit = p.along(d).unwrap();
+            let Some(effort) = hit.effort.newtons else {
+                continue;
+            };
+            let u = hit.normal.unwrap();
+            let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+            close(paper::support(&pm, u) / dot(u, d), effort);
+            let bound = normals
+                .iter()
+                .filter(|&&v| dot(v, d) > 1e-3)
+                .map(|&v| paper::support(&pm, v) / dot(v, d))
+                .fold(f64::INFINITY, f64::min);
+            assert!(bound >= effort * 0.995, "{d:?}: {bound} < {effort}");
+        }
+        // The least effort is the least support value over unit normals: the search does
+        // at least as well as the closed form sampled densely (which cannot land exactly
+        // on the edge of a support's cone, where the minimum lies) ...
+        let a = assess(
+            &st,
+            0,
+            &MassIntervals::exact(&st),
+            None,
+            &[],
+            &MechanicsParams {
+                model: ModelKind::Paper,
+                ..params()
+            },
+        )
+        .unwrap();
+        let found = a.newtons[1].unwrap();
+        let sampled = manifold::fibonacci(20000)
+            .iter()
+            .map(|&u| paper::support(&pm, u))
+            .fold(f64::INFINITY, f64::min);
+        assert!(found <= sampled * 1.005, "{found} > {sampled}");
+        // ... and where it stops, the direction is its own supporting normal (the nearest
+        // point of the manifold), certified by the closed form.
+        let hit = p.along(a.direction).unwrap();
+        let u = hit.normal.unwrap();
+        let gap: f64 = (0..3).map(|i| (u[i] - a.direction[i]).powi(2)).sum();
+        assert!(gap.sqrt() < 0.01, "{u:?} vs {:?}", a.direction);
+        close(
+            paper::support(&pm, u) / (0..3).map(|i| u[i] * a.direction[i]).sum::<f64>(),
+            found,
+        );
     }
 }

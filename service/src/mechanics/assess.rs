@@ -1,0 +1,290 @@
+//! What the controller asks: per object, the least effort over all directions with its
+//! interval from the mass interval, the wrist torque, the effort along given directions
+//! and whether the end effector can do it; over the pile, the candidates ranked.
+
+use nalgebra::Vector3;
+use serde::Deserialize;
+
+use super::manifold::{self, Manifold, Sample, SearchParams};
+use super::{MechanicsError, Model, Problem, Rows, paper};
+
+/// Which model of MECHANICS.md.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ModelKind {
+    /// Every body of the pile in equilibrium, contact patches, force and torque rows.
+    #[default]
+    Pile,
+    /// The seed paper's: the target alone, normals between centres, force only.
+    Paper,
+}
+
+impl ModelKind {
+    /// Its name in the config, the CLI and the JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            ModelKind::Pile => "pile",
+            ModelKind::Paper => "paper",
+        }
+    }
+}
+
+impl std::str::FromStr for ModelKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "pile" => Ok(ModelKind::Pile),
+            "paper" => Ok(ModelKind::Paper),
+            other => Err(format!("unknown model {other:?} (pile or paper)")),
+        }
+    }
+}
+
+/// The end effector's limits.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Limits {
+    /// The most force it can pull with, N.
+    pub max_force_n: f64,
+    /// The most torque its wrist can carry, N·m.
+    pub max_torque_nm: f64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_force_n: 200.0,
+            max_torque_nm: 20.0,
+        }
+    }
+}
+
+/// Mechanics parameters (`[mechanics]`).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MechanicsParams {
+    /// The model.
+    pub model: ModelKind,
+    /// Efforts are searched up to this force, N; beyond it an object counts as held. Must
+    /// be at least the end effector's force limit.
+    pub cap_n: f64,
+    /// The end effector's limits (a query may give its own).
+    pub limits: Limits,
+    /// Sampling and refinement of the minimum.
+    pub search: SearchParams,
+}
+
+impl Default for MechanicsParams {
+    fn default() -> Self {
+        Self {
+            model: ModelKind::Pile,
+            cap_n: 1000.0,
+            limits: Limits::default(),
+            search: SearchParams::default(),
+        }
+    }
+}
+
+impl MechanicsParams {
+    /// Checks the numbers: the error names the key.
+    pub fn check(&self) -> Result<(), (String, String)> {
+        let l = &self.limits;
+        if !(l.max_force_n.is_finite() && l.max_force_n > 0.0) {
+            return Err((
+                "limits.max_force_n".into(),
+                format!("{} (a positive force)", l.max_force_n),
+            ));
+        }
+        if !(l.max_torque_nm.is_finite() && l.max_torque_nm > 0.0) {
+            return Err((
+                "limits.max_torque_nm".into(),
+                format!("{} (a positive torque)", l.max_torque_nm),
+            ));
+        }
+        if !(self.cap_n.is_finite() && self.cap_n >= l.max_force_n) {
+            return Err((
+                "cap_n".into(),
+                format!("{} (at least limits.max_force_n)", self.cap_n),
+            ));
+        }
+        self.search
+            .check()
+            .map_err(|(key, reason)| (format!("search.{key}"), reason))
+    }
+}
+
+/// Every body's mass three ways, kg, in model order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MassIntervals {
+    /// Lowest.
+    pub low: Vec<f64>,
+    /// Expected (the model's own masses).
+    pub expected: Vec<f64>,
+    /// Highest.
+    pub high: Vec<f64>,
+}
+
+impl MassIntervals {
+    /// Exact masses: the model's own, three times.
+    pub fn exact(model: &Model) -> Self {
+        let m: Vec<f64> = model.bodies.iter().map(|b| b.mass_kg).collect();
+        Self {
+            low: m.clone(),
+            expected: m.clone(),
+            high: m,
+        }
+    }
+}
+
+/// One object's extraction.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Assessment {
+    /// The body.
+    pub target: usize,
+    /// The model used.
+    pub model: ModelKind,
+    /// The manifold at the expected masses, with its minimum.
+    pub manifold: Manifold,
+    /// The least effort at the low, expected and high masses, N (`None`: held beyond the
+    /// cap every way).
+    pub newtons: [Option<f64>; 3],
+    /// Where the least effort at the expected masses points.
+    pub direction: [f64; 3],
+    /// The wrist torque at the high-mass effort, λ·‖(r − c) × d‖, N·m (0 at the centre of
+    /// mass).
+    pub torque_nm: f64,
+    /// The effort along the asked directions, at the expected masses.
+    pub along: Vec<Sample>,
+    /// The pile could not stand as modelled and was relaxed: the figures are estimates.
+    pub relaxed: bool,
+    /// Then, the body that needed the most slack.
+    pub unbalanced: Option<usize>,
+}
+
+impl Assessment {
+    /// Whether an end effector with `limits` can pull it out along its direction: the
+    /// high-mass effort and its torque within the limits (an unstable model never is).
+    pub fn feasible(&self, limits: &Limits) -> bool {
+        match self.newtons[2] {
+            Some(high) => {
+                !self.relaxed
+                    && high <= limits.max_force_n
+                    && self.torque_nm <= limits.max_torque_nm
+            }
+            None => false,
+        }
+    }
+}
+
+fn problem(
+    model: &Model,
+    target: usize,
+    kind: ModelKind,
+    masses: &[f64],
+    at: Option<[f64; 3]>,
+    cap_n: f64,
+) -> Result<Problem, MechanicsError> {
+    let mut m = model.clone();
+    for (b, &mass) in m.bodies.iter_mut().zip(masses) {
+        b.mass_kg = mass;
+    }
+    match kind {
+        ModelKind::Pile => Problem::new(&m, target, Rows::ForceTorque, at, cap_n),
+        ModelKind::Paper => Problem::new(&paper::model(&m, target)?, 0, Rows::Force, None, cap_n),
+    }
+}
+
+/// Assesses body `target` of `model`, pulled at `at` (its centre of mass when `None`;
+/// the paper model always pulls there), with `masses`, along `along` as well as at its
+/// minimum.
+pub fn assess(
+    model: &Model,
+    target: usize,
+    masses: &MassIntervals,
+    at: Option<[f64; 3]>,
+    along: &[[f64; 3]],
+    params: &MechanicsParams,
+) -> Result<Assessment, MechanicsError> {
+    let nb = model.bodies.len();
+    if [&masses.low, &masses.expected, &masses.high]
+        .iter()
+        .any(|m| m.len() != nb)
+    {
+        return Err(MechanicsError::Invalid(format!(
+            "mass intervals for {} bodies, the model has {nb}",
+            masses.expected.len()
+        )));
+    }
+    let at = if params.model == ModelKind::Paper {
+        None
+    } else {
+        at
+    };
+    let mut expected = problem(
+        model,
+        target,
+        params.model,
+        &masses.expected,
+        at,
+        params.cap_n,
+    )?;
+    let manifold = manifold::search(&mut expected, &params.search)?;
+    let direction = manifold.minimum.direction;
+    let mut along_samples = Vec::with_capacity(along.len());
+    for &d in along {
+        along_samples.push(Sample {
+            direction: d,
+            newtons: expected.along(d)?.effort.newtons,
+        });
+    }
+    // The low and high masses: refined again from the expected minimum (their least
+    // direction may move a little when the bodies' masses change unevenly).
+    let mut at_mass = |m: &[f64]| -> Result<Option<f64>, MechanicsError> {
+        let mut p = match params.model {
+            ModelKind::Pile => {
+                expected.set_masses(m)?;
+                None
+            }
+            ModelKind::Paper => Some(problem(model, target, params.model, m, None, params.cap_n)?),
+        };
+        let p = p.as_mut().unwrap_or(&mut expected);
+        let hit = p.along(direction)?;
+        Ok(manifold::refine(p, direction, hit, params.search.steps)?
+            .0
+            .newtons)
+    };
+    let low = at_mass(&masses.low)?;
+    let high = at_mass(&masses.high)?;
+    let arm = expected.arm();
+    let lever = Vector3::from(arm).cross(&Vector3::from(direction)).norm();
+    let effort = manifold.effort;
+    Ok(Assessment {
+        target,
+        model: params.model,
+        newtons: [low, manifold.minimum.newtons, high],
+        direction,
+        torque_nm: high.unwrap_or(params.cap_n) * lever,
+        along: along_samples,
+        relaxed: effort.relaxed,
+        unbalanced: effort.unbalanced,
+        manifold,
+    })
+}
+
+/// Indices of `assessments` ranked for extraction: feasible ones first, then those not
+/// relaxed, each by least expected effort; objects held beyond the cap last.
+pub fn rank(assessments: &[Assessment], limits: &Limits) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..assessments.len()).collect();
+    let key = |a: &Assessment| {
+        (
+            !a.feasible(limits),
+            a.relaxed,
+            a.newtons[1].unwrap_or(f64::INFINITY),
+        )
+    };
+    order.sort_by(|&i, &j| {
+        let (a, b) = (key(&assessments[i]), key(&assessments[j]));
+        a.0.cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.total_cmp(&b.2))
+    });
+    order
+}
