@@ -1,25 +1,23 @@
-//! `stiction analyze`: the daemon's perception run offline on a recording, printed as a
-//! table or as the `stiction.model/1` JSON of INTERFACES.md.
-//!
-//! Mechanics (issue 5) is not built yet: every object's `effort` is `null` with the reason,
-//! `contacts` and `along` are empty, `feasible` and `best` are `null`.
+//! `stiction analyze`: the daemon's perception and mechanics run offline on a recording,
+//! printed as a table or as the `stiction.model/1` JSON of INTERFACES.md.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use serde_json::{Value, json};
+use stiction_service::mechanics::{Assessment, Limits, MechanicsParams};
+use stiction_service::perception::contacts::{ObjectContact, With};
 use stiction_service::perception::deproject::RayTable;
 use stiction_service::perception::objects::Object;
 use stiction_service::perception::segment::{GROUND, NONE};
 use stiction_service::perception::{self, Analysis, PerceptionParams};
+use stiction_service::pile::{self, PileMechanics};
 use stiction_shared::{FrameHeader, PoseSetting};
 
 use crate::recording::{self, RecordingError};
 
 /// The schema of the JSON output.
 pub const SCHEMA: &str = "stiction.model/1";
-/// Why an object has no effort yet.
-pub const NO_MECHANICS: &str = "mechanics is not built yet (issue 5)";
 
 /// What to analyse and how.
 #[derive(Debug, Clone)]
@@ -34,6 +32,12 @@ pub struct AnalyzeOptions {
     pub config_pose: PoseSetting,
     /// The perception parameters.
     pub params: PerceptionParams,
+    /// The mechanics parameters (the model, the cap, the search).
+    pub mechanics: MechanicsParams,
+    /// The end effector's limits.
+    pub limits: Limits,
+    /// Also report the effort along these unit directions, world frame.
+    pub along: Vec<[f64; 3]>,
 }
 
 /// Why an analysis failed.
@@ -91,6 +95,10 @@ pub struct Report {
     pub header: FrameHeader,
     /// The result.
     pub analysis: Analysis,
+    /// Every object's extraction.
+    pub mechanics: PileMechanics,
+    /// The mechanics' force cap, N.
+    pub cap_n: f64,
     /// Wall time of the analysis, ms.
     pub total_ms: f64,
 }
@@ -149,32 +157,118 @@ pub fn analyze(options: &AnalyzeOptions) -> Result<Report, AnalyzeError> {
             reason: e.to_string(),
         }
     })?;
+    let mechanics = pile::assess(
+        &analysis,
+        &options.mechanics,
+        &options.limits,
+        &options.along,
+    );
     Ok(Report {
         path: path.clone(),
         frames: frames.len(),
         header,
+        mechanics,
+        cap_n: options.mechanics.cap_n,
         analysis,
         total_ms: started.elapsed().as_secs_f64() * 1e3,
     })
 }
 
-fn object_json(o: &Object) -> Value {
+fn contact_json(c: &ObjectContact) -> Value {
+    let with = match c.with {
+        With::Ground => json!("ground"),
+        With::Object(l) => json!(l),
+    };
     json!({
-        "id": o.label,
-        "pixels": o.pixels,
-        "centroid": o.centroid,
-        "extent": o.box_size,
-        "volume_m3": o.volume_m3,
-        "mass_kg": {"min": o.mass_kg[0], "expected": o.mass_kg[1], "max": o.mass_kg[2]},
-        "effort": Value::Null,
-        "effort_reason": NO_MECHANICS,
-        "along": [],
-        "contacts": [],
-        "feasible": Value::Null,
+        "with": with,
+        "kind": c.kind().name(),
+        "point": mean(&c.points),
+        "points": c.points,
+        "normal": c.normal,
     })
 }
 
+fn mean(points: &[[f64; 3]]) -> [f64; 3] {
+    let n = points.len().max(1) as f64;
+    [0, 1, 2].map(|k| points.iter().map(|p| p[k]).sum::<f64>() / n)
+}
+
+/// Why an assessed object has no effort, or `None` when it has one.
+fn no_effort_reason(a: &Assessment, cap_n: f64) -> Option<String> {
+    a.newtons[1]
+        .is_none()
+        .then(|| format!("held beyond the cap of {cap_n} N in every direction sampled"))
+}
+
 impl Report {
+    fn object_json(&self, k: usize, o: &Object) -> Value {
+        let a = &self.analysis;
+        let m = &self.mechanics;
+        let contacts: Vec<Value> = a
+            .contacts
+            .iter()
+            .filter_map(|c| {
+                if c.object == o.label {
+                    Some(contact_json(c))
+                } else if c.with == With::Object(o.label) {
+                    c.reversed().map(|r| contact_json(&r))
+                } else {
+                    None
+                }
+            })
+            .collect();
+        let mut out = json!({
+            "id": o.label,
+            "pixels": o.pixels,
+            "centroid": o.centroid,
+            "centre_of_mass": o.centre_of_mass,
+            "extent": o.box_size,
+            "volume_m3": o.volume_m3,
+            "mass_kg": {"min": o.mass_kg[0], "expected": o.mass_kg[1], "max": o.mass_kg[2]},
+            "contacts": contacts,
+        });
+        let cap_n = self.cap_n;
+        match &m.assessments[k] {
+            Ok(e) => {
+                let label = |i: usize| m.labels[i];
+                out["effort"] = json!({
+                    "newtons": e.newtons[1],
+                    "min": e.newtons[0],
+                    "max": e.newtons[2],
+                    "direction": e.direction,
+                    "model": e.model.name(),
+                    "torque_nm": e.torque_nm,
+                    "relaxed": e.relaxed,
+                    "unbalanced": e.unbalanced.map(label),
+                    "solves": e.manifold.solves,
+                });
+                if let Some(why) = no_effort_reason(e, cap_n) {
+                    out["effort_reason"] = json!(why);
+                } else if e.relaxed {
+                    out["effort_reason"] = json!(format!(
+                        "the pile as perceived cannot stand (most imbalance on object {}): \
+                         relaxed, an estimate only",
+                        e.unbalanced.map(label).unwrap_or(o.label)
+                    ));
+                }
+                out["along"] = json!(
+                    e.along
+                        .iter()
+                        .map(|s| json!({"direction": s.direction, "newtons": s.newtons}))
+                        .collect::<Vec<_>>()
+                );
+                out["feasible"] = json!(e.feasible(&m.limits));
+            }
+            Err(err) => {
+                out["effort"] = Value::Null;
+                out["effort_reason"] = json!(err.to_string());
+                out["along"] = json!([]);
+                out["feasible"] = json!(false);
+            }
+        }
+        out
+    }
+
     /// The `stiction.model/1` JSON.
     pub fn json(&self) -> Value {
         let a = &self.analysis;
@@ -193,12 +287,19 @@ impl Report {
                 "rotation_xyzw": pose.rotation_xyzw,
             },
             "support_plane": {"normal": a.ground.normal, "offset": a.ground.offset},
-            "objects": a.objects.iter().map(object_json).collect::<Vec<_>>(),
-            "best": Value::Null,
+            "objects": a.objects.iter().enumerate().map(|(k, o)| self.object_json(k, o)).collect::<Vec<_>>(),
+            "best": self.mechanics.best().map(|b| json!({
+                "object": self.mechanics.labels[b.target],
+                "direction": b.direction,
+                "newtons": b.newtons[1],
+                "max_newtons": b.newtons[2],
+                "torque_nm": b.torque_nm,
+            })),
+            "limits": {"max_force_n": self.mechanics.limits.max_force_n, "max_torque_nm": self.mechanics.limits.max_torque_nm},
             "timings_ms": {
                 "perception": perception_ms,
                 "stages": a.timings.iter().map(|(n, d)| (n.to_string(), json!(d.as_secs_f64() * 1e3))).collect::<serde_json::Map<_, _>>(),
-                "mechanics": Value::Null,
+                "mechanics": self.mechanics.elapsed.as_secs_f64() * 1e3,
                 "total": self.total_ms,
             },
         })
@@ -225,18 +326,49 @@ impl Report {
             },
         );
         out += &format!(
-            "{:>4} {:>7} {:>24} {:>20} {:>10} {:>22}\n",
-            "id", "pixels", "centroid m", "extent m", "volume l", "mass kg (min/exp/max)"
+            "{:>4} {:>7} {:>20} {:>16} {:>9} {:>17} {:>21} {:>18} {:>8} {:>8}\n",
+            "id",
+            "pixels",
+            "centre of mass m",
+            "extent m",
+            "volume l",
+            "mass kg",
+            "effort N",
+            "direction",
+            "contacts",
+            "feasible"
         );
-        for o in &a.objects {
+        let m = &self.mechanics;
+        for (k, o) in a.objects.iter().enumerate() {
+            let touching = a
+                .contacts
+                .iter()
+                .filter(|c| c.object == o.label || c.with == With::Object(o.label))
+                .count();
+            let (effort, direction, feasible) = match &m.assessments[k] {
+                Ok(e) => {
+                    let n = |v: Option<f64>| v.map_or("held".to_string(), |v| format!("{v:.1}"));
+                    let d = e.direction;
+                    (
+                        format!(
+                            "{}/{}/{}{}",
+                            n(e.newtons[0]),
+                            n(e.newtons[1]),
+                            n(e.newtons[2]),
+                            if e.relaxed { "!" } else { "" }
+                        ),
+                        format!("{:.2} {:.2} {:.2}", d[0], d[1], d[2]),
+                        if e.feasible(&m.limits) { "yes" } else { "no" },
+                    )
+                }
+                Err(_) => ("error".to_string(), "-".to_string(), "no"),
+            };
+            let c = o.centre_of_mass;
             out += &format!(
-                "{:>4} {:>7} {:>24} {:>20} {:>10.2} {:>22}\n",
+                "{:>4} {:>7} {:>20} {:>16} {:>9.2} {:>17} {:>21} {:>18} {:>8} {:>8}\n",
                 o.label,
                 o.pixels,
-                format!(
-                    "{:.3} {:.3} {:.3}",
-                    o.centroid[0], o.centroid[1], o.centroid[2]
-                ),
+                format!("{:.3} {:.3} {:.3}", c[0], c[1], c[2]),
                 format!(
                     "{:.2} {:.2} {:.2}",
                     o.box_size[0], o.box_size[1], o.box_size[2]
@@ -246,10 +378,44 @@ impl Report {
                     "{:.1}/{:.1}/{:.1}",
                     o.mass_kg[0], o.mass_kg[1], o.mass_kg[2]
                 ),
+                effort,
+                direction,
+                touching,
+                feasible,
             );
         }
+        let model = m
+            .assessments
+            .iter()
+            .find_map(|a| a.as_ref().ok().map(|a| a.model.name()))
+            .unwrap_or("-");
         out += &format!(
-            "efforts: {NO_MECHANICS}\nperception {:.1} ms ({})\n",
+            "efforts: least over all directions at the min/expected/max mass ({model} model; \
+             ! = the pile as perceived cannot stand, relaxed); limits {:.0} N, {:.1} N·m\n",
+            m.limits.max_force_n, m.limits.max_torque_nm
+        );
+        for (k, e) in m.assessments.iter().enumerate() {
+            if let Err(err) = e {
+                out += &format!("object {}: {err}\n", m.labels[k]);
+            }
+        }
+        out += &match m.best() {
+            Some(b) => {
+                let d = b.direction;
+                format!(
+                    "best: object {} along [{:.2} {:.2} {:.2}], {:.1} N (up to {:.1} N)\n",
+                    m.labels[b.target],
+                    d[0],
+                    d[1],
+                    d[2],
+                    b.newtons[1].unwrap_or(f64::NAN),
+                    b.newtons[2].unwrap_or(f64::NAN)
+                )
+            }
+            None => "best: none within the limits\n".to_string(),
+        };
+        out += &format!(
+            "perception {:.1} ms ({}), mechanics {:.1} ms\n",
             a.timings
                 .iter()
                 .map(|(_, d)| d.as_secs_f64() * 1e3)
@@ -258,7 +424,8 @@ impl Report {
                 .iter()
                 .map(|(n, d)| format!("{n} {:.1}", d.as_secs_f64() * 1e3))
                 .collect::<Vec<_>>()
-                .join(", ")
+                .join(", "),
+            m.elapsed.as_secs_f64() * 1e3
         );
         out
     }

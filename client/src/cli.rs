@@ -28,10 +28,12 @@ pub struct ClientConfig {
     pub camera: CameraConfig,
     /// `[perception]` (for `stiction analyze`).
     pub perception: stiction_service::perception::PerceptionParams,
+    /// `[mechanics]` (for `stiction analyze`).
+    pub mechanics: stiction_service::mechanics::MechanicsParams,
 }
 
 impl ClientConfig {
-    /// Reads `[daemon]`, `[camera]` and `[perception]` of `file` (or of [`SYSTEM_CONFIG`] when `file` is
+    /// Reads `[daemon]`, `[camera]`, `[perception]` and `[mechanics]` of `file` (or of [`SYSTEM_CONFIG`] when `file` is
     /// `None` and it exists; else defaults). Other tables are the daemon's to check.
     pub fn load(file: Option<&Path>) -> anyhow::Result<Self> {
         let file: Option<PathBuf> = file.map(Path::to_owned).or_else(|| {
@@ -72,10 +74,19 @@ impl ClientConfig {
         perception
             .check()
             .map_err(|(k, r)| anyhow::anyhow!("{}: perception.{k}: {r}", file.display()))?;
+        let mechanics: stiction_service::mechanics::MechanicsParams = section("mechanics")
+            .try_into()
+            .map_err(|e: toml::de::Error| {
+                anyhow::anyhow!("{}: mechanics: {}", file.display(), e.message())
+            })?;
+        mechanics
+            .check()
+            .map_err(|(k, r)| anyhow::anyhow!("{}: mechanics.{k}: {r}", file.display()))?;
         Ok(Self {
             daemon,
             camera,
             perception,
+            mechanics,
         })
     }
 

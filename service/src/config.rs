@@ -47,6 +47,8 @@ pub struct DaemonConfig {
     pub camera: CameraConfig,
     /// `[perception]`
     pub perception: crate::perception::PerceptionParams,
+    /// `[mechanics]`
+    pub mechanics: crate::mechanics::MechanicsParams,
 }
 
 /// `[frames]`: intake of depth frames.
@@ -154,6 +156,9 @@ impl DaemonConfig {
         self.perception
             .check()
             .map_err(|(key, reason)| (format!("perception.{key}"), reason))?;
+        self.mechanics
+            .check()
+            .map_err(|(key, reason)| (format!("mechanics.{key}"), reason))?;
         Ok(())
     }
 
@@ -238,6 +243,23 @@ mod tests {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/stictiond.toml");
         let c = DaemonConfig::load(&path).unwrap();
         assert_eq!(c.perception, crate::perception::PerceptionParams::default());
+        assert_eq!(c.mechanics, crate::mechanics::MechanicsParams::default());
+    }
+
+    #[test]
+    fn bad_mechanics_settings_are_named() {
+        let e = parse("[mechanics]\nmodel = \"pilee\"\n").unwrap_err();
+        assert!(e.contains("mechanics") && e.contains("pilee"), "{e}");
+        let e =
+            parse("[mechanics.limits]\nmax_force_n = 2000.0\nmax_torque_nm = 5.0\n").unwrap_err();
+        assert!(e.starts_with("test.toml: mechanics.cap_n: must be"), "{e}");
+        let e = parse("[mechanics.search]\nsamples = 2\n").unwrap_err();
+        assert!(e.starts_with("test.toml: mechanics.search.samples"), "{e}");
+        let e = parse("[perception.contacts]\nmax_points = 2\n").unwrap_err();
+        assert!(
+            e.starts_with("test.toml: perception.contacts.max_points"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -16,4 +16,5 @@ pub mod intake;
 pub mod latency;
 pub mod mechanics;
 pub mod perception;
+pub mod pile;
 pub mod systemd;

@@ -5,6 +5,7 @@ use std::time::Duration;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use stiction_service::perception::contacts::With;
 use stiction_service::perception::deproject::RayTable;
 use stiction_service::perception::{self, Analysis, PerceptionParams};
 use stiction_shared::FrameHeader;
@@ -13,7 +14,7 @@ use stiction_sim::output::default_camera;
 use stiction_sim::physics::Scene;
 use stiction_sim::render::{self, Noise};
 
-use crate::score::{self, SegmentationScore};
+use crate::score::{self, Edge, GraphScore, SegmentationScore};
 
 /// One pile's scores.
 #[derive(Debug, Clone)]
@@ -24,6 +25,10 @@ pub struct PileScore {
     pub single: SegmentationScore,
     /// From all the frames, fused.
     pub fused: SegmentationScore,
+    /// The contact graph from the first frame.
+    pub single_graph: GraphScore,
+    /// The contact graph from the fused frames.
+    pub fused_graph: GraphScore,
     /// The single-frame analysis's time per stage.
     pub timings: Vec<(&'static str, Duration)>,
 }
@@ -43,6 +48,8 @@ pub struct Evaluated {
     pub kinds: std::collections::HashMap<u16, String>,
     /// Each object's true mass (kg) and its material's density (kg/m³), by id.
     pub masses: std::collections::HashMap<u16, (f64, f64)>,
+    /// The true contact graph.
+    pub true_edges: Vec<Edge<u16>>,
 }
 
 /// A matched object's mass estimate next to the truth.
@@ -117,6 +124,49 @@ impl Evaluated {
                 })
                 .collect();
             out.push(format!("seg {l} ({size} px): {}", described.join(", ")));
+        }
+        out
+    }
+
+    /// The contact edges between matched objects that `analysis` missed or made up.
+    pub fn edge_errors(&self, score: &SegmentationScore, analysis: &Analysis) -> Vec<String> {
+        let name = |t: Option<u16>| match t {
+            None => "ground".to_string(),
+            Some(t) => format!("{} {t}", self.kinds.get(&t).map_or("?", |k| k.as_str())),
+        };
+        let true_of = |p: u32| score.matches.iter().find(|m| m.1 == p).map(|m| m.0);
+        let matched = |t: u16| score.matches.iter().any(|m| m.0 == t);
+        let norm = |(a, b): Edge<u16>| match b {
+            Some(b) if b < a => (b, Some(a)),
+            _ => (a, b),
+        };
+        let predicted: Vec<(Edge<u16>, &str)> = analysis
+            .contacts
+            .iter()
+            .filter_map(|c| {
+                let a = true_of(c.object)?;
+                let b = match c.with {
+                    With::Ground => None,
+                    With::Object(l) => Some(true_of(l)?),
+                };
+                Some((norm((a, b)), c.kind().name()))
+            })
+            .collect();
+        let mut out = Vec::new();
+        for &e in &self.true_edges {
+            let e = norm(e);
+            if matched(e.0) && e.1.is_none_or(matched) && !predicted.iter().any(|p| p.0 == e) {
+                out.push(format!("missed {} - {}", name(Some(e.0)), name(e.1)));
+            }
+        }
+        for (e, kind) in &predicted {
+            if !self.true_edges.iter().any(|&t| norm(t) == *e) {
+                out.push(format!(
+                    "made up {} - {} ({kind})",
+                    name(Some(e.0)),
+                    name(e.1)
+                ));
+            }
         }
         out
     }
@@ -229,11 +279,39 @@ pub fn scene(
             params.segment.min_area_m2,
         )
     };
+    let true_edges: Vec<Edge<u16>> = stiction_sim::pile::contacts(scene)
+        .iter()
+        .map(|c| {
+            let id = |i: usize| scene.bodies[i].id as u16;
+            let b = match c.b {
+                stiction_sim::pile::Other::Ground => None,
+                stiction_sim::pile::Other::Object(j) => Some(id(j)),
+            };
+            (id(c.a), b)
+        })
+        .collect();
+    let graph = |a: &Analysis, s: &SegmentationScore| {
+        let predicted: Vec<Edge<u32>> = a
+            .contacts
+            .iter()
+            .map(|c| {
+                let b = match c.with {
+                    With::Ground => None,
+                    With::Object(l) => Some(l),
+                };
+                (c.object, b)
+            })
+            .collect();
+        score::contact_graph(&predicted, &true_edges, s)
+    };
+    let (single_score, fused_score) = (grade(&single), grade(&fused));
     Ok(Evaluated {
         score: PileScore {
             seed,
-            single: grade(&single),
-            fused: grade(&fused),
+            single_graph: graph(&single, &single_score),
+            fused_graph: graph(&fused, &fused_score),
+            single: single_score,
+            fused: fused_score,
             timings: single.timings.clone(),
         },
         single,
@@ -244,6 +322,7 @@ pub fn scene(
             .iter()
             .map(|b| (b.id as u16, b.item.kind.clone()))
             .collect(),
+        true_edges,
         masses: (0..scene.bodies.len())
             .map(|i| {
                 let b = &scene.bodies[i];

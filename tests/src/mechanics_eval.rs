@@ -2,7 +2,9 @@
 //! test directions from the true contacts, masses and centres of mass, next to the
 //! hold-test breakaway the physics engine measured.
 
-use stiction_service::mechanics::{self, Body, Contact, Model, Other};
+use stiction_service::mechanics::{
+    Body, Contact, MechanicsParams, Model, ModelKind, Other, Problem, Rows, paper,
+};
 use stiction_sim::truth::Truth;
 
 /// One object and direction, both ways.
@@ -58,19 +60,30 @@ pub fn model_of(truth: &Truth) -> Model {
     Model { bodies, contacts }
 }
 
-/// Every breakaway of `truth` next to the model's effort, capped as the truth was.
-pub fn compare(truth: &Truth) -> Vec<Compared> {
+/// Every breakaway of `truth` next to the model's effort (`params.model`, its
+/// neighbourhood), capped as the truth was. Each object's problem is built once and aimed
+/// along each of its test directions.
+pub fn compare(truth: &Truth, params: &MechanicsParams) -> Vec<Compared> {
     let model = model_of(truth);
+    let index = |id: usize| {
+        truth
+            .objects
+            .iter()
+            .position(|o| o.id == id)
+            .expect("breakaway of a known object")
+    };
+    let mut problems: Vec<Option<Built>> = (0..model.bodies.len()).map(|_| None).collect();
     truth
         .breakaway
         .iter()
         .map(|b| {
-            let i = truth
-                .objects
-                .iter()
-                .position(|o| o.id == b.object)
-                .expect("breakaway of a known object");
-            let effort = mechanics::effort(&model, i, b.direction, truth.cap_n);
+            let i = index(b.object);
+            let built = problems[i].get_or_insert_with(|| problem(&model, i, params, truth.cap_n));
+            let effort = match built {
+                Ok((p, _)) => p.along(b.direction).map(|h| h.effort).map_err(|_| ()),
+                Err(()) => Err(()),
+            };
+            let kept = built.as_ref().map(|(_, k)| k.clone()).unwrap_or_default();
             Compared {
                 object: b.object,
                 direction: b.direction,
@@ -80,9 +93,173 @@ pub fn compare(truth: &Truth) -> Vec<Compared> {
                     .as_ref()
                     .ok()
                     .and_then(|e| e.unbalanced)
-                    .map(|k| truth.objects[k].id),
-                model_n: effort.map(|e| e.newtons).map_err(|_| ()),
+                    .map(|k| truth.objects[kept[k]].id),
+                model_n: effort.map(|e| e.newtons),
             }
         })
         .collect()
+}
+
+/// An object's problem and the model index of each of its bodies, or `Err` when it
+/// cannot be built.
+type Built = Result<(Problem, Vec<usize>), ()>;
+
+/// Object `target`'s problem under `params`, and the model index of each of its bodies.
+fn problem(model: &Model, target: usize, params: &MechanicsParams, cap_n: f64) -> Built {
+    match params.model {
+        ModelKind::Pile => {
+            let (local, t, kept) = model.neighbourhood(target, params.hops);
+            Problem::new(&local, t, Rows::ForceTorque, None, cap_n).map(|p| (p, kept))
+        }
+        ModelKind::Paper => paper::model(model, target)
+            .and_then(|m| Problem::new(&m, 0, Rows::Force, None, cap_n))
+            .map(|p| (p, vec![target])),
+    }
+    .map_err(|_| ())
+}
+
+/// The four corners of a horizontal rectangle centred at (x, y) at height z, half sizes
+/// hx, hy, as contacts of `a` against `b` with an upward normal.
+fn rectangle(a: usize, b: Other, [x, y, z]: [f64; 3], hx: f64, hy: f64) -> Vec<Contact> {
+    [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
+        .iter()
+        .map(|(sx, sy)| Contact {
+            a,
+            b,
+            point: [x + sx * hx, y + sy * hy, z],
+            normal: [0.0, 0.0, 1.0],
+            mu: 0.5,
+            max_normal_n: None,
+        })
+        .collect()
+}
+
+/// Four contacts on the vertical face x = `x` (y within ±`hy`, z from `z0` to `z1`) of `a`
+/// against `b`, the normal `+x` into `a`.
+fn side(a: usize, b: Other, x: f64, hy: f64, z0: f64, z1: f64) -> Vec<Contact> {
+    [(-hy, z0), (hy, z0), (hy, z1), (-hy, z1)]
+        .iter()
+        .map(|&(y, z)| Contact {
+            a,
+            b,
+            point: [x, y, z],
+            normal: [1.0, 0.0, 0.0],
+            mu: 0.5,
+            max_normal_n: None,
+        })
+        .collect()
+}
+
+fn body(mass_kg: f64, centre_of_mass: [f64; 3]) -> Body {
+    Body {
+        mass_kg,
+        centre_of_mass,
+    }
+}
+
+/// The benchmark's single objects: body 0, a 10 kg box 0.4 × 0.4 × 0.2 m on the ground,
+/// touching things at 3, 6 and 12 contact points: a tripod; four corners and a box beside
+/// it; four corners, a box on top and a box beside it.
+pub fn bench_models() -> Vec<(usize, Model)> {
+    let ground = Other::Fixed;
+    let tripod = Model {
+        bodies: vec![body(10.0, [0.0, 0.0, 0.1])],
+        contacts: [[0.15, 0.0], [-0.1, 0.12], [-0.1, -0.12]]
+            .iter()
+            .map(|&[x, y]| Contact {
+                a: 0,
+                b: ground,
+                point: [x, y, 0.0],
+                normal: [0.0, 0.0, 1.0],
+                mu: 0.5,
+                max_normal_n: None,
+            })
+            .collect(),
+    };
+    let mut beside = Model {
+        bodies: vec![body(10.0, [0.0, 0.0, 0.1]), body(6.0, [0.35, 0.0, 0.1])],
+        contacts: rectangle(0, ground, [0.0, 0.0, 0.0], 0.2, 0.2),
+    };
+    beside
+        .contacts
+        .extend(rectangle(1, ground, [0.35, 0.0, 0.0], 0.15, 0.15));
+    // The face they share, at two heights: body 1's normal +x is into it.
+    beside.contacts.extend(
+        side(1, Other::Body(0), 0.2, 0.15, 0.05, 0.15)
+            .into_iter()
+            .take(2),
+    );
+    let mut surrounded = Model {
+        bodies: vec![
+            body(10.0, [0.0, 0.0, 0.1]),
+            body(6.0, [0.35, 0.0, 0.1]),
+            body(5.0, [0.0, 0.0, 0.275]),
+        ],
+        contacts: rectangle(0, ground, [0.0, 0.0, 0.0], 0.2, 0.2),
+    };
+    surrounded
+        .contacts
+        .extend(rectangle(1, ground, [0.35, 0.0, 0.0], 0.15, 0.15));
+    surrounded
+        .contacts
+        .extend(side(1, Other::Body(0), 0.2, 0.15, 0.05, 0.15));
+    surrounded
+        .contacts
+        .extend(rectangle(2, Other::Body(0), [0.0, 0.0, 0.2], 0.15, 0.15));
+    vec![(3, tripod), (6, beside), (12, surrounded)]
+}
+
+/// A dry-stone wall of `layers` × `per_layer` 8 kg boxes, 0.3 × 0.3 × 0.2 m, each layer
+/// shifted 0.1 m from the one below, every box touching its neighbours in the row (four
+/// points on the shared face) and resting on the boxes below it (four points per
+/// overlap), the bottom layer on the ground.
+pub fn wall(layers: usize, per_layer: usize) -> Model {
+    let (w, h) = (0.3, 0.2);
+    let mut model = Model::default();
+    let index = |layer: usize, i: usize| layer * per_layer + i;
+    let x0 = |layer: usize, i: usize| i as f64 * w + if layer % 2 == 1 { 0.1 } else { 0.0 };
+    for layer in 0..layers {
+        for i in 0..per_layer {
+            let x = x0(layer, i);
+            let z = layer as f64 * h;
+            model
+                .bodies
+                .push(body(8.0, [x + w / 2.0, 0.0, z + h / 2.0]));
+            let me = index(layer, i);
+            if i > 0 {
+                model.contacts.extend(side(
+                    me,
+                    Other::Body(me - 1),
+                    x,
+                    w / 2.0,
+                    z + 0.02,
+                    z + h - 0.02,
+                ));
+            }
+            if layer == 0 {
+                model.contacts.extend(rectangle(
+                    me,
+                    Other::Fixed,
+                    [x + w / 2.0, 0.0, 0.0],
+                    w / 2.0,
+                    w / 2.0,
+                ));
+                continue;
+            }
+            for j in 0..per_layer {
+                let (lo, hi) = (x.max(x0(layer - 1, j)), (x + w).min(x0(layer - 1, j) + w));
+                if hi - lo > 1e-9 {
+                    let below = index(layer - 1, j);
+                    model.contacts.extend(rectangle(
+                        me,
+                        Other::Body(below),
+                        [(lo + hi) / 2.0, 0.0, z],
+                        (hi - lo) / 2.0,
+                        w / 2.0,
+                    ));
+                }
+            }
+        }
+    }
+    model
 }

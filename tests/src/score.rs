@@ -18,6 +18,8 @@ pub struct SegmentationScore {
     pub predicted: usize,
     /// (true id, predicted label, IoU) of each match at IoU ≥ 0.5.
     pub matches: Vec<(u16, u32, f64)>,
+    /// The visible true objects' ids.
+    pub visible: Vec<u16>,
 }
 
 impl SegmentationScore {
@@ -42,6 +44,7 @@ impl SegmentationScore {
         self.truth += other.truth;
         self.predicted += other.predicted;
         self.matches.extend(other.matches.iter().copied());
+        self.visible.extend(other.visible.iter().copied());
     }
 
     /// Mean IoU of the matches (NaN without any).
@@ -95,9 +98,116 @@ pub fn segmentation(
         .collect();
     // At IoU ≥ 0.5 a match is unique either way; sorting makes the order deterministic.
     candidates.sort_by(|a, b| b.2.total_cmp(&a.2));
+    let mut visible = visible;
+    visible.sort_unstable();
     SegmentationScore {
         truth: visible.len(),
         predicted: predicted_pixels.len(),
         matches: candidates,
+        visible,
+    }
+}
+
+/// One edge of a contact graph: two objects, or an object and the ground (`None`), the
+/// smaller id first.
+pub type Edge<T> = (T, Option<T>);
+
+fn edge<T: Ord + Copy>(a: T, b: Option<T>) -> Edge<T> {
+    match b {
+        Some(b) if b < a => (b, Some(a)),
+        _ => (a, b),
+    }
+}
+
+/// How a predicted contact graph compares with the true one.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct GraphScore {
+    /// True edges between visible objects (or a visible object and the ground).
+    pub truth: usize,
+    /// Predicted edges.
+    pub predicted: usize,
+    /// Predicted edges that are true edges (both ends matched to the right objects).
+    pub correct: usize,
+    /// The same three counted only over edges whose objects were all matched: the
+    /// contact stage's own quality, apart from the segmentation's.
+    pub truth_matched: usize,
+    /// See `truth_matched`.
+    pub predicted_matched: usize,
+}
+
+impl GraphScore {
+    /// Edge F1 over everything.
+    pub fn f1(&self) -> f64 {
+        f1(self.correct, self.truth, self.predicted)
+    }
+
+    /// Edge F1 over the edges of matched objects.
+    pub fn f1_matched(&self) -> f64 {
+        f1(self.correct, self.truth_matched, self.predicted_matched)
+    }
+
+    /// Adds another pile's counts.
+    pub fn add(&mut self, o: &GraphScore) {
+        self.truth += o.truth;
+        self.predicted += o.predicted;
+        self.correct += o.correct;
+        self.truth_matched += o.truth_matched;
+        self.predicted_matched += o.predicted_matched;
+    }
+}
+
+fn f1(correct: usize, truth: usize, predicted: usize) -> f64 {
+    if truth + predicted == 0 {
+        1.0
+    } else {
+        2.0 * correct as f64 / (truth + predicted) as f64
+    }
+}
+
+/// Scores `predicted` edges (by predicted label) against `truth` edges (by true id), with
+/// the objects matched as in `segmentation`. True edges of objects too small to be visible
+/// are left out; a predicted edge of an unmatched object is wrong.
+pub fn contact_graph(
+    predicted: &[Edge<u32>],
+    truth: &[Edge<u16>],
+    segmentation: &SegmentationScore,
+) -> GraphScore {
+    let visible = |t: u16| segmentation.visible.binary_search(&t).is_ok();
+    let true_of = |p: u32| segmentation.matches.iter().find(|m| m.1 == p).map(|m| m.0);
+    let matched = |t: u16| segmentation.matches.iter().any(|m| m.0 == t);
+    let mut truth_edges: Vec<Edge<u16>> = truth
+        .iter()
+        .filter(|(a, b)| visible(*a) && b.is_none_or(visible))
+        .map(|&(a, b)| edge(a, b))
+        .collect();
+    truth_edges.sort_unstable();
+    truth_edges.dedup();
+    let mut mapped: Vec<Option<Edge<u16>>> = predicted
+        .iter()
+        .map(|&(a, b)| {
+            let a = true_of(a)?;
+            let b = match b {
+                None => None,
+                Some(b) => Some(true_of(b)?),
+            };
+            Some(edge(a, b))
+        })
+        .collect();
+    mapped.sort_unstable();
+    mapped.dedup_by(|x, y| x.is_some() && x == y);
+    let correct = mapped
+        .iter()
+        .flatten()
+        .filter(|e| truth_edges.binary_search(e).is_ok())
+        .count();
+    GraphScore {
+        truth: truth_edges.len(),
+        predicted: mapped.len(),
+        correct,
+        truth_matched: truth_edges
+            .iter()
+            .filter(|(a, b)| matched(*a) && b.is_none_or(matched))
+            .count(),
+        predicted_matched: mapped.iter().flatten().count(),
     }
 }

@@ -13,6 +13,7 @@ use stiction_client::record::{self, Limit};
 use stiction_client::recording::RecordingError;
 use stiction_client::replay::{self, Pacing, ReplayError, ReplayOptions};
 use stiction_client::{FramePublisher, QueryClient, QueryError};
+use stiction_service::mechanics::MechanicsParams;
 use stiction_shared::{Pose, PoseSetting, ServiceNames, StatusReport};
 
 /// The recording `stiction demo` replays: a small pile, 424×240, six frames, written by
@@ -100,7 +101,42 @@ enum Cmd {
         /// Machine output (stiction.model/1 JSON) on stdout.
         #[arg(long)]
         json: bool,
+        /// The mechanics model: pile or paper [default: the config's].
+        #[arg(long, value_name = "MODEL")]
+        model: Option<stiction_service::mechanics::ModelKind>,
+        /// The end effector's force limit, N [default: the config's].
+        #[arg(long, value_name = "N")]
+        max_force: Option<f64>,
+        /// The end effector's torque limit, N·m [default: the config's].
+        #[arg(long, value_name = "NM")]
+        max_torque: Option<f64>,
+        /// Also report the effort along these world directions, "x,y,z;x,y,z;..." (each
+        /// normalised).
+        #[arg(long, value_name = "DIRECTIONS", allow_hyphen_values = true)]
+        along: Option<String>,
     },
+}
+
+/// Parses `--along`: directions "x,y,z" separated by `;`, each normalised.
+fn parse_along(text: &str) -> anyhow::Result<Vec<[f64; 3]>> {
+    text.split(';')
+        .filter(|s| !s.trim().is_empty())
+        .map(|item| {
+            let v: Vec<f64> = item
+                .split(',')
+                .map(|x| x.trim().parse::<f64>())
+                .collect::<Result<_, _>>()
+                .map_err(|e| anyhow::anyhow!("--along: {item:?}: {e}"))?;
+            let [x, y, z] = v[..] else {
+                anyhow::bail!("--along: {item:?}: a direction is three numbers x,y,z");
+            };
+            let n = (x * x + y * y + z * z).sqrt();
+            if !(n.is_finite() && n > 1e-9) {
+                anyhow::bail!("--along: {item:?}: not a direction");
+            }
+            Ok([x / n, y / n, z / n])
+        })
+        .collect()
 }
 
 /// An error with the exit code it maps to.
@@ -222,6 +258,10 @@ fn run(args: Args) -> Result<(), Failure> {
             world_from_camera,
             labels,
             json,
+            model,
+            max_force,
+            max_torque,
+            along,
         } => {
             if !(1..=32).contains(&frames) {
                 return Err(usage(anyhow::anyhow!(
@@ -234,12 +274,40 @@ fn run(args: Args) -> Result<(), Failure> {
                 })
                 .transpose()
                 .map_err(usage)?;
+            let mut mechanics = config.mechanics;
+            if let Some(model) = model {
+                mechanics.model = model;
+            }
+            let mut limits = mechanics.limits;
+            limits.max_force_n = max_force.unwrap_or(limits.max_force_n);
+            limits.max_torque_nm = max_torque.unwrap_or(limits.max_torque_nm);
+            let checked = MechanicsParams {
+                limits,
+                ..mechanics
+            };
+            checked.check().map_err(|(key, reason)| {
+                let flag = match key.as_str() {
+                    "limits.max_force_n" | "cap_n" => "--max-force",
+                    "limits.max_torque_nm" => "--max-torque",
+                    _ => "the config's [mechanics]",
+                };
+                usage(anyhow::anyhow!("{flag}: {key}: {reason}"))
+            })?;
+            let along = along
+                .as_deref()
+                .map(parse_along)
+                .transpose()
+                .map_err(usage)?
+                .unwrap_or_default();
             let options = AnalyzeOptions {
                 recording,
                 frames,
                 pose,
                 config_pose: config.camera.world_from_camera,
                 params: config.perception,
+                mechanics,
+                limits,
+                along,
             };
             let report = analyze::analyze(&options).map_err(|e| {
                 let code = match e {

@@ -72,6 +72,11 @@ pub struct MechanicsParams {
     pub limits: Limits,
     /// Sampling and refinement of the minimum.
     pub search: SearchParams,
+    /// The `pile` model keeps the equilibrium of the bodies within this many contacts of
+    /// the target and replaces the rest by what they do to them.
+    pub hops: usize,
+    /// The friction coefficient of every perceived contact (the camera cannot see it).
+    pub friction: f64,
 }
 
 impl Default for MechanicsParams {
@@ -81,6 +86,8 @@ impl Default for MechanicsParams {
             cap_n: 1000.0,
             limits: Limits::default(),
             search: SearchParams::default(),
+            hops: 2,
+            friction: 0.5,
         }
     }
 }
@@ -92,19 +99,34 @@ impl MechanicsParams {
         if !(l.max_force_n.is_finite() && l.max_force_n > 0.0) {
             return Err((
                 "limits.max_force_n".into(),
-                format!("{} (a positive force)", l.max_force_n),
+                format!("must be a positive force, got {}", l.max_force_n),
             ));
         }
         if !(l.max_torque_nm.is_finite() && l.max_torque_nm > 0.0) {
             return Err((
                 "limits.max_torque_nm".into(),
-                format!("{} (a positive torque)", l.max_torque_nm),
+                format!("must be a positive torque, got {}", l.max_torque_nm),
             ));
         }
         if !(self.cap_n.is_finite() && self.cap_n >= l.max_force_n) {
             return Err((
                 "cap_n".into(),
-                format!("{} (at least limits.max_force_n)", self.cap_n),
+                format!(
+                    "must be at least limits.max_force_n ({}), got {}",
+                    l.max_force_n, self.cap_n
+                ),
+            ));
+        }
+        if !(self.friction.is_finite() && (0.0..=2.0).contains(&self.friction)) {
+            return Err((
+                "friction".into(),
+                format!("must be between 0 and 2, got {}", self.friction),
+            ));
+        }
+        if self.hops > 64 {
+            return Err((
+                "hops".into(),
+                format!("must be at most 64, got {}", self.hops),
             ));
         }
         self.search
@@ -220,6 +242,19 @@ pub fn assess(
     } else {
         at
     };
+    // The pile model keeps the target's neighbourhood.
+    let whole = target;
+    let (local, target, kept) = match params.model {
+        ModelKind::Pile => model.neighbourhood(target, params.hops),
+        ModelKind::Paper => (model.clone(), target, (0..nb).collect()),
+    };
+    let pick = |m: &[f64]| -> Vec<f64> { kept.iter().map(|&i| m[i]).collect() };
+    let masses = MassIntervals {
+        low: pick(&masses.low),
+        expected: pick(&masses.expected),
+        high: pick(&masses.high),
+    };
+    let model = &local;
     let mut expected = problem(
         model,
         target,
@@ -259,14 +294,14 @@ pub fn assess(
     let lever = Vector3::from(arm).cross(&Vector3::from(direction)).norm();
     let effort = manifold.effort;
     Ok(Assessment {
-        target,
+        target: whole,
         model: params.model,
         newtons: [low, manifold.minimum.newtons, high],
         direction,
         torque_nm: high.unwrap_or(params.cap_n) * lever,
         along: along_samples,
         relaxed: effort.relaxed,
-        unbalanced: effort.unbalanced,
+        unbalanced: effort.unbalanced.map(|i| kept[i]),
         manifold,
     })
 }

@@ -38,13 +38,22 @@ impl SearchParams {
     /// Checks the numbers: the error names the key.
     pub fn check(&self) -> Result<(), (String, String)> {
         if !(4..=4096).contains(&self.samples) {
-            return Err(("samples".into(), format!("{} (4..=4096)", self.samples)));
+            return Err((
+                "samples".into(),
+                format!("must be between 4 and 4096, got {}", self.samples),
+            ));
         }
         if !(1..=self.samples).contains(&self.starts) {
-            return Err(("starts".into(), format!("{} (1..=samples)", self.starts)));
+            return Err((
+                "starts".into(),
+                format!("must be between 1 and samples, got {}", self.starts),
+            ));
         }
         if self.steps > 100 {
-            return Err(("steps".into(), format!("{} (0..=100)", self.steps)));
+            return Err((
+                "steps".into(),
+                format!("must be at most 100, got {}", self.steps),
+            ));
         }
         Ok(())
     }

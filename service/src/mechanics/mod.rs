@@ -84,6 +84,98 @@ pub struct Model {
     pub contacts: Vec<Contact>,
 }
 
+impl Model {
+    /// The part of the model within `hops` contacts of body `target`: those bodies keep
+    /// their equilibrium; every body farther away is replaced by what it does to them. One
+    /// that holds a kept body up (the contact normal into the kept body points up) becomes a
+    /// fixed support; one that rests or leans on kept bodies presses on them with at most
+    /// the weight it carries ([`paper::carried_weights`]), shared over its contact points
+    /// with them (a fixed body there would clamp them with unbounded force). Contacts
+    /// between far bodies are dropped. Returns the smaller model, the target's index in it,
+    /// and each of its bodies' index in `self`.
+    pub fn neighbourhood(&self, target: usize, hops: usize) -> (Model, usize, Vec<usize>) {
+        let nb = self.bodies.len();
+        let mut depth = vec![usize::MAX; nb];
+        depth[target.min(nb.saturating_sub(1))] = 0;
+        for round in 0..hops {
+            for c in &self.contacts {
+                if let Other::Body(j) = c.b
+                    && c.a < nb
+                    && j < nb
+                {
+                    if depth[c.a] == round && depth[j] > round + 1 {
+                        depth[j] = round + 1;
+                    }
+                    if depth[j] == round && depth[c.a] > round + 1 {
+                        depth[c.a] = round + 1;
+                    }
+                }
+            }
+        }
+        let kept: Vec<usize> = (0..nb).filter(|&i| depth[i] != usize::MAX).collect();
+        let carried = paper::carried_weights(self);
+        // Contact points of each far body with kept ones.
+        let mut boundary_points = vec![0usize; nb];
+        for c in &self.contacts {
+            if let Other::Body(j) = c.b
+                && c.a < nb
+                && j < nb
+                && (depth[c.a] == usize::MAX) != (depth[j] == usize::MAX)
+            {
+                boundary_points[if depth[j] == usize::MAX { j } else { c.a }] += 1;
+            }
+        }
+        // A far body `far` touching a kept one at `c` (normal `n` into the kept one).
+        let boundary = |c: &Contact, a: usize, far: usize, normal: [f64; 3]| Contact {
+            a,
+            b: Other::Fixed,
+            normal,
+            max_normal_n: (normal[2] < SUPPORT_NORMAL_Z)
+                .then(|| carried[far] / boundary_points[far].max(1) as f64),
+            ..*c
+        };
+        let mut new_index = vec![usize::MAX; nb];
+        for (k, &i) in kept.iter().enumerate() {
+            new_index[i] = k;
+        }
+        let mut contacts = Vec::new();
+        for c in &self.contacts {
+            let a = new_index.get(c.a).copied().unwrap_or(usize::MAX);
+            let b = match c.b {
+                Other::Fixed => None,
+                Other::Body(j) => Some(new_index.get(j).copied().unwrap_or(usize::MAX)),
+            };
+            match (a != usize::MAX, b) {
+                (true, None) => contacts.push(Contact { a, ..*c }),
+                (true, Some(b)) if b != usize::MAX => contacts.push(Contact {
+                    a,
+                    b: Other::Body(b),
+                    ..*c
+                }),
+                (true, Some(_)) => {
+                    let Other::Body(far) = c.b else { continue };
+                    contacts.push(boundary(c, a, far, c.normal));
+                }
+                // The same contact seen from the kept body.
+                (false, Some(b)) if b != usize::MAX => {
+                    contacts.push(boundary(c, b, c.a, c.normal.map(|v| -v)))
+                }
+                _ => {}
+            }
+        }
+        let bodies = kept.iter().map(|&i| self.bodies[i]).collect();
+        (
+            Model { bodies, contacts },
+            new_index.get(target).copied().unwrap_or(0),
+            kept,
+        )
+    }
+}
+
+/// A contact whose normal into a body rises at least this steeply (its z component) holds
+/// that body up: a support.
+pub const SUPPORT_NORMAL_Z: f64 = 0.5;
+
 /// The effort along one direction.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Effort {
@@ -456,5 +548,36 @@ mod tests {
             paper::support(&pm, u) / (0..3).map(|i| u[i] * a.direction[i]).sum::<f64>(),
             found,
         );
+    }
+
+    #[test]
+    fn far_bodies_are_held_fixed_which_only_stiffens_the_pile() {
+        // Three boxes stacked; the third one is two contacts away from the bottom box.
+        let mut m = stacked();
+        m.bodies.push(Body {
+            mass_kg: 2.0,
+            centre_of_mass: [0.0, 0.0, 0.4],
+        });
+        m.contacts
+            .extend(corners(2, Other::Body(1), 0.0, 0.0, 0.35, 0.1, 0.1));
+        let (one, t, kept) = m.neighbourhood(0, 1);
+        assert_eq!((one.bodies.len(), t, kept), (2, 0, vec![0, 1]));
+        // The third box's contacts now press on the middle one, seen from it, with at most
+        // its weight.
+        let fixed: Vec<&Contact> = one
+            .contacts
+            .iter()
+            .filter(|c| c.a == 1 && c.b == Other::Fixed)
+            .collect();
+        assert_eq!(fixed.len(), 4);
+        assert!(fixed.iter().all(|c| c.normal == [0.0, 0.0, -1.0]));
+        let bound: f64 = fixed.iter().map(|c| c.max_normal_n.unwrap()).sum();
+        close(bound, 2.0 * G);
+        let side = [1.0, 0.0, 0.0];
+        let whole = newtons(&m, 0, side);
+        close(whole, MU * 17.0 * G);
+        let (two, t2, _) = m.neighbourhood(0, 2);
+        close(newtons(&two, t2, side), whole);
+        assert!(newtons(&one, t, side) >= whole * 0.999);
     }
 }

@@ -19,6 +19,7 @@ use std::time::{Duration, Instant};
 use serde::Deserialize;
 use stiction_shared::FrameHeader;
 
+pub mod contacts;
 pub mod deproject;
 pub mod fuse;
 pub mod objects;
@@ -26,9 +27,10 @@ pub mod plane;
 pub mod segment;
 pub mod world;
 
+use contacts::{ContactParams, ObjectContact};
 use deproject::RayTable;
 use fuse::{FuseError, FusionParams};
-use objects::{Object, ObjectParams};
+use objects::{Column, Object, ObjectParams};
 use plane::{Plane, PlaneError, PlaneParams};
 use segment::{SegmentParams, Segmentation, View};
 use world::Transform;
@@ -105,6 +107,8 @@ pub struct PerceptionParams {
     pub segment: SegmentParams,
     /// Per-object fits, volume and mass.
     pub objects: ObjectParams,
+    /// Contacts between objects and with the ground.
+    pub contacts: ContactParams,
 }
 
 impl PerceptionParams {
@@ -213,7 +217,9 @@ impl PerceptionParams {
                 ),
             ));
         }
-        Ok(())
+        self.contacts
+            .check()
+            .map_err(|(key, why)| (format!("contacts.{key}"), why))
     }
 }
 
@@ -246,6 +252,10 @@ pub struct Analysis {
     pub segmentation: Segmentation,
     /// The objects.
     pub objects: Vec<Object>,
+    /// Their volume columns.
+    pub columns: Vec<Column>,
+    /// Their contacts, each touching pair once.
+    pub contacts: Vec<ObjectContact>,
     /// Time per stage.
     pub timings: Vec<(&'static str, Duration)>,
 }
@@ -330,8 +340,19 @@ pub fn analyze(
     lap("normals", &mut timings);
     let segmentation = segment::segment(&depth_m, &points, &normals, &ground, &inside, &view, seg);
     lap("segment", &mut timings);
-    let objects = objects::describe(&segmentation, &points, &ground, &params.objects);
+    let (objects, columns) = objects::describe(&segmentation, &points, &ground, &params.objects);
     lap("objects", &mut timings);
+    let contacts = contacts::find(
+        &segmentation.labels,
+        &points,
+        &normals,
+        view.width,
+        &objects,
+        &columns,
+        &ground,
+        &params.contacts,
+    );
+    lap("contacts", &mut timings);
     Ok(Analysis {
         world_from_camera,
         ground,
@@ -339,6 +360,8 @@ pub fn analyze(
         points,
         segmentation,
         objects,
+        columns,
+        contacts,
         timings,
     })
 }

@@ -60,18 +60,55 @@ pub struct Object {
     pub box_size: [f64; 3],
     /// Volume down to the support, m³.
     pub volume_m3: f64,
+    /// Centre of mass: the centre of the columns, weighted by their volume (uniform
+    /// density), world frame, m.
+    pub centre_of_mass: [f64; 3],
     /// Mass: [lowest, expected, highest], kg.
     pub mass_kg: [f64; 3],
 }
 
+/// What a column of an object stands on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Base {
+    /// The support plane.
+    Ground,
+    /// The top of the object with this label.
+    Object(u32),
+}
+
+/// One grid cell of an object's volume.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Column {
+    /// The object's label.
+    pub label: u32,
+    /// The cell's centre, world x and y, m.
+    pub xy: [f64; 2],
+    /// Height above the ground plane of the object's top there, m.
+    pub top: f64,
+    /// Height of the highest surface below it: the ground (0) or an object's top, m.
+    pub below: f64,
+    /// What that surface is.
+    pub below_is: Base,
+    /// Height the column ends at: `below`, or the object's lowest seen point when higher
+    /// (nothing seen there reaches lower).
+    pub base: f64,
+}
+
+/// The world point at horizontal position `xy` and `height` above `ground`.
+pub fn at_height(ground: &Plane, xy: [f64; 2], height: f64) -> [f64; 3] {
+    let n = ground.normal;
+    let z = (height + ground.offset - n[0] * xy[0] - n[1] * xy[1]) / n[2];
+    [xy[0], xy[1], z]
+}
+
 /// Describes every object of `seg`, from its `points` (world frame), resting on `ground`
-/// (world frame, normal up) or on each other.
+/// (world frame, normal up) or on each other; also returns every object's columns.
 pub fn describe(
     seg: &Segmentation,
     points: &[[f32; 3]],
     ground: &Plane,
     params: &ObjectParams,
-) -> Vec<Object> {
+) -> (Vec<Object>, Vec<Column>) {
     let n = seg.count as usize + 1;
     let p64 = |p: &[f32; 3]| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
     // Heights above the ground, and the centroid and scatter of each object's points.
@@ -151,15 +188,35 @@ pub fn describe(
         })
         .collect();
     let mut volume = vec![0.0f64; n];
+    let mut moment = vec![Vector3::zeros(); n];
+    let mut columns = Vec::with_capacity(cells.len());
     for (&(l, i, j), &h) in &cells {
         let (x, y) = ((i as f64 + 0.5) * cell, (j as f64 + 0.5) * cell);
-        let support = (1..n)
+        let (below, below_is) = (1..n)
             .filter(|&m| m != l as usize && count[m] > 0 && top[m] < h && covers(m, x, y))
-            .map(|m| top[m])
-            .fold(bottom[l as usize].max(0.0), f64::max);
-        volume[l as usize] += (h - support).max(0.0) * cell * cell;
+            .map(|m| (top[m], Base::Object(m as u32)))
+            .fold((0.0, Base::Ground), |a, b| if b.0 > a.0 { b } else { a });
+        let own = bottom[l as usize];
+        let base = below.max(own);
+        let v = (h - base).max(0.0) * cell * cell;
+        volume[l as usize] += v;
+        moment[l as usize] += Vector3::from(at_height(ground, [x, y], (h + base) / 2.0)) * v;
+        columns.push(Column {
+            label: l,
+            xy: [x, y],
+            top: h,
+            below,
+            below_is,
+            base,
+        });
     }
-    (1..n)
+    // In label and grid order, so that everything built from them is reproducible.
+    columns.sort_by(|a, b| {
+        (a.label, a.xy[0], a.xy[1])
+            .partial_cmp(&(b.label, b.xy[0], b.xy[1]))
+            .unwrap_or(std::cmp::Ordering::Equal)
+    });
+    let objects = (1..n)
         .filter(|&l| count[l] > 0)
         .map(|l| {
             let e = scatter[l].symmetric_eigen();
@@ -188,8 +245,14 @@ pub fn describe(
                 box_axes: [[cx, cy], [-cy, cx]],
                 box_size: [hi[l][0] - lo[l][0], hi[l][1] - lo[l][1], top[l]],
                 volume_m3: v,
+                centre_of_mass: if v > 0.0 {
+                    (moment[l] / v).into()
+                } else {
+                    [c.x, c.y, c.z]
+                },
                 mass_kg: [v * b0 * d0, v * d1, v * b1 * d2],
             }
         })
-        .collect()
+        .collect();
+    (objects, columns)
 }

@@ -36,7 +36,7 @@ pub const BREAKAWAY_DISPLACEMENT_M: f64 = 0.005;
 pub const HOLD_S: f64 = 1.0;
 
 /// How deep two bodies overlap.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Penetration {
     /// Overlap, m (0 when nothing overlaps).
     pub depth_m: f64,

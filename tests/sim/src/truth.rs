@@ -1,6 +1,6 @@
 //! The ground truth of a pile, as `truth.json` writes it.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::catalogue::ShapeKind;
 use crate::physics::{Penetration, Scene};
@@ -10,7 +10,7 @@ use crate::pile::{Contact, Pile, contacts, test_directions};
 pub const SCHEMA: &str = "stiction.sim/1";
 
 /// One object's truth.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ObjectTruth {
     /// 1-based id; the label images use it.
     pub id: usize,
@@ -42,7 +42,7 @@ pub struct ObjectTruth {
 }
 
 /// The breakaway force of one object along one direction.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Breakaway {
     /// Object id (1-based).
     pub object: usize,
@@ -53,7 +53,7 @@ pub struct Breakaway {
 }
 
 /// A contact, with 1-based object ids.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ContactTruth {
     /// The object.
     pub object: usize,
@@ -68,16 +68,16 @@ pub struct ContactTruth {
 }
 
 /// Everything known about a pile.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Truth {
     /// [`SCHEMA`].
-    pub schema: &'static str,
+    pub schema: String,
     /// The seed.
     pub seed: u64,
     /// Simulated seconds to settle.
     pub settle_s: f64,
     /// How the engine combines friction.
-    pub friction_rule: &'static str,
+    pub friction_rule: String,
     /// The ground's friction coefficient.
     pub ground_friction: f64,
     /// Objects.
@@ -166,10 +166,10 @@ pub fn truth(pile: &Pile, cap_n: Option<f64>, tolerance_n: f64) -> Truth {
         breakaway = results.into_iter().flatten().collect();
     }
     Truth {
-        schema: SCHEMA,
+        schema: SCHEMA.into(),
         seed: pile.seed,
         settle_s: pile.settle_s,
-        friction_rule: "geometric mean: sqrt(mu_a * mu_b)",
+        friction_rule: "geometric mean: sqrt(mu_a * mu_b)".into(),
         ground_friction: s.ground_friction,
         objects,
         contacts: contacts(s).iter().map(|c| contact_truth(s, c)).collect(),

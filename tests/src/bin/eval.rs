@@ -10,7 +10,7 @@ use clap::{Parser, Subcommand};
 use stiction_service::perception::PerceptionParams;
 use stiction_sim::catalogue::Catalogue;
 use stiction_tests::eval;
-use stiction_tests::score::SegmentationScore;
+use stiction_tests::score::{GraphScore, SegmentationScore};
 
 #[derive(Parser)]
 #[command(about = "Evaluations of stiction over simulated piles")]
@@ -45,6 +45,16 @@ enum Command {
         /// List every object-direction the model misses by more than 15 %.
         #[arg(long)]
         verbose: bool,
+        /// The model: pile or paper.
+        #[arg(long, default_value = "pile")]
+        model: stiction_service::mechanics::ModelKind,
+        /// The pile model's neighbourhood, in contacts from the target.
+        #[arg(long, default_value_t = 2)]
+        hops: usize,
+        /// Keep each pile's truth here (seed-S-objects-N-cap-C.json) and reuse it: the hold
+        /// tests take most of the time, and only the model changes between runs.
+        #[arg(long)]
+        truth_cache: Option<std::path::PathBuf>,
     },
     /// Segmentation against the simulator's labels, single frames and fused frames.
     Perception {
@@ -73,7 +83,18 @@ fn main() -> ExitCode {
             set,
             cap_n,
             verbose,
-        } => mechanics(set.first_seed, set.piles, set.objects, cap_n, verbose),
+            model,
+            hops,
+            truth_cache,
+        } => {
+            let params = stiction_service::mechanics::MechanicsParams {
+                model,
+                hops,
+                cap_n,
+                ..Default::default()
+            };
+            mechanics(&set, &params, truth_cache.as_deref(), verbose)
+        }
         Command::Perception {
             set,
             frames,
@@ -116,9 +137,22 @@ fn perception(
          objects matched by label IoU >= 0.5\n"
     );
     println!(
-        "{:>5} | {:>5} {:>5} {:>4} {:>6} {:>5} | {:>5} {:>4} {:>6} {:>5} | {:>8}",
-        "seed", "true", "pred1", "tp1", "F1", "IoU", "predF", "tpF", "F1", "IoU", "ms 1fr"
+        "{:>5} | {:>5} {:>5} {:>4} {:>6} {:>5} | {:>5} {:>4} {:>6} {:>5} | {:>6} {:>6} | {:>8}",
+        "seed",
+        "true",
+        "pred1",
+        "tp1",
+        "F1",
+        "IoU",
+        "predF",
+        "tpF",
+        "F1",
+        "IoU",
+        "cF1 F",
+        "cF1m F",
+        "ms 1fr"
     );
+    let (mut single_graph, mut fused_graph) = (GraphScore::default(), GraphScore::default());
     let (mut single, mut fused) = (SegmentationScore::default(), SegmentationScore::default());
     let mut rejected = 0;
     let mut times = Vec::new();
@@ -165,8 +199,9 @@ fn perception(
                 None => stages.push((name, vec![d.as_secs_f64() * 1e3])),
             }
         }
+        let g = &e.score.fused_graph;
         println!(
-            "{seed:>5} | {:>5} {:>5} {:>4} {:>6.3} {:>5.3} | {:>5} {:>4} {:>6.3} {:>5.3} | {ms:>8.1}",
+            "{seed:>5} | {:>5} {:>5} {:>4} {:>6.3} {:>5.3} | {:>5} {:>4} {:>6.3} {:>5.3} | {:>6.3} {:>6.3} | {ms:>8.1}",
             s.truth,
             s.predicted,
             s.true_positives(),
@@ -176,13 +211,20 @@ fn perception(
             f.true_positives(),
             f.f1(),
             f.mean_iou(),
+            g.f1(),
+            g.f1_matched(),
         );
+        single_graph.add(&e.score.single_graph);
+        fused_graph.add(g);
         if verbose {
             for line in e.misses(f, &e.fused) {
                 println!("        missed (fused): {line}");
             }
             for line in e.false_positives(f, &e.fused) {
                 println!("        extra (fused): {line}");
+            }
+            for line in e.edge_errors(f, &e.fused) {
+                println!("        contact (fused): {line}");
             }
         }
         let m = e.masses(f, &e.fused, params);
@@ -211,6 +253,19 @@ fn perception(
         fused.mean_iou(),
         times.get(times.len() / 2).copied().unwrap_or(f64::NAN)
     );
+    for (name, g) in [("single frame", &single_graph), ("fused", &fused_graph)] {
+        println!(
+            "contact graph, {name}: edge F1 {:.3} ({} correct of {} predicted, {} true); \
+             over matched objects only: F1 {:.3} ({} predicted, {} true)",
+            g.f1(),
+            g.correct,
+            g.predicted,
+            g.truth,
+            g.f1_matched(),
+            g.predicted_matched,
+            g.truth_matched
+        );
+    }
     let medians: Vec<String> = stages
         .iter_mut()
         .map(|(name, v)| {
@@ -239,12 +294,46 @@ fn perception(
     ExitCode::SUCCESS
 }
 
-fn mechanics(first: u64, piles: u64, objects: usize, cap_n: f64, verbose: bool) -> ExitCode {
+/// The truth of pile `seed`: from `cache` when it is there, else simulated (and cached).
+fn cached_truth(
+    catalogue: &Catalogue,
+    seed: u64,
+    objects: usize,
+    cap_n: f64,
+    cache: Option<&std::path::Path>,
+) -> Result<stiction_sim::truth::Truth, String> {
+    let path = cache.map(|dir| dir.join(format!("seed-{seed}-objects-{objects}-cap-{cap_n}.json")));
+    if let Some(path) = &path
+        && let Ok(text) = std::fs::read_to_string(path)
+    {
+        return serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()));
+    }
+    let pile = stiction_sim::pile::generate(catalogue, seed, objects).map_err(|e| e.to_string())?;
+    let truth = stiction_sim::truth::truth(&pile, Some(cap_n), 0.05);
+    if let Some(path) = &path {
+        let write = std::fs::create_dir_all(path.parent().unwrap_or(std::path::Path::new(".")))
+            .and_then(|()| std::fs::write(path, serde_json::to_string(&truth).unwrap_or_default()));
+        if let Err(e) = write {
+            eprintln!("cannot cache {}: {e}", path.display());
+        }
+    }
+    Ok(truth)
+}
+
+fn mechanics(
+    set: &PileSet,
+    params: &stiction_service::mechanics::MechanicsParams,
+    cache: Option<&std::path::Path>,
+    verbose: bool,
+) -> ExitCode {
     use stiction_tests::mechanics_eval;
+    let (first, piles, objects, cap_n) = (set.first_seed, set.piles, set.objects, params.cap_n);
     let catalogue = Catalogue::builtin();
     println!(
-        "mechanics (pile model, true geometry) against hold tests, {objects} objects, 13 \
-         directions, cap {cap_n} N; relative error |model - truth| / truth\n"
+        "mechanics ({} model, hops {}, true geometry) against hold tests, {objects} objects, 13 \
+         directions, cap {cap_n} N; relative error |model - truth| / truth\n",
+        params.model.name(),
+        params.hops
     );
     println!(
         "{:>5} {:>6} {:>6} {:>7} {:>7} {:>7} {:>8} {:>8} {:>7} {:>6}",
@@ -263,15 +352,14 @@ fn mechanics(first: u64, piles: u64, objects: usize, cap_n: f64, verbose: bool) 
     let (mut capped_both, mut mismatched_cap, mut failed, mut relaxed) = (0, 0, 0, 0);
     for seed in first..first + piles {
         let started = std::time::Instant::now();
-        let pile = match stiction_sim::pile::generate(&catalogue, seed, objects) {
-            Ok(p) => p,
+        let truth = match cached_truth(&catalogue, seed, objects, cap_n, cache) {
+            Ok(t) => t,
             Err(e) => {
                 println!("{seed:>5} rejected: {e}");
                 continue;
             }
         };
-        let truth = stiction_sim::truth::truth(&pile, Some(cap_n), 0.05);
-        let compared = mechanics_eval::compare(&truth);
+        let compared = mechanics_eval::compare(&truth, params);
         let mut errors = Vec::new();
         let (mut cb, mut f, mut rx) = (0, 0, 0);
         let mut unbalanced: std::collections::BTreeMap<usize, usize> = Default::default();

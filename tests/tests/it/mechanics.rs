@@ -13,7 +13,7 @@ fn on_two_stacked_boxes_the_model_matches_every_hold_test_within_two_percent() {
         settle_s: 0.0,
     };
     let truth = stiction_sim::truth::truth(&pile, Some(400.0), 0.05);
-    let compared = mechanics_eval::compare(&truth);
+    let compared = mechanics_eval::compare(&truth, &Default::default());
     assert_eq!(compared.len(), 26);
     for c in &compared {
         let t = c.truth_n.expect("every direction breaks free under 400 N");

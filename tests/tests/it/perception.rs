@@ -101,13 +101,40 @@ fn analyze_prints_the_model_and_writes_the_labels_of_a_simulated_capture() {
             m["max"].as_f64().unwrap(),
         );
         assert!(0.0 < lo && lo <= mid && mid <= hi, "{o}");
-        // Mechanics is not built: no effort is made up.
-        assert!(
-            o["effort"].is_null() && o["effort_reason"].is_string(),
-            "{o}"
-        );
+        // Every object has its least effort (or says why not), its direction, and the
+        // effort bounds from its mass interval, in order.
+        let e = &o["effort"];
+        assert_eq!(e["model"], "pile", "{o}");
+        match e["newtons"].as_f64() {
+            Some(n) => {
+                let (lo, hi) = (e["min"].as_f64().unwrap(), e["max"].as_f64().unwrap());
+                assert!(0.0 < lo && lo <= n * 1.001 && n <= hi * 1.001, "{o}");
+                let d: Vec<f64> = e["direction"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.as_f64().unwrap())
+                    .collect();
+                assert!(
+                    (d.iter().map(|v| v * v).sum::<f64>() - 1.0).abs() < 1e-6,
+                    "{o}"
+                );
+            }
+            None => assert!(o["effort_reason"].is_string(), "{o}"),
+        }
+        assert!(o["feasible"].is_boolean(), "{o}");
+        // Everything rests on something.
+        assert!(!o["contacts"].as_array().unwrap().is_empty(), "{o}");
     }
-    assert!(model["best"].is_null());
+    // The best extraction, if any, is one of the objects, and feasible.
+    if !model["best"].is_null() {
+        let best = model["best"]["object"].as_u64().unwrap();
+        let o = objects
+            .iter()
+            .find(|o| o["id"].as_u64() == Some(best))
+            .unwrap();
+        assert_eq!(o["feasible"], true);
+    }
     // The labels are the objects', the size of the depth image.
     let (w, h, pixels) = stiction_sim::render::read_labels(&labels).unwrap();
     assert_eq!((w, h), (848, 480));

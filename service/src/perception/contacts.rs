@@ -1,0 +1,399 @@
+//! Contacts between objects, and with the ground, from two kinds of evidence.
+//!
+//! **Under an object** (hidden from the camera): its volume columns
+//! ([`objects::Column`]) stand on the ground or on the top of the object beneath. An object
+//! rests where its columns are shortest: a box on the ground everywhere, a box on another
+//! box where it covers it (not where it overhangs), a plank across two blocks on the blocks
+//! (not over the gap between them), a leaning plank near its foot. The columns within
+//! `rest_gap_m` of the object's shortest (its 5th percentile, against noise) are its
+//! resting columns; their feet are contact points on whatever each stands on.
+//!
+//! **Beside an object** (seen): pixels of two objects `neighbour_px` apart in the image
+//! whose points lie within `touch_m` in 3-D are touching. At least `min_pairs` such pixel
+//! pairs make a contact, at their midpoints. Its normal is the surface normal of the side
+//! whose pixel normals agree best there (the face, not the edge, of a plank leaning on a
+//! box), or, with `normal = "centres"`, the line between the centroids (the paper's).
+//!
+//! Each contact keeps at most `max_points` points, the extremes of its patch, and is named
+//! by the direction of gravity along its normal: the other object *supports* this one
+//! (normal into it points up), *loads* it (points down), or is beside it.
+
+use nalgebra::Vector3;
+use serde::Deserialize;
+
+use super::objects::{Base, Column, Object, at_height};
+use super::plane::Plane;
+use super::segment::{GROUND, NONE};
+
+/// How contact normals are estimated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum NormalSource {
+    /// The surface's normal at the contact.
+    #[default]
+    Surface,
+    /// Along the line between the two objects' centres (the seed paper's).
+    Centres,
+}
+
+/// Contact parameters (`[perception.contacts]`).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ContactParams {
+    /// Columns this much longer than an object's shortest still rest on what is below, m.
+    pub rest_gap_m: f64,
+    /// Seen points of two objects this close touch, m.
+    pub touch_m: f64,
+    /// Image distance between the pixels compared, px.
+    pub neighbour_px: usize,
+    /// Touching pixel pairs that make a contact.
+    pub min_pairs: usize,
+    /// Points kept per contact (the patch's extremes), 3..=16.
+    pub max_points: usize,
+    /// Where normals come from.
+    pub normal: NormalSource,
+}
+
+impl Default for ContactParams {
+    fn default() -> Self {
+        Self {
+            rest_gap_m: 0.03,
+            touch_m: 0.02,
+            neighbour_px: 2,
+            min_pairs: 8,
+            max_points: 8,
+            normal: NormalSource::Surface,
+        }
+    }
+}
+
+impl ContactParams {
+    /// Checks the numbers: the error names the key.
+    pub fn check(&self) -> Result<(), (String, String)> {
+        let positive = |key: &str, v: f64, max: f64| {
+            if v.is_finite() && v > 0.0 && v <= max {
+                Ok(())
+            } else {
+                Err((
+                    key.to_string(),
+                    format!("must be above 0 and at most {max}, got {v}"),
+                ))
+            }
+        };
+        positive("rest_gap_m", self.rest_gap_m, 1.0)?;
+        positive("touch_m", self.touch_m, 0.5)?;
+        if !(1..=20).contains(&self.neighbour_px) {
+            return Err((
+                "neighbour_px".into(),
+                format!("must be between 1 and 20, got {}", self.neighbour_px),
+            ));
+        }
+        if self.min_pairs == 0 {
+            return Err(("min_pairs".into(), "must be at least 1, got 0".into()));
+        }
+        if !(3..=16).contains(&self.max_points) {
+            return Err((
+                "max_points".into(),
+                format!("must be between 3 and 16, got {}", self.max_points),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// What a contact joins an object to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum With {
+    /// The support plane.
+    Ground,
+    /// The object with this label.
+    Object(u32),
+}
+
+/// Which way gravity acts across a contact, seen from the object.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    /// The other side holds the object up.
+    Support,
+    /// The other side rests on the object.
+    Load,
+    /// Neither: side by side.
+    Side,
+}
+
+impl Kind {
+    /// Its name in the JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::Support => "support",
+            Kind::Load => "load",
+            Kind::Side => "side",
+        }
+    }
+
+    /// The kind of a contact whose unit normal (into the object) has this z.
+    pub fn of_normal_z(z: f64) -> Self {
+        if z >= 0.5 {
+            Kind::Support
+        } else if z <= -0.5 {
+            Kind::Load
+        } else {
+            Kind::Side
+        }
+    }
+}
+
+/// A contact patch.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObjectContact {
+    /// The object (label) the normal points into.
+    pub object: u32,
+    /// What touches it.
+    pub with: With,
+    /// Points of the patch, world frame, m.
+    pub points: Vec<[f64; 3]>,
+    /// Unit normal into `object`, world frame.
+    pub normal: [f64; 3],
+}
+
+impl ObjectContact {
+    /// Its kind, seen from `object`.
+    pub fn kind(&self) -> Kind {
+        Kind::of_normal_z(self.normal[2])
+    }
+
+    /// The same contact seen from the other object (`None` for the ground).
+    pub fn reversed(&self) -> Option<ObjectContact> {
+        match self.with {
+            With::Ground => None,
+            With::Object(other) => Some(ObjectContact {
+                object: other,
+                with: With::Object(self.object),
+                points: self.points.clone(),
+                normal: self.normal.map(|v| -v),
+            }),
+        }
+    }
+}
+
+/// At most `keep` points of `points`: the extremes along evenly spread horizontal
+/// directions (and the lowest and highest), in the order found.
+fn extremes(points: &[[f64; 3]], keep: usize) -> Vec<[f64; 3]> {
+    if points.len() <= keep {
+        return points.to_vec();
+    }
+    let mut chosen: Vec<usize> = Vec::with_capacity(keep);
+    let push = |i: usize, chosen: &mut Vec<usize>| {
+        if !chosen.contains(&i) && chosen.len() < keep {
+            chosen.push(i);
+        }
+    };
+    let headings = keep.saturating_sub(2).max(3);
+    for k in 0..headings {
+        let a = std::f64::consts::TAU * k as f64 / headings as f64;
+        let (c, s) = (a.cos(), a.sin());
+        let best = (0..points.len())
+            .max_by(|&i, &j| {
+                let f = |p: &[f64; 3]| p[0] * c + p[1] * s;
+                f(&points[i]).total_cmp(&f(&points[j]))
+            })
+            .unwrap_or(0);
+        push(best, &mut chosen);
+    }
+    for pick in [
+        (0..points.len()).min_by(|&i, &j| points[i][2].total_cmp(&points[j][2])),
+        (0..points.len()).max_by(|&i, &j| points[i][2].total_cmp(&points[j][2])),
+    ]
+    .into_iter()
+    .flatten()
+    {
+        push(pick, &mut chosen);
+    }
+    chosen.into_iter().map(|i| points[i]).collect()
+}
+
+/// The mean of `normals` (unit, NaN for none) and how well they agree (the mean
+/// resultant length, 0..=1).
+fn mean_normal(normals: impl Iterator<Item = [f32; 3]>) -> Option<(Vector3<f64>, f64)> {
+    let (mut sum, mut n) = (Vector3::zeros(), 0usize);
+    for v in normals {
+        if !v[0].is_nan() {
+            sum += Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64);
+            n += 1;
+        }
+    }
+    let len = sum.norm();
+    (n > 0 && len > 1e-9).then(|| (sum / len, len / n as f64))
+}
+
+/// The contacts of `objects` (described from `labels`, `points` and `normals`, world
+/// frame, with their `columns`), resting on `ground`. Each touching pair appears once,
+/// its normal into the upper (or, side by side, the lower-labelled) object.
+#[allow(clippy::too_many_arguments)]
+pub fn find(
+    labels: &[u32],
+    points: &[[f32; 3]],
+    normals: &[[f32; 3]],
+    width: usize,
+    objects: &[Object],
+    columns: &[Column],
+    ground: &Plane,
+    params: &ContactParams,
+) -> Vec<ObjectContact> {
+    let mut out = Vec::new();
+    let by_label = |l: u32| objects.iter().find(|o| o.label == l);
+    // The normal of each object's top: its pixels within `rest_gap_m` of its highest.
+    let mut sums: Vec<(u32, f64, Vector3<f64>)> = objects
+        .iter()
+        .map(|o| (o.label, o.box_size[2], Vector3::zeros()))
+        .collect();
+    let slot: std::collections::HashMap<u32, usize> = objects
+        .iter()
+        .enumerate()
+        .map(|(k, o)| (o.label, k))
+        .collect();
+    for ((l, p), n) in labels.iter().zip(points).zip(normals) {
+        if let Some(&k) = slot.get(l)
+            && !n[0].is_nan()
+            && ground.distance(*p) >= sums[k].1 - params.rest_gap_m
+        {
+            sums[k].2 += Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64);
+        }
+    }
+    let top_normals: Vec<(u32, Vector3<f64>)> = sums
+        .into_iter()
+        .filter(|s| s.2.norm() > 1e-9)
+        .map(|(l, _, n)| {
+            let n = n.normalize();
+            (l, if n.z < 0.0 { -n } else { n })
+        })
+        .collect();
+    // Under each object: its resting columns.
+    let mut start = 0;
+    while start < columns.len() {
+        let label = columns[start].label;
+        let end = start + columns[start..].partition_point(|c| c.label == label);
+        let own = &columns[start..end];
+        start = end;
+        let mut lengths: Vec<f64> = own.iter().map(|c| c.top - c.below).collect();
+        lengths.sort_by(f64::total_cmp);
+        let shortest = lengths[(lengths.len() - 1) * 5 / 100];
+        let mut groups: Vec<(With, Vec<[f64; 3]>)> = Vec::new();
+        for c in own {
+            if c.top - c.below > shortest + params.rest_gap_m {
+                continue;
+            }
+            let with = match c.below_is {
+                Base::Ground => With::Ground,
+                Base::Object(m) => With::Object(m),
+            };
+            let p = at_height(ground, c.xy, c.below);
+            match groups.iter_mut().find(|(w, _)| *w == with) {
+                Some((_, list)) => list.push(p),
+                None => groups.push((with, vec![p])),
+            }
+        }
+        for (with, list) in groups {
+            let normal = match (with, params.normal) {
+                (With::Ground, _) => Vector3::from(ground.normal),
+                (With::Object(m), NormalSource::Centres) => {
+                    centre_line(by_label(label), by_label(m))
+                }
+                (With::Object(m), NormalSource::Surface) => top_normals
+                    .iter()
+                    .find(|(l, _)| *l == m)
+                    .map_or(Vector3::from(ground.normal), |(_, n)| *n),
+            };
+            out.push(ObjectContact {
+                object: label,
+                with,
+                points: extremes(&list, params.max_points),
+                normal: normal.into(),
+            });
+        }
+    }
+    // Beside: touching pixel pairs in the image.
+    let height = labels.len() / width.max(1);
+    let k = params.neighbour_px;
+    let touch2 = (params.touch_m * params.touch_m) as f32;
+    let mut pairs: std::collections::BTreeMap<(u32, u32), Vec<(usize, usize)>> = Default::default();
+    let is_object = |l: u32| l != NONE && l != GROUND;
+    for v in 0..height {
+        for u in 0..width {
+            let i = v * width + u;
+            let a = labels[i];
+            if !is_object(a) {
+                continue;
+            }
+            let right = (u + k < width).then(|| i + k);
+            let down = (v + k < height).then(|| i + k * width);
+            for j in [right, down].into_iter().flatten() {
+                let b = labels[j];
+                if !is_object(b) || b == a {
+                    continue;
+                }
+                let (p, q) = (points[i], points[j]);
+                let d2 = (0..3).map(|c| (p[c] - q[c]) * (p[c] - q[c])).sum::<f32>();
+                if d2 <= touch2 {
+                    let key = if a < b { (a, b) } else { (b, a) };
+                    let (ia, ib) = if a < b { (i, j) } else { (j, i) };
+                    pairs.entry(key).or_default().push((ia, ib));
+                }
+            }
+        }
+    }
+    for ((a, b), samples) in pairs {
+        if samples.len() < params.min_pairs {
+            continue;
+        }
+        let mid: Vec<[f64; 3]> = samples
+            .iter()
+            .map(|&(i, j)| [0, 1, 2].map(|c| (points[i][c] as f64 + points[j][c] as f64) / 2.0))
+            .collect();
+        let (oa, ob) = (by_label(a), by_label(b));
+        let towards_a = centre_line(oa, ob);
+        let normal = match params.normal {
+            NormalSource::Centres => towards_a,
+            NormalSource::Surface => {
+                let side_a = mean_normal(samples.iter().map(|&(i, _)| normals[i]));
+                let side_b = mean_normal(samples.iter().map(|&(_, j)| normals[j]));
+                let face = match (side_a, side_b) {
+                    (Some(x), Some(y)) => Some(if x.1 >= y.1 { x.0 } else { y.0 }),
+                    (x, y) => x.or(y).map(|v| v.0),
+                };
+                // Oriented into a (from b's side towards a's).
+                face.map(|n| if n.dot(&towards_a) < 0.0 { -n } else { n })
+                    .unwrap_or(towards_a)
+            }
+        };
+        // Named from the upper side: the normal into the object points up when it can.
+        let contact = ObjectContact {
+            object: a,
+            with: With::Object(b),
+            points: extremes(&mid, params.max_points),
+            normal: normal.into(),
+        };
+        out.push(if normal.z < 0.0 {
+            contact.reversed().unwrap_or(contact)
+        } else {
+            contact
+        });
+    }
+    out
+}
+
+/// The unit line from `b`'s centre of mass to `a`'s (straight up when they coincide or
+/// either is unknown).
+fn centre_line(a: Option<&Object>, b: Option<&Object>) -> Vector3<f64> {
+    match (a, b) {
+        (Some(a), Some(b)) => {
+            let d = Vector3::from(a.centre_of_mass) - Vector3::from(b.centre_of_mass);
+            if d.norm() > 1e-9 {
+                d.normalize()
+            } else {
+                Vector3::z()
+            }
+        }
+        _ => Vector3::z(),
+    }
+}

@@ -1,0 +1,122 @@
+//! The pile as the mechanics see it: perception's objects as bodies, their contact patches
+//! as contact points, and every object's extraction ranked.
+
+use std::time::{Duration, Instant};
+
+use crate::mechanics::{
+    self, Assessment, Body, Contact, Limits, MassIntervals, MechanicsError, MechanicsParams, Model,
+    Other,
+};
+use crate::perception::Analysis;
+use crate::perception::contacts::{ObjectContact, With};
+use crate::perception::objects::Object;
+
+/// The mechanics model of perceived `objects` and `contacts`: a body per object at its
+/// column centre of mass with its expected mass, a contact point per patch point with
+/// friction `mu`. Returns the model, the mass intervals and each body's label.
+pub fn model_of(
+    objects: &[Object],
+    contacts: &[ObjectContact],
+    mu: f64,
+) -> (Model, MassIntervals, Vec<u32>) {
+    let labels: Vec<u32> = objects.iter().map(|o| o.label).collect();
+    let index = |l: u32| labels.iter().position(|&x| x == l);
+    let bodies = objects
+        .iter()
+        .map(|o| Body {
+            mass_kg: o.mass_kg[1],
+            centre_of_mass: o.centre_of_mass,
+        })
+        .collect();
+    let mut model = Model {
+        bodies,
+        contacts: Vec::new(),
+    };
+    for c in contacts {
+        let Some(a) = index(c.object) else { continue };
+        let b = match c.with {
+            With::Ground => Other::Fixed,
+            With::Object(m) => match index(m) {
+                Some(j) => Other::Body(j),
+                None => continue,
+            },
+        };
+        for &point in &c.points {
+            model.contacts.push(Contact {
+                a,
+                b,
+                point,
+                normal: c.normal,
+                mu,
+                max_normal_n: None,
+            });
+        }
+    }
+    let masses = MassIntervals {
+        low: objects.iter().map(|o| o.mass_kg[0]).collect(),
+        expected: objects.iter().map(|o| o.mass_kg[1]).collect(),
+        high: objects.iter().map(|o| o.mass_kg[2]).collect(),
+    };
+    (model, masses, labels)
+}
+
+/// Every object's extraction.
+#[derive(Debug)]
+pub struct PileMechanics {
+    /// Each body's label.
+    pub labels: Vec<u32>,
+    /// The model solved.
+    pub model: Model,
+    /// Per object (in `labels` order): its assessment, or why it has none.
+    pub assessments: Vec<Result<Assessment, MechanicsError>>,
+    /// Assessed objects, best extraction first (indices into `labels`).
+    pub ranking: Vec<usize>,
+    /// The limits the feasibility and ranking are for.
+    pub limits: Limits,
+    /// Time spent.
+    pub elapsed: Duration,
+}
+
+impl PileMechanics {
+    /// The best extraction: the first ranked object if it is feasible.
+    pub fn best(&self) -> Option<&Assessment> {
+        let first = *self.ranking.first()?;
+        self.assessments[first]
+            .as_ref()
+            .ok()
+            .filter(|a| a.feasible(&self.limits))
+    }
+}
+
+/// Assesses every object of `analysis` with `params`, for an end effector with `limits`,
+/// with the efforts along `along` too.
+pub fn assess(
+    analysis: &Analysis,
+    params: &MechanicsParams,
+    limits: &Limits,
+    along: &[[f64; 3]],
+) -> PileMechanics {
+    let started = Instant::now();
+    let (model, masses, labels) = model_of(&analysis.objects, &analysis.contacts, params.friction);
+    let assessments: Vec<Result<Assessment, MechanicsError>> = (0..labels.len())
+        .map(|t| mechanics::assess(&model, t, &masses, None, along, params))
+        .collect();
+    let ok: Vec<(usize, Assessment)> = assessments
+        .iter()
+        .enumerate()
+        .filter_map(|(i, a)| a.as_ref().ok().map(|a| (i, a.clone())))
+        .collect();
+    let only: Vec<Assessment> = ok.iter().map(|(_, a)| a.clone()).collect();
+    let ranking = mechanics::rank(&only, limits)
+        .into_iter()
+        .map(|k| ok[k].0)
+        .collect();
+    PileMechanics {
+        labels,
+        model,
+        assessments,
+        ranking,
+        limits: *limits,
+        elapsed: started.elapsed(),
+    }
+}
