@@ -98,8 +98,23 @@ pub fn assess(
 ) -> PileMechanics {
     let started = Instant::now();
     let (model, masses, labels) = model_of(&analysis.objects, &analysis.contacts, params.friction);
+    let mut out = assess_model(model, &masses, labels, params, limits, along);
+    out.elapsed = started.elapsed();
+    out
+}
+
+/// Assesses every body of `model` (labelled `labels`, with `masses`).
+pub fn assess_model(
+    model: Model,
+    masses: &MassIntervals,
+    labels: Vec<u32>,
+    params: &MechanicsParams,
+    limits: &Limits,
+    along: &[[f64; 3]],
+) -> PileMechanics {
+    let started = Instant::now();
     let assessments: Vec<Result<Assessment, MechanicsError>> = (0..labels.len())
-        .map(|t| mechanics::assess(&model, t, &masses, None, along, params))
+        .map(|t| mechanics::assess(&model, t, masses, None, along, params))
         .collect();
     let ok: Vec<(usize, Assessment)> = assessments
         .iter()

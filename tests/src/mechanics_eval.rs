@@ -263,3 +263,104 @@ pub fn wall(layers: usize, per_layer: usize) -> Model {
     }
     model
 }
+
+/// Perception and mechanics together against the hold tests, on one pile.
+#[derive(Debug, Clone, Default)]
+pub struct EndToEnd {
+    /// (hold test, model) newtons for every test direction of every matched object
+    /// (`None`: held beyond the cap), with whether the model was relaxed.
+    pub compared: Vec<(Option<f64>, Option<f64>, bool)>,
+    /// What each comparison was: true id, perceived expected mass (kg), direction.
+    pub what: Vec<(u16, f64, [f64; 3])>,
+    /// True objects with a hold test that perception did not match.
+    pub unmatched: usize,
+    /// The object ranked best (its true id) and its true least effort over the test
+    /// directions; `None` when nothing was ranked or it matches no true object.
+    pub chosen: Option<(u16, f64)>,
+    /// The truly cheapest object and its least effort over the test directions.
+    pub cheapest: Option<(u16, f64)>,
+}
+
+impl EndToEnd {
+    /// Whether the chosen object's true effort is within `tolerance` (relative) of the
+    /// cheapest's.
+    pub fn chose_well(&self, tolerance: f64) -> bool {
+        match (self.chosen, self.cheapest) {
+            (Some((_, c)), Some((_, best))) => c <= best * (1.0 + tolerance),
+            _ => false,
+        }
+    }
+}
+
+/// Compares the mechanics of `e`'s fused analysis with `truth`'s hold tests. With
+/// `true_density`, each matched object's mass is its perceived volume times its true
+/// material's density (the geometry alone is then tested); else the config's prior.
+pub fn end_to_end(
+    e: &crate::eval::Evaluated,
+    truth: &Truth,
+    params: &MechanicsParams,
+    true_density: bool,
+) -> EndToEnd {
+    use stiction_service::pile;
+    let analysis = &e.fused;
+    let score = &e.score.fused;
+    let mut objects = analysis.objects.clone();
+    let true_of = |label: u32| score.matches.iter().find(|m| m.1 == label).map(|m| m.0);
+    if true_density {
+        for o in &mut objects {
+            if let Some((_, density)) = true_of(o.label).and_then(|t| e.masses.get(&t)) {
+                let [b0, b1] = [0.6, 1.3];
+                let v = o.volume_m3;
+                o.mass_kg = [v * b0 * density, v * density, v * b1 * density];
+            }
+        }
+    }
+    let (model, masses, labels) = pile::model_of(&objects, &analysis.contacts, params.friction);
+    // The truth's least effort per object over its test directions.
+    let mut least: std::collections::BTreeMap<u16, f64> = Default::default();
+    for b in &truth.breakaway {
+        if let Some(n) = b.newtons {
+            let e = least.entry(b.object as u16).or_insert(f64::INFINITY);
+            *e = e.min(n);
+        }
+    }
+    let mut out = EndToEnd {
+        cheapest: least
+            .iter()
+            .map(|(&id, &n)| (id, n))
+            .min_by(|a, b| a.1.total_cmp(&b.1)),
+        ..Default::default()
+    };
+    for &id in least.keys() {
+        let Some(k) = score
+            .matches
+            .iter()
+            .find(|m| m.0 == id)
+            .and_then(|m| labels.iter().position(|&l| l == m.1))
+        else {
+            out.unmatched += 1;
+            continue;
+        };
+        let mut built = problem(&model, k, params, truth.cap_n);
+        for b in truth.breakaway.iter().filter(|b| b.object as u16 == id) {
+            let got = match &mut built {
+                Ok((p, _)) => p
+                    .along(b.direction)
+                    .ok()
+                    .map(|h| (h.effort.newtons, h.effort.relaxed)),
+                Err(()) => None,
+            };
+            if let Some((n, relaxed)) = got {
+                out.compared.push((b.newtons, n, relaxed));
+                out.what.push((id, masses.expected[k], b.direction));
+            }
+        }
+    }
+    let assessed = pile::assess_model(model, &masses, labels, params, &params.limits, &[]);
+    out.chosen = assessed
+        .ranking
+        .first()
+        .and_then(|&k| true_of(assessed.labels[k]))
+        .and_then(|t| least.get(&t).map(|&n| (t, n)));
+    out
+}

@@ -6,7 +6,9 @@
 //! box where it covers it (not where it overhangs), a plank across two blocks on the blocks
 //! (not over the gap between them), a leaning plank near its foot. The columns within
 //! `rest_gap_m` of the object's shortest (its 5th percentile, against noise) are its
-//! resting columns; their feet are contact points on whatever each stands on.
+//! resting columns; their feet are contact points on whatever each stands on. An object
+//! whose lowest seen point is higher than `rest_gap_m` keeps its ground contacts only if
+//! nothing else holds it.
 //!
 //! **Beside an object** (seen): pixels of two objects `neighbour_px` apart in the image
 //! whose points lie within `touch_m` in 3-D are touching. At least `min_pairs` such pixel
@@ -292,6 +294,13 @@ pub fn find(
                 Some((_, list)) => list.push(p),
                 None => groups.push((with, vec![p])),
             }
+        }
+        // An object seen nowhere near the ground does not rest on it where its shortest
+        // columns happen to stand over ground: whatever holds it there is hidden. It keeps
+        // such ground contacts only when nothing else holds it.
+        let lowest = by_label(label).map_or(0.0, |o| o.lowest_m);
+        if lowest > params.rest_gap_m && groups.iter().any(|(w, _)| *w != With::Ground) {
+            groups.retain(|(w, _)| *w != With::Ground);
         }
         for (with, list) in groups {
             let normal = match (with, params.normal) {

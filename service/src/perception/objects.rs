@@ -5,9 +5,10 @@
 //! column under the seen top surface down to the support: the ground plane, or the top of
 //! the object beneath where that object's footprint reaches. The column is gathered on a
 //! horizontal grid of `grid_m` cells: per cell, the highest point of the object seen there.
-//! An object seen down to some height is taken to reach no lower: its lowest seen point
-//! bounds its columns from below (a plank lying across others is as thick as its seen
-//! edge). A column over-fills what curves away below its widest line (under a log's
+//! An object seen down to some height is taken to reach at most `hidden_widths` times its
+//! minor width lower: its lowest seen point bounds its columns from below (a plank lying
+//! across others is about as thick as its seen edge, a block seen from straight above
+//! reaches down as far as it is wide). A column over-fills what curves away below its widest line (under a log's
 //! belly) and what is hollow, and under-fills what an object hides of itself; the interval the mass is given in is meant
 //! to cover both (see [`ObjectParams::volume_band`]).
 
@@ -28,6 +29,10 @@ pub struct ObjectParams {
     /// The volume lies within [volume × band₀, volume × band₁]: the mass interval's
     /// allowance for what the camera cannot see.
     pub volume_band: [f64; 2],
+    /// An object may reach this many times its minor width below its lowest seen point
+    /// (a camera looking straight down sees no sides; one looking obliquely sees a plank's
+    /// edge and nothing under it).
+    pub hidden_widths: f64,
 }
 
 impl Default for ObjectParams {
@@ -36,6 +41,7 @@ impl Default for ObjectParams {
             density_kg_m3: [400.0, 700.0, 2400.0],
             grid_m: 0.01,
             volume_band: [0.6, 1.3],
+            hidden_widths: 1.0,
         }
     }
 }
@@ -58,6 +64,8 @@ pub struct Object {
     pub box_axes: [[f64; 2]; 2],
     /// Size: along the major horizontal axis, the minor one, and height to the support, m.
     pub box_size: [f64; 3],
+    /// Height above the ground of its lowest seen point (the 2nd percentile), m.
+    pub lowest_m: f64,
     /// Volume down to the support, m³.
     pub volume_m3: f64,
     /// Centre of mass: the centre of the columns, weighted by their volume (uniform
@@ -168,7 +176,7 @@ pub fn describe(
         *e = e.max(h);
     }
     // What lies under a cell of object l: the highest other object whose box footprint
-    // covers the cell and whose top is below this cell's top.
+    // covers the cell and whose top surface there is below this cell's top.
     let covers = |m: usize, x: f64, y: f64| {
         let d = Vector3::new(x, y, 0.0) - Vector3::new(centroid[m].x, centroid[m].y, 0.0);
         let [cx, cy] = yaw[m];
@@ -187,16 +195,37 @@ pub fn describe(
             h[(h.len() - 1) * 2 / 100] as f64
         })
         .collect();
+    // Each object's top surface, for what it offers an object above it where the camera
+    // cannot see it: a plane through the upper half of its cells (a tilted plank's slope,
+    // a log's ridge), within its seen heights.
+    let centre_of = |i: i32| (i as f64 + 0.5) * cell;
+    let mut upper: Vec<Vec<(f64, f64, f64)>> = vec![Vec::new(); n];
+    for (&(l, i, j), &h) in &cells {
+        upper[l as usize].push((centre_of(i), centre_of(j), h));
+    }
+    let planes: Vec<Option<Vector3<f64>>> = upper
+        .iter_mut()
+        .map(|c| {
+            c.sort_by(|a, b| a.2.total_cmp(&b.2));
+            top_plane(&c[c.len() / 2..])
+        })
+        .collect();
+    let surface = |m: usize, x: f64, y: f64| match planes[m] {
+        Some(p) => (p.x * x + p.y * y + p.z).clamp(bottom[m], top[m]),
+        None => top[m],
+    };
     let mut volume = vec![0.0f64; n];
     let mut moment = vec![Vector3::zeros(); n];
     let mut columns = Vec::with_capacity(cells.len());
     for (&(l, i, j), &h) in &cells {
-        let (x, y) = ((i as f64 + 0.5) * cell, (j as f64 + 0.5) * cell);
+        let (x, y) = (centre_of(i), centre_of(j));
         let (below, below_is) = (1..n)
-            .filter(|&m| m != l as usize && count[m] > 0 && top[m] < h && covers(m, x, y))
-            .map(|m| (top[m], Base::Object(m as u32)))
+            .filter(|&m| m != l as usize && count[m] > 0 && covers(m, x, y))
+            .map(|m| (surface(m, x, y), Base::Object(m as u32)))
+            .filter(|&(s, _)| s < h)
             .fold((0.0, Base::Ground), |a, b| if b.0 > a.0 { b } else { a });
-        let own = bottom[l as usize];
+        let li = l as usize;
+        let own = bottom[li] - params.hidden_widths * (hi[li][1] - lo[li][1]);
         let base = below.max(own);
         let v = (h - base).max(0.0) * cell * cell;
         volume[l as usize] += v;
@@ -245,6 +274,7 @@ pub fn describe(
                 box_axes: [[cx, cy], [-cy, cx]],
                 box_size: [hi[l][0] - lo[l][0], hi[l][1] - lo[l][1], top[l]],
                 volume_m3: v,
+                lowest_m: bottom[l],
                 centre_of_mass: if v > 0.0 {
                     (moment[l] / v).into()
                 } else {
@@ -255,4 +285,28 @@ pub fn describe(
         })
         .collect();
     (objects, columns)
+}
+
+/// The least-squares plane h = a x + b y + c through `cells` (x, y, h), as (a, b, c); `None`
+/// for fewer than three cells or a degenerate spread (then the top height stands in).
+fn top_plane(cells: &[(f64, f64, f64)]) -> Option<Vector3<f64>> {
+    if cells.len() < 3 {
+        return None;
+    }
+    let n = cells.len() as f64;
+    let (mx, my) = (
+        cells.iter().map(|c| c.0).sum::<f64>() / n,
+        cells.iter().map(|c| c.1).sum::<f64>() / n,
+    );
+    let mut m = Matrix3::zeros();
+    let mut r = Vector3::zeros();
+    for &(x, y, h) in cells {
+        let v = Vector3::new(x - mx, y - my, 1.0);
+        m += v * v.transpose();
+        r += v * h;
+    }
+    let s = m.try_inverse()? * r;
+    s.iter()
+        .all(|v| v.is_finite())
+        .then(|| Vector3::new(s.x, s.y, s.z - s.x * mx - s.y * my))
 }

@@ -56,6 +56,30 @@ enum Command {
         #[arg(long)]
         truth_cache: Option<std::path::PathBuf>,
     },
+    /// Perception and mechanics together (fused frames) against the hold tests.
+    EndToEnd {
+        #[command(flatten)]
+        set: PileSet,
+        /// Frames fused.
+        #[arg(long, default_value_t = 5)]
+        frames: usize,
+        /// Force cap of the hold tests and the model, N.
+        #[arg(long, default_value_t = 500.0)]
+        cap_n: f64,
+        /// The pile model's neighbourhood, in contacts from the target.
+        #[arg(long, default_value_t = 2)]
+        hops: usize,
+        /// Give each matched object its true material's density (tests the geometry
+        /// alone) instead of the config's density prior.
+        #[arg(long)]
+        true_density: bool,
+        /// As for `mechanics`.
+        #[arg(long)]
+        truth_cache: Option<std::path::PathBuf>,
+        /// Print every comparison.
+        #[arg(long)]
+        verbose: bool,
+    },
     /// Segmentation against the simulator's labels, single frames and fused frames.
     Perception {
         #[command(flatten)]
@@ -94,6 +118,29 @@ fn main() -> ExitCode {
                 ..Default::default()
             };
             mechanics(&set, &params, truth_cache.as_deref(), verbose)
+        }
+        Command::EndToEnd {
+            set,
+            frames,
+            cap_n,
+            hops,
+            true_density,
+            truth_cache,
+            verbose,
+        } => {
+            let params = stiction_service::mechanics::MechanicsParams {
+                hops,
+                cap_n,
+                ..Default::default()
+            };
+            end_to_end(
+                &set,
+                frames,
+                &params,
+                true_density,
+                truth_cache.as_deref(),
+                verbose,
+            )
         }
         Command::Perception {
             set,
@@ -432,6 +479,136 @@ fn mechanics(
         all.len(),
         100.0 * at(0.5),
         100.0 * at(0.9)
+    );
+    ExitCode::SUCCESS
+}
+
+fn end_to_end(
+    set: &PileSet,
+    frames: usize,
+    params: &stiction_service::mechanics::MechanicsParams,
+    true_density: bool,
+    cache: Option<&std::path::Path>,
+    verbose: bool,
+) -> ExitCode {
+    use stiction_tests::mechanics_eval;
+    let catalogue = Catalogue::builtin();
+    println!(
+        "perception ({frames} fused frames, D435 noise) + mechanics (pile, hops {}, friction \
+         {}) against hold tests; {}; relative error |model - truth| / truth\n",
+        params.hops,
+        params.friction,
+        if true_density {
+            "masses from the perceived volume and the true material density"
+        } else {
+            "masses from the config's density prior"
+        }
+    );
+    println!(
+        "{:>5} {:>9} {:>6} {:>7} {:>7} {:>8} {:>16} {:>16} {:>6}",
+        "seed",
+        "unmatched",
+        "pairs",
+        "med %",
+        "p90 %",
+        "relaxed",
+        "chosen id/N",
+        "cheapest id/N",
+        "ok"
+    );
+    let (mut all, mut good, mut piles) = (Vec::new(), 0, 0);
+    for seed in set.first_seed..set.first_seed + set.piles {
+        let truth = match cached_truth(&catalogue, seed, set.objects, params.cap_n, cache) {
+            Ok(t) => t,
+            Err(e) => {
+                println!("{seed:>5} rejected: {e}");
+                continue;
+            }
+        };
+        let e = match eval::pile(
+            &catalogue,
+            seed,
+            set.objects,
+            frames,
+            &PerceptionParams::default(),
+        ) {
+            Ok(e) => e,
+            Err(err) => {
+                println!("{seed:>5} rejected: {err}");
+                continue;
+            }
+        };
+        let r = mechanics_eval::end_to_end(&e, &truth, params, true_density);
+        if verbose {
+            for (c, w) in r.compared.iter().zip(&r.what) {
+                let o = truth.objects.iter().find(|o| o.id == w.0 as usize);
+                println!(
+                    "        {} {} ({:.1} kg, perceived {:.1} kg) along [{:.2} {:.2} {:.2}]: truth {:?} N, model {:?} N{}",
+                    w.0,
+                    o.map_or("?", |o| o.kind.as_str()),
+                    o.map_or(f64::NAN, |o| o.mass_kg),
+                    w.1,
+                    w.2[0],
+                    w.2[1],
+                    w.2[2],
+                    c.0.map(|v| (v * 10.0).round() / 10.0),
+                    c.1.map(|v| (v * 10.0).round() / 10.0),
+                    if c.2 { " relaxed" } else { "" }
+                );
+            }
+            for line in e.edge_errors(&e.score.fused, &e.fused) {
+                println!("        contact: {line}");
+            }
+        }
+        let mut errors: Vec<f64> = r
+            .compared
+            .iter()
+            .filter(|c| !c.2)
+            .filter_map(|&(t, m, _)| match (t, m) {
+                (Some(t), Some(m)) => Some((m - t).abs() / t),
+                (Some(_), None) => Some(1.0),
+                _ => None,
+            })
+            .collect();
+        errors.sort_by(f64::total_cmp);
+        let at = |v: &[f64], q: f64| {
+            v.get(((v.len().max(1) - 1) as f64 * q) as usize)
+                .copied()
+                .unwrap_or(f64::NAN)
+        };
+        let show =
+            |c: Option<(u16, f64)>| c.map_or("-".to_string(), |(id, n)| format!("{id}/{n:.1}"));
+        let ok = r.chose_well(0.10);
+        good += usize::from(ok);
+        piles += 1;
+        println!(
+            "{seed:>5} {:>9} {:>6} {:>7.1} {:>7.1} {:>8} {:>16} {:>16} {:>6}",
+            r.unmatched,
+            errors.len(),
+            100.0 * at(&errors, 0.5),
+            100.0 * at(&errors, 0.9),
+            r.compared.iter().filter(|c| c.2).count(),
+            show(r.chosen),
+            show(r.cheapest),
+            if ok { "yes" } else { "no" }
+        );
+        all.extend(errors);
+    }
+    all.sort_by(f64::total_cmp);
+    let at = |q: f64| {
+        all.get(((all.len().max(1) - 1) as f64 * q) as usize)
+            .copied()
+            .unwrap_or(f64::NAN)
+    };
+    println!(
+        "\n{piles} piles: {} object-directions of matched objects (relaxed ones left out; held \
+         by the model but not by the truth counts as 100 %): median error {:.1} %, p90 {:.1} %; \
+         the chosen object's true effort within 10 % of the cheapest's in {good} of {piles} piles \
+         ({:.0} %)",
+        all.len(),
+        100.0 * at(0.5),
+        100.0 * at(0.9),
+        100.0 * good as f64 / piles.max(1) as f64
     );
     ExitCode::SUCCESS
 }
