@@ -16,14 +16,16 @@
 //! whose pixel normals agree best there (the face, not the edge, of a plank leaning on a
 //! box), or, with `normal = "centres"`, the line between the centroids (the paper's).
 //!
-//! Each contact keeps at most `max_points` points, the extremes of its patch, and is named
+//! A pair one of which rests on the other is left to the first kind. A cylinder rests on a
+//! strip under its axis (`cylinder_gap_m`), not on the flank the camera sees. Each contact
+//! keeps at most `max_points` points, the extremes of its patch, and is named
 //! by the direction of gravity along its normal: the other object *supports* this one
 //! (normal into it points up), *loads* it (points down), or is beside it.
 
 use nalgebra::Vector3;
 use serde::Deserialize;
 
-use super::objects::{Base, Column, Object, at_height};
+use super::objects::{Base, Column, Object, Shape, at_height};
 use super::plane::Plane;
 use super::segment::{GROUND, NONE};
 
@@ -54,6 +56,9 @@ pub struct ContactParams {
     pub max_points: usize,
     /// Where normals come from.
     pub normal: NormalSource,
+    /// A cylinder touches what it rests on where its surface comes within this of it: a
+    /// strip under its axis 2·√(2 r gap) wide, m.
+    pub cylinder_gap_m: f64,
 }
 
 impl Default for ContactParams {
@@ -65,6 +70,7 @@ impl Default for ContactParams {
             min_pairs: 8,
             max_points: 8,
             normal: NormalSource::Surface,
+            cylinder_gap_m: 0.002,
         }
     }
 }
@@ -84,6 +90,7 @@ impl ContactParams {
         };
         positive("rest_gap_m", self.rest_gap_m, 1.0)?;
         positive("touch_m", self.touch_m, 0.5)?;
+        positive("cylinder_gap_m", self.cylinder_gap_m, 0.1)?;
         if !(1..=20).contains(&self.neighbour_px) {
             return Err((
                 "neighbour_px".into(),
@@ -244,32 +251,6 @@ pub fn find(
 ) -> Vec<ObjectContact> {
     let mut out = Vec::new();
     let by_label = |l: u32| objects.iter().find(|o| o.label == l);
-    // The normal of each object's top: its pixels within `rest_gap_m` of its highest.
-    let mut sums: Vec<(u32, f64, Vector3<f64>)> = objects
-        .iter()
-        .map(|o| (o.label, o.box_size[2], Vector3::zeros()))
-        .collect();
-    let slot: std::collections::HashMap<u32, usize> = objects
-        .iter()
-        .enumerate()
-        .map(|(k, o)| (o.label, k))
-        .collect();
-    for ((l, p), n) in labels.iter().zip(points).zip(normals) {
-        if let Some(&k) = slot.get(l)
-            && !n[0].is_nan()
-            && ground.distance(*p) >= sums[k].1 - params.rest_gap_m
-        {
-            sums[k].2 += Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64);
-        }
-    }
-    let top_normals: Vec<(u32, Vector3<f64>)> = sums
-        .into_iter()
-        .filter(|s| s.2.norm() > 1e-9)
-        .map(|(l, _, n)| {
-            let n = n.normalize();
-            (l, if n.z < 0.0 { -n } else { n })
-        })
-        .collect();
     // Under each object: its resting columns.
     let mut start = 0;
     while start < columns.len() {
@@ -308,15 +289,24 @@ pub fn find(
                 (With::Object(m), NormalSource::Centres) => {
                     centre_line(by_label(label), by_label(m))
                 }
-                (With::Object(m), NormalSource::Surface) => top_normals
-                    .iter()
-                    .find(|(l, _)| *l == m)
-                    .map_or(Vector3::from(ground.normal), |(_, n)| *n),
+                (With::Object(m), NormalSource::Surface) => by_label(m)
+                    .map_or(Vector3::from(ground.normal), |o| {
+                        Vector3::from(o.top_normal)
+                    }),
+            };
+            // A cylinder rests on a line under its axis, not on its shortest columns
+            // (which lie along the flank the camera sees).
+            let points = match by_label(label).map(|o| (o, o.shape)) {
+                Some((o, Shape::Cylinder { radius_m, .. })) => {
+                    let half = (2.0 * radius_m * params.cylinder_gap_m).sqrt();
+                    axis_strip(o, &list, half)
+                }
+                _ => extremes(&list, params.max_points),
             };
             out.push(ObjectContact {
                 object: label,
                 with,
-                points: extremes(&list, params.max_points),
+                points,
                 normal: normal.into(),
             });
         }
@@ -351,8 +341,17 @@ pub fn find(
             }
         }
     }
+    // A pair one of which rests on the other is already known from under it: where their
+    // pixels meet is the edge of that contact, seen.
+    let resting: Vec<(u32, u32)> = out
+        .iter()
+        .filter_map(|c| match c.with {
+            With::Object(m) => Some((c.object.min(m), c.object.max(m))),
+            With::Ground => None,
+        })
+        .collect();
     for ((a, b), samples) in pairs {
-        if samples.len() < params.min_pairs {
+        if samples.len() < params.min_pairs || resting.contains(&(a, b)) {
             continue;
         }
         let mid: Vec<[f64; 3]> = samples
@@ -389,6 +388,35 @@ pub fn find(
         });
     }
     out
+}
+
+/// The corners of a strip `half` wide each side of the axis of cylinder `o` (in plan, at
+/// the height of the nearest of `feet`), along the part of its length over which `feet`
+/// lie.
+fn axis_strip(o: &Object, feet: &[[f64; 3]], half: f64) -> Vec<[f64; 3]> {
+    let [cx, cy] = o.box_axes[0];
+    let c = o.box_centre;
+    let along = |p: &[f64; 3]| (p[0] - c[0]) * cx + (p[1] - c[1]) * cy;
+    let (lo, hi) = feet
+        .iter()
+        .map(along)
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), t| {
+            (a.min(t), b.max(t))
+        });
+    [(lo, -half), (lo, half), (hi, half), (hi, -half)]
+        .iter()
+        .map(|&(t, w)| {
+            let (x, y) = (c[0] + t * cx - w * cy, c[1] + t * cy + w * cx);
+            let nearest = feet
+                .iter()
+                .min_by(|p, q| {
+                    let d = |p: &[f64; 3]| (p[0] - x).powi(2) + (p[1] - y).powi(2);
+                    d(p).total_cmp(&d(q))
+                })
+                .map_or(0.0, |p| p[2]);
+            [x, y, nearest]
+        })
+        .collect()
 }
 
 /// The unit line from `b`'s centre of mass to `a`'s (straight up when they coincide or

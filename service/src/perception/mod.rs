@@ -208,6 +208,12 @@ impl PerceptionParams {
         }
         within("objects.grid_m", o.grid_m, 1e-3, 1.0)?;
         within("objects.hidden_widths", o.hidden_widths, 0.0, 100.0)?;
+        within(
+            "objects.cylinder_roundness",
+            o.cylinder_roundness,
+            0.0,
+            10.0,
+        )?;
         let [b0, b1] = o.volume_band;
         if !(b0 > 0.0 && b0 <= 1.0 && b1 >= 1.0 && b1.is_finite()) {
             return Err((

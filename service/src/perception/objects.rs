@@ -29,6 +29,8 @@ pub struct ObjectParams {
     /// The volume lies within [volume × band₀, volume × band₁]: the mass interval's
     /// allowance for what the camera cannot see.
     pub volume_band: [f64; 2],
+    /// An object whose [`Object::roundness`] exceeds this is fitted with a cylinder.
+    pub cylinder_roundness: f64,
     /// An object may reach this many times its minor width below its lowest seen point
     /// (a camera looking straight down sees no sides; one looking obliquely sees a plank's
     /// edge and nothing under it).
@@ -42,6 +44,7 @@ impl Default for ObjectParams {
             grid_m: 0.01,
             volume_band: [0.6, 1.3],
             hidden_widths: 1.0,
+            cylinder_roundness: 0.25,
         }
     }
 }
@@ -66,6 +69,14 @@ pub struct Object {
     pub box_size: [f64; 3],
     /// Height above the ground of its lowest seen point (the 2nd percentile), m.
     pub lowest_m: f64,
+    /// Unit normal of its top surface (a plane through the upper half of its top).
+    pub top_normal: [f64; 3],
+    /// How its top falls away across its minor axis: the median drop below the top plane
+    /// over the outer quarters of its width, over half its width. About 0 for a flat top,
+    /// 0.3 to 1 for a cylinder lying down.
+    pub roundness: f64,
+    /// The fitted primitive.
+    pub shape: Shape,
     /// Volume down to the support, m³.
     pub volume_m3: f64,
     /// Centre of mass: the centre of the columns, weighted by their volume (uniform
@@ -73,6 +84,31 @@ pub struct Object {
     pub centre_of_mass: [f64; 3],
     /// Mass: [lowest, expected, highest], kg.
     pub mass_kg: [f64; 3],
+}
+
+/// The primitive an object is fitted with (the CHIMP report: debris is mostly one or the
+/// other).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Shape {
+    /// Its oriented box.
+    Cuboid,
+    /// A cylinder lying along the box's major axis, through the box centre in plan.
+    Cylinder {
+        /// Radius: half the box's minor width, m.
+        radius_m: f64,
+        /// Length: the box's major extent, m.
+        length_m: f64,
+    },
+}
+
+impl Shape {
+    /// Its name in the JSON.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Shape::Cuboid => "cuboid",
+            Shape::Cylinder { .. } => "cylinder",
+        }
+    }
 }
 
 /// What a column of an object stands on.
@@ -239,6 +275,53 @@ pub fn describe(
             base,
         });
     }
+    // What an object resting on another hides of it: under each of its columns that stands
+    // on another object where that object is not seen itself, the lower object's column
+    // from its top surface down to its own lower bound.
+    let minor = |m: usize| hi[m][1] - lo[m][1];
+    for c in &columns {
+        let Base::Object(m) = c.below_is else {
+            continue;
+        };
+        let m = m as usize;
+        let key = (
+            m as u32,
+            (c.xy[0] / cell).floor() as i32,
+            (c.xy[1] / cell).floor() as i32,
+        );
+        if cells.contains_key(&key) {
+            continue;
+        }
+        let base = (bottom[m] - params.hidden_widths * minor(m)).max(0.0);
+        let v = (c.below - base).max(0.0) * cell * cell;
+        volume[m] += v;
+        moment[m] += Vector3::from(at_height(ground, c.xy, (c.below + base) / 2.0)) * v;
+    }
+    // Roundness: the drop below the top plane over the outer quarters of the minor axis.
+    let mut drops: Vec<Vec<f64>> = vec![Vec::new(); n];
+    for (&(l, i, j), &h) in &cells {
+        let li = l as usize;
+        let Some(p) = planes[li] else { continue };
+        let (x, y) = (centre_of(i), centre_of(j));
+        let [cx, cy] = yaw[li];
+        let b = -(x - centroid[li].x) * cy + (y - centroid[li].y) * cx;
+        let (b0, b1) = (lo[li][1], hi[li][1]);
+        let quarter = (b1 - b0) / 4.0;
+        if b < b0 + quarter || b > b1 - quarter {
+            drops[li].push(p.x * x + p.y * y + p.z - h);
+        }
+    }
+    let roundness: Vec<f64> = drops
+        .iter_mut()
+        .enumerate()
+        .map(|(l, d)| {
+            if d.is_empty() || minor(l) <= 0.0 {
+                return 0.0;
+            }
+            d.sort_by(f64::total_cmp);
+            d[d.len() / 2] / (minor(l) / 2.0)
+        })
+        .collect();
     // In label and grid order, so that everything built from them is reproducible.
     columns.sort_by(|a, b| {
         (a.label, a.xy[0], a.xy[1])
@@ -275,6 +358,18 @@ pub fn describe(
                 box_size: [hi[l][0] - lo[l][0], hi[l][1] - lo[l][1], top[l]],
                 volume_m3: v,
                 lowest_m: bottom[l],
+                top_normal: planes[l]
+                    .map(|p| Vector3::new(-p.x, -p.y, 1.0).normalize().into())
+                    .unwrap_or(ground.normal),
+                roundness: roundness[l],
+                shape: if roundness[l] > params.cylinder_roundness {
+                    Shape::Cylinder {
+                        radius_m: minor(l) / 2.0,
+                        length_m: hi[l][0] - lo[l][0],
+                    }
+                } else {
+                    Shape::Cuboid
+                },
                 centre_of_mass: if v > 0.0 {
                     (moment[l] / v).into()
                 } else {

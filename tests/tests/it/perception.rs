@@ -108,7 +108,8 @@ fn analyze_prints_the_model_and_writes_the_labels_of_a_simulated_capture() {
         match e["newtons"].as_f64() {
             Some(n) => {
                 let (lo, hi) = (e["min"].as_f64().unwrap(), e["max"].as_f64().unwrap());
-                assert!(0.0 < lo && lo <= n * 1.001 && n <= hi * 1.001, "{o}");
+                // To the solver's precision (1 mN).
+                assert!(0.0 <= lo && lo <= n + 1e-3 && n <= hi + 1e-3, "{o}");
                 let d: Vec<f64> = e["direction"]
                     .as_array()
                     .unwrap()
@@ -185,4 +186,65 @@ fn analyze_names_what_is_wrong_with_its_arguments_and_recordings() {
     );
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--world-from-camera"));
+}
+
+#[test]
+fn on_a_stack_and_a_log_perception_finds_every_contact_and_the_mechanics_the_efforts() {
+    use stiction_service::mechanics::MechanicsParams;
+    use stiction_sim::pile::Pile;
+    use stiction_tests::mechanics_eval;
+
+    let scene = stack_and_log();
+    let e = eval::scene(&scene, 7, 5, &PerceptionParams::default()).unwrap();
+    // The contact graph: the big box and the log on the ground, the small box on the big.
+    let g = &e.score.fused_graph;
+    assert_eq!(
+        (g.truth, g.predicted, g.correct),
+        (3, 3, 3),
+        "{g:?}: {:?}",
+        e.edge_errors(&e.score.fused, &e.fused)
+    );
+    let pile = Pile {
+        seed: 0,
+        scene,
+        settle_s: 0.0,
+    };
+    let truth = stiction_sim::truth::truth(&pile, Some(400.0), 0.05);
+    let params = MechanicsParams {
+        cap_n: 400.0,
+        ..Default::default()
+    };
+    let r = mechanics_eval::end_to_end(&e, &truth, &params, true);
+    let mut errors: Vec<f64> = r
+        .compared
+        .iter()
+        .map(|&(t, m, relaxed)| {
+            assert!(!relaxed, "the perceived stack stands");
+            let (t, m) = (
+                t.expect("a hold test under the cap"),
+                m.expect("an effort under the cap"),
+            );
+            (m - t).abs() / t
+        })
+        .collect();
+    errors.sort_by(f64::total_cmp);
+    let median = errors[errors.len() / 2];
+    println!(
+        "{} comparisons, median error {:.1} %, worst {:.1} %",
+        errors.len(),
+        100.0 * median,
+        100.0 * errors[errors.len() - 1]
+    );
+    assert_eq!(errors.len(), 39);
+    assert!(
+        median <= 0.20,
+        "median effort error {:.1} %",
+        100.0 * median
+    );
+    assert!(
+        r.chose_well(0.10),
+        "chose {:?}, cheapest {:?}",
+        r.chosen,
+        r.cheapest
+    );
 }
