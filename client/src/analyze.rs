@@ -8,7 +8,7 @@ use serde_json::{Value, json};
 use stiction_service::mechanics::{Assessment, Limits, MechanicsParams};
 use stiction_service::perception::contacts::{ObjectContact, With};
 use stiction_service::perception::deproject::RayTable;
-use stiction_service::perception::objects::Object;
+use stiction_service::perception::objects::{Object, Shape};
 use stiction_service::perception::segment::{GROUND, NONE};
 use stiction_service::perception::{self, Analysis, PerceptionParams};
 use stiction_service::pile::{self, PileMechanics};
@@ -188,6 +188,19 @@ fn contact_json(c: &ObjectContact) -> Value {
     })
 }
 
+fn shape_json(o: &Object) -> Value {
+    match o.shape {
+        Shape::Cuboid => json!({"kind": "cuboid", "size": o.box_size, "roundness": o.roundness}),
+        Shape::Cylinder { radius_m, length_m } => json!({
+            "kind": "cylinder",
+            "radius_m": radius_m,
+            "length_m": length_m,
+            "axis": [o.box_axes[0][0], o.box_axes[0][1], 0.0],
+            "roundness": o.roundness,
+        }),
+    }
+}
+
 fn mean(points: &[[f64; 3]]) -> [f64; 3] {
     let n = points.len().max(1) as f64;
     [0, 1, 2].map(|k| points.iter().map(|p| p[k]).sum::<f64>() / n)
@@ -223,6 +236,7 @@ impl Report {
             "centroid": o.centroid,
             "centre_of_mass": o.centre_of_mass,
             "extent": o.box_size,
+            "shape": shape_json(o),
             "volume_m3": o.volume_m3,
             "mass_kg": {"min": o.mass_kg[0], "expected": o.mass_kg[1], "max": o.mass_kg[2]},
             "contacts": contacts,
@@ -326,9 +340,10 @@ impl Report {
             },
         );
         out += &format!(
-            "{:>4} {:>7} {:>20} {:>16} {:>9} {:>17} {:>21} {:>18} {:>8} {:>8}\n",
+            "{:>4} {:>7} {:>8} {:>20} {:>16} {:>9} {:>17} {:>21} {:>18} {:>8} {:>8}\n",
             "id",
             "pixels",
+            "shape",
             "centre of mass m",
             "extent m",
             "volume l",
@@ -365,9 +380,10 @@ impl Report {
             };
             let c = o.centre_of_mass;
             out += &format!(
-                "{:>4} {:>7} {:>20} {:>16} {:>9.2} {:>17} {:>21} {:>18} {:>8} {:>8}\n",
+                "{:>4} {:>7} {:>8} {:>20} {:>16} {:>9.2} {:>17} {:>21} {:>18} {:>8} {:>8}\n",
                 o.label,
                 o.pixels,
+                o.shape.name(),
                 format!("{:.3} {:.3} {:.3}", c[0], c[1], c[2]),
                 format!(
                     "{:.2} {:.2} {:.2}",

@@ -50,6 +50,34 @@ pub struct Evaluated {
     pub masses: std::collections::HashMap<u16, (f64, f64)>,
     /// The true contact graph.
     pub true_edges: Vec<Edge<u16>>,
+    /// Each object's true geometry, by id.
+    pub shapes: std::collections::HashMap<u16, stiction_sim::catalogue::ShapeKind>,
+}
+
+impl Evaluated {
+    /// For each matched object of `analysis` whose true shape is a box or a (solid or
+    /// hollow) cylinder: whether it was fitted with the right primitive, by true shape.
+    pub fn shape_checks(
+        &self,
+        score: &SegmentationScore,
+        analysis: &Analysis,
+    ) -> Vec<(bool, bool)> {
+        use stiction_service::perception::objects::Shape;
+        use stiction_sim::catalogue::ShapeKind;
+        score
+            .matches
+            .iter()
+            .filter_map(|&(t, p, _)| {
+                let o = analysis.objects.iter().find(|o| o.label == p)?;
+                let round = matches!(o.shape, Shape::Cylinder { .. });
+                match self.shapes.get(&t)? {
+                    ShapeKind::Box => Some((false, !round)),
+                    ShapeKind::Cylinder | ShapeKind::Tube => Some((true, round)),
+                    _ => None,
+                }
+            })
+            .collect()
+    }
 }
 
 /// A matched object's mass estimate next to the truth.
@@ -323,6 +351,11 @@ pub fn scene(
             .map(|b| (b.id as u16, b.item.kind.clone()))
             .collect(),
         true_edges,
+        shapes: scene
+            .bodies
+            .iter()
+            .map(|b| (b.id as u16, b.item.shape))
+            .collect(),
         masses: (0..scene.bodies.len())
             .map(|i| {
                 let b = &scene.bodies[i];

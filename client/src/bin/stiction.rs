@@ -516,6 +516,33 @@ fn demo(ipc_config: Option<&Path>) -> Result<(), Failure> {
             ),
         ));
     }
+    // The daemon does not keep a pile model yet: the same perception and mechanics run
+    // here on the recording show what it will answer.
+    println!(
+        "\n== the objects in the recording, and the best extraction (stiction analyze --frames 6, \
+         the same code the daemon will run)\n"
+    );
+    let options = AnalyzeOptions {
+        recording: recording.clone(),
+        frames: 6,
+        pose: Some(PoseSetting::Fixed(Pose {
+            translation: [0.0, 0.0, 1.6],
+            rotation_xyzw: [1.0, 0.0, 0.0, 0.0],
+        })),
+        config_pose: PoseSetting::Auto,
+        params: Default::default(),
+        mechanics: MechanicsParams::default(),
+        limits: MechanicsParams::default().limits,
+        along: Vec::new(),
+    };
+    let analysis = analyze::analyze(&options).map_err(|e| Failure(EXIT_FAILURE, e.into()))?;
+    print!("{}", analysis.table());
+    if analysis.mechanics.best().is_none() {
+        return Err(Failure(
+            EXIT_FAILURE,
+            anyhow::anyhow!("no object of the demo recording can be extracted"),
+        ));
+    }
     println!("\n== demo complete: daemon stopped");
     Ok(())
 }

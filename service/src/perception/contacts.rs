@@ -283,6 +283,46 @@ pub fn find(
         if lowest > params.rest_gap_m && groups.iter().any(|(w, _)| *w != With::Ground) {
             groups.retain(|(w, _)| *w != With::Ground);
         }
+        // It stands, so if its centre of mass (in plan) lies outside what holds it so far,
+        // it also rests somewhere beyond, out of sight: on its shortest columns past the
+        // centre (the top end of a leaning plank, on what is under it there).
+        if let Some(o) = by_label(label) {
+            let com = [o.centre_of_mass[0], o.centre_of_mass[1]];
+            let feet: Vec<[f64; 2]> = groups
+                .iter()
+                .flat_map(|(_, l)| l.iter().map(|p| [p[0], p[1]]))
+                .collect();
+            if !feet.is_empty() && !inside_hull(&feet, com, BALANCE_MARGIN_M) {
+                let n = feet.len() as f64;
+                let centre = [
+                    feet.iter().map(|f| f[0]).sum::<f64>() / n,
+                    feet.iter().map(|f| f[1]).sum::<f64>() / n,
+                ];
+                let v = [com[0] - centre[0], com[1] - centre[1]];
+                let beyond: Vec<&Column> = own
+                    .iter()
+                    .filter(|c| (c.xy[0] - com[0]) * v[0] + (c.xy[1] - com[1]) * v[1] > 0.0)
+                    .collect();
+                let least = beyond
+                    .iter()
+                    .map(|c| c.top - c.below)
+                    .fold(f64::INFINITY, f64::min);
+                for c in beyond {
+                    if c.top - c.below > least + params.rest_gap_m {
+                        continue;
+                    }
+                    let with = match c.below_is {
+                        Base::Ground => With::Ground,
+                        Base::Object(m) => With::Object(m),
+                    };
+                    let p = at_height(ground, c.xy, c.below);
+                    match groups.iter_mut().find(|(w, _)| *w == with) {
+                        Some((_, list)) => list.push(p),
+                        None => groups.push((with, vec![p])),
+                    }
+                }
+            }
+        }
         for (with, list) in groups {
             let normal = match (with, params.normal) {
                 (With::Ground, _) => Vector3::from(ground.normal),
@@ -419,6 +459,50 @@ fn axis_strip(o: &Object, feet: &[[f64; 3]], half: f64) -> Vec<[f64; 3]> {
         .collect()
 }
 
+/// How far inside its support an object's centre of mass must lie (in plan) to count as
+/// held there, m.
+pub const BALANCE_MARGIN_M: f64 = 0.01;
+
+/// Whether `p` lies inside the convex hull of `points` by at least `margin`.
+fn inside_hull(points: &[[f64; 2]], p: [f64; 2], margin: f64) -> bool {
+    let mut pts: Vec<[f64; 2]> = points.to_vec();
+    pts.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    pts.dedup();
+    if pts.len() < 3 {
+        return false;
+    }
+    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
+    // Andrew's monotone chain, counter-clockwise.
+    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * pts.len());
+    for pass in 0..2 {
+        let start = hull.len();
+        let iter: Box<dyn Iterator<Item = &[f64; 2]>> = if pass == 0 {
+            Box::new(pts.iter())
+        } else {
+            Box::new(pts.iter().rev())
+        };
+        for &q in iter {
+            while hull.len() >= start + 2
+                && cross(hull[hull.len() - 2], hull[hull.len() - 1], q) <= 0.0
+            {
+                hull.pop();
+            }
+            hull.push(q);
+        }
+        hull.pop();
+    }
+    if hull.len() < 3 {
+        return false;
+    }
+    (0..hull.len()).all(|i| {
+        let (a, b) = (hull[i], hull[(i + 1) % hull.len()]);
+        let len = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
+        len > 0.0 && cross(a, b, p) / len >= margin
+    })
+}
+
 /// The unit line from `b`'s centre of mass to `a`'s (straight up when they coincide or
 /// either is unknown).
 fn centre_line(a: Option<&Object>, b: Option<&Object>) -> Vector3<f64> {
@@ -432,5 +516,43 @@ fn centre_line(a: Option<&Object>, b: Option<&Object>) -> Vector3<f64> {
             }
         }
         _ => Vector3::z(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_point_is_inside_a_hull_only_by_the_margin() {
+        let square = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.5, 0.5]];
+        assert!(inside_hull(&square, [0.5, 0.5], 0.1));
+        assert!(inside_hull(&square, [0.95, 0.5], 0.01));
+        assert!(!inside_hull(&square, [0.95, 0.5], 0.1));
+        assert!(!inside_hull(&square, [1.5, 0.5], 0.0));
+        // A line holds nothing up.
+        assert!(!inside_hull(
+            &[[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]],
+            [1.0, 0.0],
+            0.0
+        ));
+    }
+
+    #[test]
+    fn extremes_keep_the_corners_of_a_patch() {
+        let mut grid = Vec::new();
+        for i in 0..10 {
+            for j in 0..5 {
+                grid.push([i as f64, j as f64, 0.0]);
+            }
+        }
+        let kept = extremes(&grid, 8);
+        assert!(kept.len() <= 8);
+        for corner in [[0.0, 0.0], [9.0, 0.0], [9.0, 4.0], [0.0, 4.0]] {
+            let near = kept
+                .iter()
+                .any(|p| (p[0] - corner[0]).abs() <= 1.0 && (p[1] - corner[1]).abs() <= 1.0);
+            assert!(near, "{corner:?} in {kept:?}");
+        }
     }
 }

@@ -71,9 +71,9 @@ pub struct Object {
     pub lowest_m: f64,
     /// Unit normal of its top surface (a plane through the upper half of its top).
     pub top_normal: [f64; 3],
-    /// How its top falls away across its minor axis: the median drop below the top plane
-    /// over the outer quarters of its width, over half its width. About 0 for a flat top,
-    /// 0.3 to 1 for a cylinder lying down.
+    /// How its top falls away across its minor axis: over the outer quarters of its width,
+    /// the median drop below the highest point of the same slice across it, over half its
+    /// width. About 0 for a flat top, about 0.3 for a cylinder lying down.
     pub roundness: f64,
     /// The fitted primitive.
     pub shape: Shape,
@@ -297,18 +297,29 @@ pub fn describe(
         volume[m] += v;
         moment[m] += Vector3::from(at_height(ground, c.xy, (c.below + base) / 2.0)) * v;
     }
-    // Roundness: the drop below the top plane over the outer quarters of the minor axis.
+    // Roundness: over the outer quarters of the minor axis, how far the top lies below the
+    // highest point of its slice across the object (slices two cells thick along the
+    // major axis), so that a box carrying another box stays flat.
+    let frame = |li: usize, x: f64, y: f64| {
+        let [cx, cy] = yaw[li];
+        let (dx, dy) = (x - centroid[li].x, y - centroid[li].y);
+        (dx * cx + dy * cy, -dx * cy + dy * cx)
+    };
+    let slice = |a: f64| (a / (2.0 * cell)).floor() as i64;
+    let mut ridge: std::collections::HashMap<(u32, i64), f64> = Default::default();
+    for (&(l, i, j), &h) in &cells {
+        let (a, _) = frame(l as usize, centre_of(i), centre_of(j));
+        let r = ridge.entry((l, slice(a))).or_insert(f64::NEG_INFINITY);
+        *r = r.max(h);
+    }
     let mut drops: Vec<Vec<f64>> = vec![Vec::new(); n];
     for (&(l, i, j), &h) in &cells {
         let li = l as usize;
-        let Some(p) = planes[li] else { continue };
-        let (x, y) = (centre_of(i), centre_of(j));
-        let [cx, cy] = yaw[li];
-        let b = -(x - centroid[li].x) * cy + (y - centroid[li].y) * cx;
+        let (a, b) = frame(li, centre_of(i), centre_of(j));
         let (b0, b1) = (lo[li][1], hi[li][1]);
         let quarter = (b1 - b0) / 4.0;
         if b < b0 + quarter || b > b1 - quarter {
-            drops[li].push(p.x * x + p.y * y + p.z - h);
+            drops[li].push(ridge[&(l, slice(a))] - h);
         }
     }
     let roundness: Vec<f64> = drops

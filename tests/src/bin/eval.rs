@@ -200,6 +200,8 @@ fn perception(
         "ms 1fr"
     );
     let (mut single_graph, mut fused_graph) = (GraphScore::default(), GraphScore::default());
+    // (right, checked) for true boxes, then true cylinders and tubes.
+    let mut shapes = [(0usize, 0usize); 2];
     let (mut single, mut fused) = (SegmentationScore::default(), SegmentationScore::default());
     let mut rejected = 0;
     let mut times = Vec::new();
@@ -274,6 +276,11 @@ fn perception(
                 println!("        contact (fused): {line}");
             }
         }
+        for (round, right) in e.shape_checks(f, &e.fused) {
+            let k = usize::from(round);
+            shapes[k].0 += usize::from(right);
+            shapes[k].1 += 1;
+        }
         let m = e.masses(f, &e.fused, params);
         for c in &m {
             if verbose {
@@ -313,6 +320,11 @@ fn perception(
             g.truth_matched
         );
     }
+    println!(
+        "primitive fits (fused, matched objects): boxes as cuboids {}/{}, cylinders and tubes \
+         as cylinders {}/{}",
+        shapes[0].0, shapes[0].1, shapes[1].0, shapes[1].1
+    );
     let medians: Vec<String> = stages
         .iter_mut()
         .map(|(name, v)| {
