@@ -7,7 +7,7 @@ use iceoryx2::port::client::Client;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
-use stiction_shared::query::decode_body;
+use stiction_shared::query::{BestReport, ObjectReport, decode_body};
 use stiction_shared::services::{self, Access, ServiceError};
 use stiction_shared::{
     ErrorBody, PROTOCOL_VERSION, QueryKind, QueryRequest, ResponseHeader, ResponseStatus,
@@ -210,5 +210,33 @@ impl QueryClient {
     /// The daemon's status.
     pub fn status(&self, timeout: Duration) -> Result<Answer<StatusReport>, QueryError> {
         self.ask(&QueryRequest::new(QueryKind::Status), timeout)
+    }
+
+    /// The best extraction under the configured limits, or `limits` (force N, torque N·m);
+    /// `None` when nothing is feasible.
+    pub fn best(
+        &self,
+        limits: Option<[f64; 2]>,
+        timeout: Duration,
+    ) -> Result<Answer<Option<BestReport>>, QueryError> {
+        let mut request = QueryRequest::new(QueryKind::Best);
+        if let Some([force, torque]) = limits {
+            request.flags |= QueryRequest::FLAG_LIMITS;
+            request.max_force_n = force;
+            request.max_torque_nm = torque;
+        }
+        self.ask(&request, timeout)
+    }
+
+    /// Every object of the model (without manifolds).
+    pub fn objects(&self, timeout: Duration) -> Result<Answer<Vec<ObjectReport>>, QueryError> {
+        self.ask(&QueryRequest::new(QueryKind::Objects), timeout)
+    }
+
+    /// One object, with its manifold samples.
+    pub fn object(&self, id: u64, timeout: Duration) -> Result<Answer<ObjectReport>, QueryError> {
+        let mut request = QueryRequest::new(QueryKind::Object);
+        request.object_id = id;
+        self.ask(&request, timeout)
     }
 }

@@ -49,6 +49,8 @@ pub struct DaemonConfig {
     pub perception: crate::perception::PerceptionParams,
     /// `[mechanics]`
     pub mechanics: crate::mechanics::MechanicsParams,
+    /// `[model]`
+    pub model: crate::model::ModelParams,
 }
 
 /// `[frames]`: intake of depth frames.
@@ -159,6 +161,9 @@ impl DaemonConfig {
         self.mechanics
             .check()
             .map_err(|(key, reason)| (format!("mechanics.{key}"), reason))?;
+        self.model
+            .check()
+            .map_err(|(key, reason)| (format!("model.{key}"), reason))?;
         Ok(())
     }
 

@@ -24,6 +24,8 @@ use tracing::{debug, info, warn};
 use crate::config::DaemonConfig;
 use crate::intake::{FrameIntake, Verdict};
 use crate::latency::LatencyWindow;
+use crate::mechanics::Limits;
+use crate::model::{Frame, Modeller, Snapshot};
 use crate::systemd::Systemd;
 
 /// Stage names of the latency summaries.
@@ -53,12 +55,15 @@ struct State {
     camera_stalled: bool,
     queries_answered: u64,
     bad_requests: u64,
+    /// Builds the pile model from the frames, on its own thread.
+    modeller: Modeller,
 }
 
 impl State {
     fn new(config: DaemonConfig) -> Self {
         let window = config.status.latency_window;
         let log_interval = Duration::from_millis(config.frames.reject_log_interval_ms);
+        let modeller = Modeller::spawn(config.perception, config.mechanics, config.model);
         Self {
             config,
             started: Instant::now(),
@@ -71,6 +76,7 @@ impl State {
             camera_stalled: false,
             queries_answered: 0,
             bad_requests: 0,
+            modeller,
         }
     }
 
@@ -119,6 +125,13 @@ impl State {
                 .payload_digest
                 .then(|| crc32fast::hash(bytemuck::cast_slice::<u16, u8>(sample.payload())));
             self.last_frame = Some((*sample.user_header(), received, digest));
+            // The model's worker takes a copy when it is idle; the camera never waits.
+            if self.modeller.wants_frame() {
+                self.modeller.offer(Frame {
+                    header: *sample.user_header(),
+                    depth: sample.payload().to_vec(),
+                });
+            }
             self.camera_stalled = false;
             self.intake_latency
                 .record_ns(u64::try_from(received.elapsed().as_nanos()).unwrap_or(u64::MAX));
@@ -161,7 +174,7 @@ impl State {
             ],
             queries_answered: self.queries_answered,
             bad_requests: self.bad_requests,
-            model_version: 0,
+            model_version: self.modeller.snapshot().map_or(0, |s| s.version),
         }
     }
 
@@ -179,8 +192,13 @@ impl State {
         )
     }
 
-    /// Answers one request: the response status, and the encoded body.
-    fn answer(&mut self, request: &QueryRequest) -> (ResponseStatus, Vec<u8>) {
+    /// Answers one request from `snapshot` (the model when the request arrived): the
+    /// response status, and the encoded body.
+    fn answer(
+        &mut self,
+        request: &QueryRequest,
+        snapshot: Option<&Snapshot>,
+    ) -> (ResponseStatus, Vec<u8>) {
         let error = |message: String| {
             encode_body(&ErrorBody {
                 message,
@@ -209,14 +227,67 @@ impl State {
                 self.queries_answered += 1;
                 (ResponseStatus::Ok, encode_body(&self.status()))
             }
-            Some(kind) => {
+            Some(kind @ (QueryKind::Extracted | QueryKind::WaitForVersion)) => {
                 self.queries_answered += 1;
                 (
                     ResponseStatus::NotImplemented,
-                    error(format!(
-                        "this daemon does not build a pile model yet, so it cannot answer {kind:?}"
-                    )),
+                    error(format!("this daemon does not answer {kind:?} yet")),
                 )
+            }
+            Some(kind) => {
+                let Some(snapshot) = snapshot else {
+                    self.queries_answered += 1;
+                    let (failures, last) = self.modeller.failures();
+                    return (
+                        ResponseStatus::NoModel,
+                        error(match last {
+                            Some(why) => format!(
+                                "no model yet: {failures} frame set(s) could not be modelled, the last because {why}"
+                            ),
+                            None => "no model yet: waiting for frames".into(),
+                        }),
+                    );
+                };
+                let limits = if request.flags & QueryRequest::FLAG_LIMITS != 0 {
+                    let l = Limits {
+                        max_force_n: request.max_force_n,
+                        max_torque_nm: request.max_torque_nm,
+                    };
+                    let ok = |v: f64| v.is_finite() && v > 0.0;
+                    if !ok(l.max_force_n)
+                        || !ok(l.max_torque_nm)
+                        || l.max_force_n > self.config.mechanics.cap_n
+                    {
+                        self.bad_requests += 1;
+                        return (
+                            ResponseStatus::BadRequest,
+                            error(format!(
+                                "limits must be positive and the force at most the cap of {} N, got {} N and {} N·m",
+                                self.config.mechanics.cap_n, l.max_force_n, l.max_torque_nm
+                            )),
+                        );
+                    }
+                    l
+                } else {
+                    self.config.mechanics.limits
+                };
+                self.queries_answered += 1;
+                match kind {
+                    QueryKind::Best => (ResponseStatus::Ok, encode_body(&snapshot.best(&limits))),
+                    QueryKind::Objects => (ResponseStatus::Ok, encode_body(&snapshot.objects())),
+                    _ => match snapshot.object(request.object_id) {
+                        Some(o) => (ResponseStatus::Ok, encode_body(&o)),
+                        None => (
+                            ResponseStatus::UnknownId,
+                            error(format!(
+                                "no object {} in model {} (ids: {:?})",
+                                request.object_id,
+                                snapshot.version,
+                                snapshot.objects.iter().map(|o| o.id).collect::<Vec<_>>()
+                            )),
+                        ),
+                    },
+                }
             }
         }
     }
@@ -233,14 +304,15 @@ impl State {
                 }
             };
             let request = *active.payload();
-            let (status, body) = self.answer(&request);
+            let snapshot = self.modeller.snapshot();
+            let (status, body) = self.answer(&request, snapshot.as_deref());
             let header = ResponseHeader {
                 protocol_version: PROTOCOL_VERSION,
                 kind: request.kind,
                 status: status as u32,
                 reserved: 0,
-                model_version: 0,
-                frame_sequence: self.last_frame.map_or(0, |(h, _, _)| h.sequence),
+                model_version: snapshot.as_ref().map_or(0, |s| s.version),
+                frame_sequence: snapshot.as_ref().map_or(0, |s| s.frame_sequence),
             };
             let sent_ok = active
                 .loan_slice_uninit(body.len())

@@ -15,6 +15,7 @@ pub mod daemon;
 pub mod intake;
 pub mod latency;
 pub mod mechanics;
+pub mod model;
 pub mod perception;
 pub mod pile;
 pub mod systemd;

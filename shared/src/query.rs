@@ -278,6 +278,86 @@ impl StatusReport {
     }
 }
 
+/// One contact of an object, as [`QueryKind::Object`] and [`QueryKind::Objects`] report it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ContactReport {
+    /// The other object's id, or `None` for the ground.
+    pub with: Option<u64>,
+    /// `support` (it holds this object up), `load` (it rests on this one) or `side`.
+    pub kind: String,
+    /// The patch's points, world frame, m.
+    pub points: Vec<[f64; 3]>,
+    /// Unit normal into this object, world frame.
+    pub normal: [f64; 3],
+}
+
+/// An object's least extraction effort.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EffortReport {
+    /// `pile` or `paper`.
+    pub model: String,
+    /// The least effort over all directions at the lowest, expected and highest mass, N
+    /// (`None`: held beyond the cap).
+    pub newtons: [Option<f64>; 3],
+    /// Where the least effort at the expected mass points, world frame (unit).
+    pub direction: [f64; 3],
+    /// Wrist torque at the high-mass effort, N·m.
+    pub torque_nm: f64,
+    /// The pile as perceived cannot stand: an estimate only.
+    pub relaxed: bool,
+}
+
+/// One object of the model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ObjectReport {
+    /// Its id: stable from model to model, never reused.
+    pub id: u64,
+    /// `cuboid` or `cylinder`.
+    pub shape: String,
+    /// Centre of mass, world frame, m.
+    pub centre_of_mass: [f64; 3],
+    /// Extent along its major and minor horizontal axes and its height, m.
+    pub extent: [f64; 3],
+    /// Its major horizontal axis (unit, world frame).
+    pub major_axis: [f64; 3],
+    /// Volume, m³.
+    pub volume_m3: f64,
+    /// Mass: lowest, expected, highest, kg.
+    pub mass_kg: [f64; 3],
+    /// Its extraction effort (`None`: could not be computed, see `effort_error`).
+    pub effort: Option<EffortReport>,
+    /// Why there is no effort.
+    pub effort_error: Option<String>,
+    /// Whether the configured end effector can pull it out.
+    pub feasible: bool,
+    /// What it touches.
+    pub contacts: Vec<ContactReport>,
+    /// The manifold: the effort along each sampled direction, N (only in answers to
+    /// [`QueryKind::Object`]).
+    pub manifold: Vec<([f64; 3], Option<f64>)>,
+}
+
+/// The best extraction, the answer to [`QueryKind::Best`] (`None`: nothing feasible).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BestReport {
+    /// The object.
+    pub object: u64,
+    /// Pull this way (unit, world frame).
+    pub direction: [f64; 3],
+    /// Expected effort, N.
+    pub newtons: f64,
+    /// Effort at the highest mass, N.
+    pub max_newtons: f64,
+    /// Wrist torque, N·m.
+    pub torque_nm: f64,
+    /// The limits it was chosen under: force, N, and torque, N·m.
+    pub limits: [f64; 2],
+    /// Margin to the force limit at the highest mass, N.
+    pub force_margin_n: f64,
+    /// Objects considered.
+    pub candidates: u32,
+}
+
 /// Published (publish-subscribe on [`crate::ServiceNames::model_updated`], with an event of
 /// the same name) every time the model changes, so a controller can react without polling.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]

@@ -46,6 +46,25 @@ enum Cmd {
         #[arg(long, default_value_t = 1000, value_name = "MS")]
         timeout_ms: u64,
     },
+    /// Ask the running daemon: the best extraction, every object, or one object.
+    Query {
+        /// best, objects or object.
+        what: QueryWhat,
+        /// The object's id (for `object`).
+        id: Option<u64>,
+        /// The end effector's force limit for this question, N [default: the daemon's].
+        #[arg(long, value_name = "N", requires = "max_torque")]
+        max_force: Option<f64>,
+        /// The end effector's torque limit for this question, N·m [default: the daemon's].
+        #[arg(long, value_name = "NM", requires = "max_force")]
+        max_torque: Option<f64>,
+        /// Machine-readable output (the shapes of `stiction analyze --json`).
+        #[arg(long)]
+        json: bool,
+        /// How long to wait for the answer.
+        #[arg(long, default_value_t = 1000, value_name = "MS")]
+        timeout_ms: u64,
+    },
     /// Publish a recording (.bag, .db3 or .stcap) as if it were the camera.
     Replay {
         /// The recording.
@@ -117,6 +136,77 @@ enum Cmd {
     },
 }
 
+/// What `stiction query` asks.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum QueryWhat {
+    /// The best extraction.
+    Best,
+    /// Every object.
+    Objects,
+    /// One object, by id.
+    Object,
+}
+
+/// `best` as `stiction analyze --json` prints it.
+fn best_json(best: Option<&stiction_shared::query::BestReport>) -> serde_json::Value {
+    match best {
+        None => serde_json::Value::Null,
+        Some(b) => serde_json::json!({
+            "object": b.object,
+            "direction": b.direction,
+            "newtons": b.newtons,
+            "max_newtons": b.max_newtons,
+            "torque_nm": b.torque_nm,
+            "force_margin_n": b.force_margin_n,
+            "limits": {"max_force_n": b.limits[0], "max_torque_nm": b.limits[1]},
+        }),
+    }
+}
+
+/// An object as `stiction analyze --json` prints it.
+fn report_json(o: &stiction_shared::query::ObjectReport) -> serde_json::Value {
+    let effort = o.effort.as_ref().map(|e| {
+        serde_json::json!({
+            "newtons": e.newtons[1],
+            "min": e.newtons[0],
+            "max": e.newtons[2],
+            "direction": e.direction,
+            "model": e.model,
+            "torque_nm": e.torque_nm,
+            "relaxed": e.relaxed,
+        })
+    });
+    let contacts: Vec<serde_json::Value> = o
+        .contacts
+        .iter()
+        .map(|c| {
+            let n = c.points.len().max(1) as f64;
+            let point: Vec<f64> = (0..3)
+                .map(|k| c.points.iter().map(|p| p[k]).sum::<f64>() / n)
+                .collect();
+            serde_json::json!({
+                "with": c.with.map_or(serde_json::json!("ground"), |w| serde_json::json!(w)),
+                "kind": c.kind,
+                "point": point,
+                "points": c.points,
+                "normal": c.normal,
+            })
+        })
+        .collect();
+    serde_json::json!({
+        "id": o.id,
+        "shape": o.shape,
+        "centre_of_mass": o.centre_of_mass,
+        "extent": o.extent,
+        "volume_m3": o.volume_m3,
+        "mass_kg": {"min": o.mass_kg[0], "expected": o.mass_kg[1], "max": o.mass_kg[2]},
+        "effort": effort,
+        "effort_reason": o.effort_error,
+        "contacts": contacts,
+        "feasible": o.feasible,
+    })
+}
+
 /// Parses `--along`: directions "x,y,z" separated by `;`, each normalised.
 fn parse_along(text: &str) -> anyhow::Result<Vec<[f64; 3]>> {
     text.split(';')
@@ -186,6 +276,59 @@ fn run(args: Args) -> Result<(), Failure> {
                 println!("{}", serde_json::to_string_pretty(&status)?);
             } else {
                 print_status(&status);
+            }
+        }
+        Cmd::Query {
+            what,
+            id,
+            max_force,
+            max_torque,
+            json,
+            timeout_ms,
+        } => {
+            let timeout = Duration::from_millis(timeout_ms);
+            let client = QueryClient::connect(&names, ipc_config)?;
+            let limits = max_force.zip(max_torque).map(|(f, t)| [f, t]);
+            let (version, sequence, out) = match what {
+                QueryWhat::Best => {
+                    let a = client.best(limits, timeout)?;
+                    (
+                        a.header.model_version,
+                        a.header.frame_sequence,
+                        best_json(a.body.as_ref()),
+                    )
+                }
+                QueryWhat::Objects => {
+                    let a = client.objects(timeout)?;
+                    let objects: Vec<serde_json::Value> = a.body.iter().map(report_json).collect();
+                    (
+                        a.header.model_version,
+                        a.header.frame_sequence,
+                        serde_json::json!(objects),
+                    )
+                }
+                QueryWhat::Object => {
+                    let Some(id) = id else {
+                        return Err(usage(anyhow::anyhow!("query object needs the object's ID")));
+                    };
+                    let a = client.object(id, timeout)?;
+                    let mut o = report_json(&a.body);
+                    o["manifold"] = serde_json::json!(
+                        a.body
+                            .manifold
+                            .iter()
+                            .map(|(d, n)| serde_json::json!({"direction": d, "newtons": n}))
+                            .collect::<Vec<_>>()
+                    );
+                    (a.header.model_version, a.header.frame_sequence, o)
+                }
+            };
+            if json {
+                let doc = serde_json::json!({"model_version": version, "frame_sequence": sequence, "answer": out});
+                println!("{}", serde_json::to_string_pretty(&doc)?);
+            } else {
+                println!("model {version} (from frame {sequence}):");
+                println!("{}", serde_json::to_string_pretty(&out)?);
             }
         }
         Cmd::Replay {

@@ -6,6 +6,7 @@ mod cli;
 mod daemon;
 mod deprojection;
 mod mechanics;
+mod model;
 mod perception;
 mod pipeline;
 mod recordings;

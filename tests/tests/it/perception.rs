@@ -107,7 +107,9 @@ fn analyze_prints_the_model_and_writes_the_labels_of_a_simulated_capture() {
         assert_eq!(e["model"], "pile", "{o}");
         match e["newtons"].as_f64() {
             Some(n) => {
-                let (lo, hi) = (e["min"].as_f64().unwrap(), e["max"].as_f64().unwrap());
+                // The highest mass may be held beyond the 1000 N cap (`null`).
+                let lo = e["min"].as_f64().unwrap_or_else(|| panic!("{o}"));
+                let hi = e["max"].as_f64().unwrap_or(1000.0);
                 // To the solver's precision (1 mN).
                 assert!(0.0 <= lo && lo <= n + 1e-3 && n <= hi + 1e-3, "{o}");
                 let d: Vec<f64> = e["direction"]

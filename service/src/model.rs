@@ -1,0 +1,452 @@
+//! The pile model the daemon answers from: immutable snapshots, built on a worker thread
+//! from the frames the daemon accepts, swapped in whole, so that a query never waits for
+//! perception.
+//!
+//! The worker takes a frame whenever it is idle (the newest; the camera never waits),
+//! gathers `fuse_frames` consecutive frames of one camera and pose, and runs perception and
+//! mechanics on them ([`crate::perception::analyze`], [`crate::pile::assess`]). Each new
+//! object is given the id of the previous snapshot's object whose centre of mass is nearest,
+//! within half its smaller horizontal extent (at least 5 cm), each old id at most once;
+//! every other object gets a new id, and an id is never reused.
+//!
+//! This is the first slice of the tracked model (issue 6): every snapshot is a full rebuild;
+//! change detection, incremental updates, persistence and the reported extraction are not
+//! built yet.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Condvar, Mutex, RwLock};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use serde::Deserialize;
+use stiction_shared::FrameHeader;
+use stiction_shared::query::{BestReport, ContactReport, EffortReport, ObjectReport};
+use tracing::{debug, warn};
+
+use crate::mechanics::{Assessment, Limits, MechanicsParams};
+use crate::perception::contacts::With;
+use crate::perception::deproject::RayTable;
+use crate::perception::{self, Analysis, PerceptionParams};
+use crate::pile::{self, PileMechanics};
+
+/// `[model]`: how the daemon builds its model.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelParams {
+    /// Consecutive frames fused into one model (1..=32).
+    pub fuse_frames: usize,
+}
+
+impl Default for ModelParams {
+    fn default() -> Self {
+        Self { fuse_frames: 5 }
+    }
+}
+
+impl ModelParams {
+    /// Checks the numbers: the error names the key.
+    pub fn check(&self) -> Result<(), (String, String)> {
+        if !(1..=32).contains(&self.fuse_frames) {
+            return Err((
+                "fuse_frames".into(),
+                format!("must be between 1 and 32, got {}", self.fuse_frames),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// One frame, copied out of shared memory for the worker.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    /// Its header.
+    pub header: FrameHeader,
+    /// Its depth, row-major.
+    pub depth: Vec<u16>,
+}
+
+/// One model: what every answer is computed from.
+#[derive(Debug)]
+pub struct Snapshot {
+    /// Its version: 1, 2, … in the order built.
+    pub version: u64,
+    /// The sequence of the newest frame it was built from.
+    pub frame_sequence: u64,
+    /// When it was built.
+    pub built: Instant,
+    /// Its objects, with their manifolds.
+    pub objects: Vec<ObjectReport>,
+    /// Each object's assessment (for answers under other limits).
+    assessments: Vec<Option<Assessment>>,
+    /// Time to build it: perception and mechanics.
+    pub build_time: Duration,
+}
+
+impl Snapshot {
+    /// The best extraction under `limits`: the feasible object of least expected effort
+    /// (objects of a pile that cannot stand as perceived are never chosen).
+    pub fn best(&self, limits: &Limits) -> Option<BestReport> {
+        let (k, a) = self
+            .assessments
+            .iter()
+            .enumerate()
+            .filter_map(|(k, a)| a.as_ref().map(|a| (k, a)))
+            .filter(|(_, a)| a.feasible(limits))
+            .min_by(|x, y| {
+                let n = |a: &Assessment| a.newtons[1].unwrap_or(f64::INFINITY);
+                n(x.1).total_cmp(&n(y.1))
+            })?;
+        let high = a.newtons[2]?;
+        Some(BestReport {
+            object: self.objects[k].id,
+            direction: a.direction,
+            newtons: a.newtons[1]?,
+            max_newtons: high,
+            torque_nm: a.torque_nm,
+            limits: [limits.max_force_n, limits.max_torque_nm],
+            force_margin_n: limits.max_force_n - high,
+            candidates: self.assessments.iter().flatten().count() as u32,
+        })
+    }
+
+    /// One object, with its manifold.
+    pub fn object(&self, id: u64) -> Option<ObjectReport> {
+        self.objects.iter().find(|o| o.id == id).cloned()
+    }
+
+    /// Every object, without manifolds.
+    pub fn objects(&self) -> Vec<ObjectReport> {
+        self.objects
+            .iter()
+            .map(|o| ObjectReport {
+                manifold: Vec::new(),
+                ..o.clone()
+            })
+            .collect()
+    }
+}
+
+/// Builds the reports of one analysis, with ids from `id_of` (by label).
+fn reports(
+    analysis: &Analysis,
+    mechanics: &PileMechanics,
+    limits: &Limits,
+    id_of: &dyn Fn(u32) -> u64,
+) -> Vec<ObjectReport> {
+    analysis
+        .objects
+        .iter()
+        .enumerate()
+        .map(|(k, o)| {
+            let contacts = analysis
+                .contacts
+                .iter()
+                .filter_map(|c| {
+                    let seen = if c.object == o.label {
+                        Some(c.clone())
+                    } else if c.with == With::Object(o.label) {
+                        c.reversed()
+                    } else {
+                        None
+                    }?;
+                    Some(ContactReport {
+                        with: match seen.with {
+                            With::Ground => None,
+                            With::Object(l) => Some(id_of(l)),
+                        },
+                        kind: seen.kind().name().to_string(),
+                        points: seen.points.clone(),
+                        normal: seen.normal,
+                    })
+                })
+                .collect();
+            let (effort, effort_error, feasible, manifold) = match &mechanics.assessments[k] {
+                Ok(a) => (
+                    Some(EffortReport {
+                        model: a.model.name().to_string(),
+                        newtons: a.newtons,
+                        direction: a.direction,
+                        torque_nm: a.torque_nm,
+                        relaxed: a.relaxed,
+                    }),
+                    None,
+                    a.feasible(limits),
+                    a.manifold
+                        .samples
+                        .iter()
+                        .map(|s| (s.direction, s.newtons))
+                        .collect(),
+                ),
+                Err(e) => (None, Some(e.to_string()), false, Vec::new()),
+            };
+            let [cx, cy] = o.box_axes[0];
+            ObjectReport {
+                id: id_of(o.label),
+                shape: o.shape.name().to_string(),
+                centre_of_mass: o.centre_of_mass,
+                extent: o.box_size,
+                major_axis: [cx, cy, 0.0],
+                volume_m3: o.volume_m3,
+                mass_kg: o.mass_kg,
+                effort,
+                effort_error,
+                feasible,
+                contacts,
+                manifold,
+            }
+        })
+        .collect()
+}
+
+/// Ids for the objects of `analysis`: the previous snapshot's nearest, else new ones from
+/// `next_id`.
+fn associate(
+    analysis: &Analysis,
+    previous: Option<&Snapshot>,
+    next_id: &mut u64,
+) -> Vec<(u32, u64)> {
+    let mut taken: Vec<u64> = Vec::new();
+    let mut pairs = Vec::new();
+    // Nearest pairs first, so that a near match is not lost to a far one.
+    let mut candidates: Vec<(f64, u32, u64)> = Vec::new();
+    if let Some(prev) = previous {
+        for o in &analysis.objects {
+            for p in &prev.objects {
+                let d: f64 = (0..3)
+                    .map(|i| (o.centre_of_mass[i] - p.centre_of_mass[i]).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                let reach = (0.5 * o.box_size[0].min(o.box_size[1]))
+                    .min(0.5 * p.extent[0].min(p.extent[1]))
+                    .max(ASSOCIATE_MIN_M);
+                if d <= reach {
+                    candidates.push((d, o.label, p.id));
+                }
+            }
+        }
+    }
+    candidates.sort_by(|a, b| a.0.total_cmp(&b.0));
+    for (_, label, id) in candidates {
+        if pairs.iter().any(|&(l, _)| l == label) || taken.contains(&id) {
+            continue;
+        }
+        pairs.push((label, id));
+        taken.push(id);
+    }
+    for o in &analysis.objects {
+        if !pairs.iter().any(|&(l, _)| l == o.label) {
+            pairs.push((o.label, *next_id));
+            *next_id += 1;
+        }
+    }
+    pairs
+}
+
+/// A new object's centre of mass within this of an old one's can keep its id, whatever
+/// their size, m.
+pub const ASSOCIATE_MIN_M: f64 = 0.05;
+
+#[derive(Default)]
+struct Shared {
+    /// The frame waiting for the worker.
+    slot: Mutex<Option<Frame>>,
+    wake: Condvar,
+    stop: AtomicBool,
+    current: RwLock<Option<Arc<Snapshot>>>,
+    /// Frame sets perception or mechanics could not model.
+    failures: AtomicU64,
+    /// The last such failure, for status and logs.
+    last_failure: Mutex<Option<String>>,
+}
+
+/// The worker that builds snapshots, and the latest one.
+pub struct Modeller {
+    shared: Arc<Shared>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl std::fmt::Debug for Modeller {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Modeller")
+            .field("version", &self.snapshot().map(|s| s.version))
+            .finish_non_exhaustive()
+    }
+}
+
+impl Modeller {
+    /// Starts the worker.
+    pub fn spawn(
+        perception: PerceptionParams,
+        mechanics: MechanicsParams,
+        model: ModelParams,
+    ) -> Self {
+        let shared = Arc::new(Shared::default());
+        let worker = Arc::clone(&shared);
+        let thread = std::thread::Builder::new()
+            .name("stiction-model".into())
+            .spawn(move || work(&worker, &perception, &mechanics, &model))
+            .expect("a thread can be spawned");
+        Self {
+            shared,
+            thread: Some(thread),
+        }
+    }
+
+    /// Whether the worker would take a frame now (it is idle and has none waiting).
+    pub fn wants_frame(&self) -> bool {
+        self.shared
+            .slot
+            .lock()
+            .map(|s| s.is_none())
+            .unwrap_or(false)
+    }
+
+    /// Hands the worker a frame (replacing one it has not taken yet).
+    pub fn offer(&self, frame: Frame) {
+        if let Ok(mut slot) = self.shared.slot.lock() {
+            *slot = Some(frame);
+            self.shared.wake.notify_one();
+        }
+    }
+
+    /// The latest snapshot.
+    pub fn snapshot(&self) -> Option<Arc<Snapshot>> {
+        self.shared.current.read().ok()?.clone()
+    }
+
+    /// Frame sets that could not be modelled, and the last reason.
+    pub fn failures(&self) -> (u64, Option<String>) {
+        (
+            self.shared.failures.load(Ordering::Relaxed),
+            self.shared.last_failure.lock().ok().and_then(|f| f.clone()),
+        )
+    }
+}
+
+impl Drop for Modeller {
+    fn drop(&mut self) {
+        self.shared.stop.store(true, Ordering::Relaxed);
+        self.shared.wake.notify_all();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn work(
+    shared: &Shared,
+    perception: &PerceptionParams,
+    mechanics: &MechanicsParams,
+    model: &ModelParams,
+) {
+    let mut window: Vec<Frame> = Vec::new();
+    let mut rays: Option<RayTable> = None;
+    let mut version = 0u64;
+    let mut next_id = 1u64;
+    loop {
+        // The next frame; when frames stop coming with some gathered, model those.
+        let frame = {
+            let Ok(mut slot) = shared.slot.lock() else {
+                return;
+            };
+            loop {
+                if shared.stop.load(Ordering::Relaxed) {
+                    return;
+                }
+                if let Some(f) = slot.take() {
+                    break Some(f);
+                }
+                let (s, timeout) = match shared.wake.wait_timeout(slot, QUIET) {
+                    Ok(r) => r,
+                    Err(_) => return,
+                };
+                slot = s;
+                if timeout.timed_out() && !window.is_empty() && slot.is_none() {
+                    break None;
+                }
+            }
+        };
+        if let Some(frame) = frame {
+            gather(&mut window, frame);
+            if window.len() < model.fuse_frames {
+                continue;
+            }
+        }
+        let started = Instant::now();
+        let header = window.last().expect("a gathered frame").header;
+        if !rays
+            .as_ref()
+            .is_some_and(|r| r.matches(&header.intrinsics, header.width, header.height))
+        {
+            rays = match RayTable::new(&header.intrinsics, header.width, header.height) {
+                Ok(r) => Some(r),
+                Err(e) => {
+                    fail(shared, format!("frame {}: {e}", header.sequence));
+                    window.clear();
+                    continue;
+                }
+            };
+        }
+        let depth: Vec<&[u16]> = window.iter().map(|f| f.depth.as_slice()).collect();
+        let analysis =
+            match perception::analyze(&depth, &header, rays.as_ref().expect("built"), perception) {
+                Ok(a) => a,
+                Err(e) => {
+                    fail(shared, format!("frames up to {}: {e}", header.sequence));
+                    window.clear();
+                    continue;
+                }
+            };
+        window.clear();
+        let assessed = pile::assess(&analysis, mechanics, &mechanics.limits, &[]);
+        let previous = shared.current.read().ok().and_then(|c| c.clone());
+        let ids = associate(&analysis, previous.as_deref(), &mut next_id);
+        let id_of = |l: u32| ids.iter().find(|&&(x, _)| x == l).map_or(0, |&(_, id)| id);
+        let objects = reports(&analysis, &assessed, &mechanics.limits, &id_of);
+        version += 1;
+        let snapshot = Snapshot {
+            version,
+            frame_sequence: header.sequence,
+            built: Instant::now(),
+            objects,
+            assessments: assessed.assessments.into_iter().map(Result::ok).collect(),
+            build_time: started.elapsed(),
+        };
+        debug!(
+            "model {version}: {} objects from frames up to {} in {:.0} ms",
+            snapshot.objects.len(),
+            header.sequence,
+            snapshot.build_time.as_secs_f64() * 1e3
+        );
+        match shared.current.write() {
+            Ok(mut current) => *current = Some(Arc::new(snapshot)),
+            Err(_) => return,
+        }
+    }
+}
+
+/// When frames stop coming for this long with fewer than `fuse_frames` gathered, the
+/// model is built from those (a recording that ends, a camera that stops).
+pub const QUIET: Duration = Duration::from_millis(200);
+
+/// Adds `frame` to `window`, which it empties first if the frame is of another camera,
+/// size or pose (only those fuse).
+fn gather(window: &mut Vec<Frame>, frame: Frame) {
+    if let Some(first) = window.first() {
+        let (a, b) = (&first.header, &frame.header);
+        let same = (a.width, a.height, a.intrinsics, a.depth_scale_m, a.pose())
+            == (b.width, b.height, b.intrinsics, b.depth_scale_m, b.pose());
+        if !same {
+            window.clear();
+        }
+    }
+    window.push(frame);
+}
+
+fn fail(shared: &Shared, why: String) {
+    warn!("cannot model the pile: {why}");
+    shared.failures.fetch_add(1, Ordering::Relaxed);
+    if let Ok(mut last) = shared.last_failure.lock() {
+        *last = Some(why);
+    }
+}

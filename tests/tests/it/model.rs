@@ -1,0 +1,160 @@
+//! The daemon builds its pile model from the frames it is sent and answers `best`,
+//! `objects` and `object` from it: the same answer `stiction analyze` gives offline on the
+//! same frames.
+
+use std::time::Duration;
+
+use stiction_shared::ResponseStatus;
+use stiction_sim::output::{self, Options};
+use stiction_sim::render::Noise;
+use stiction_tests::{Daemon, run};
+
+#[test]
+fn the_daemon_models_a_replayed_pile_and_answers_as_analyze_does() {
+    let dir = tempfile::tempdir().unwrap();
+    let options = Options {
+        seed: 3,
+        objects: 4,
+        frames: 3,
+        camera: output::default_camera(),
+        noise: Noise::D435,
+        pose_known: true,
+        remove_sequence: false,
+        cap_n: None,
+        tolerance_n: 0.05,
+    };
+    let catalogue = stiction_sim::catalogue::Catalogue::builtin();
+    let seq = output::generate(&catalogue, &options, dir.path()).unwrap();
+    let capture = dir.path().join(&seq.capture);
+
+    let daemon = Daemon::start("model", "[model]\nfuse_frames = 3\n");
+    let client = daemon.client();
+    // Before any frame: no model, said so.
+    match client.best(None, Duration::from_secs(2)) {
+        Err(stiction_client::QueryError::Refused { status, body }) => {
+            assert_eq!(status, ResponseStatus::NoModel);
+            assert!(body.message.contains("no model"), "{}", body.message);
+        }
+        other => panic!("expected NoModel, got {other:?}"),
+    }
+    // Paced, so that the model's worker takes all three frames.
+    let out = run(
+        "stiction",
+        &[
+            "--prefix",
+            &daemon.prefix,
+            "replay",
+            capture.to_str().unwrap(),
+            "--rate",
+            "1",
+        ],
+        Duration::from_secs(30),
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let status = daemon.status_when(Duration::from_secs(60), |s| s.model_version >= 1);
+    assert_eq!(status.model_version, 1, "{status:?}");
+
+    let objects = client.objects(Duration::from_secs(2)).unwrap();
+    assert_eq!(objects.header.model_version, 1);
+    assert_eq!(objects.header.frame_sequence, 3);
+    let best = client.best(None, Duration::from_secs(2)).unwrap().body;
+
+    // The same frames offline.
+    let out = run(
+        "stiction",
+        &[
+            "analyze",
+            capture.to_str().unwrap(),
+            "--frames",
+            "3",
+            "--json",
+        ],
+        Duration::from_secs(60),
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let offline: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let offline_objects = offline["objects"].as_array().unwrap();
+    assert_eq!(objects.body.len(), offline_objects.len());
+    // Ids are the daemon's own (1, 2, … in a first model), the objects the same: match
+    // them by centre of mass.
+    for o in &objects.body {
+        let twin = offline_objects
+            .iter()
+            .find(|x| {
+                let c: Vec<f64> = x["centre_of_mass"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.as_f64().unwrap())
+                    .collect();
+                (0..3).all(|i| (c[i] - o.centre_of_mass[i]).abs() < 1e-9)
+            })
+            .unwrap_or_else(|| panic!("object {} at {:?} offline", o.id, o.centre_of_mass));
+        // The same code on the same frames (sums in hash order differ in the last bits).
+        let (a, b) = (
+            twin["effort"]["newtons"].as_f64(),
+            o.effort.as_ref().unwrap().newtons[1],
+        );
+        assert_eq!(a.is_some(), b.is_some(), "object {}", o.id);
+        if let (Some(a), Some(b)) = (a, b) {
+            assert!(
+                (a - b).abs() <= 1e-9 * a.abs().max(1.0),
+                "object {}: {a} vs {b}",
+                o.id
+            );
+        }
+        assert_eq!(twin["feasible"].as_bool(), Some(o.feasible));
+        assert!(o.manifold.is_empty(), "objects come without manifolds");
+    }
+    match (&best, offline["best"].is_null()) {
+        (None, true) => {}
+        (Some(b), false) => {
+            let offline_n = offline["best"]["newtons"].as_f64().unwrap();
+            assert!((b.newtons - offline_n).abs() <= 1e-9 * offline_n.max(1.0));
+            // One object, with its manifold.
+            let one = client
+                .object(b.object, Duration::from_secs(2))
+                .unwrap()
+                .body;
+            assert_eq!(one.id, b.object);
+            assert_eq!(one.manifold.len(), 64);
+            let least = one
+                .manifold
+                .iter()
+                .filter_map(|m| m.1)
+                .fold(f64::INFINITY, f64::min);
+            assert!(least >= b.newtons * 0.999, "no sample below the minimum");
+        }
+        (b, _) => panic!("daemon best {b:?}, offline {}", offline["best"]),
+    }
+    // Tighter limits than any effort: nothing is feasible.
+    assert_eq!(
+        client
+            .best(Some([0.001, 0.001]), Duration::from_secs(2))
+            .unwrap()
+            .body,
+        None
+    );
+    // Unknown ids and bad limits are named.
+    match client.object(999, Duration::from_secs(2)) {
+        Err(stiction_client::QueryError::Refused { status, body }) => {
+            assert_eq!(status, ResponseStatus::UnknownId);
+            assert!(body.message.contains("999"), "{}", body.message);
+        }
+        other => panic!("expected UnknownId, got {other:?}"),
+    }
+    match client.best(Some([-1.0, 5.0]), Duration::from_secs(2)) {
+        Err(stiction_client::QueryError::Refused { status, .. }) => {
+            assert_eq!(status, ResponseStatus::BadRequest)
+        }
+        other => panic!("expected BadRequest, got {other:?}"),
+    }
+}
