@@ -276,6 +276,31 @@ impl Daemon {
     }
 }
 
+/// Writes a simulated capture of pile `seed` (`objects` objects, `frames` frames, full D435
+/// noise, the default camera, its pose in the frames) into `dir`; returns its path.
+pub fn simulated_capture(
+    dir: &std::path::Path,
+    seed: u64,
+    objects: usize,
+    frames: usize,
+) -> PathBuf {
+    use stiction_sim::output::{self, Options};
+    let options = Options {
+        seed,
+        objects,
+        frames,
+        camera: output::default_camera(),
+        noise: stiction_sim::render::Noise::D435,
+        pose_known: true,
+        remove_sequence: false,
+        cap_n: None,
+        tolerance_n: 0.05,
+    };
+    let catalogue = stiction_sim::catalogue::Catalogue::builtin();
+    let seq = output::generate(&catalogue, &options, dir).expect("the simulator writes the pile");
+    dir.join(&seq.capture)
+}
+
 /// CRC-32 of depth pixels as the daemon computes it (little-endian bytes).
 pub fn crc32_of(depth: &[u16]) -> u32 {
     let mut h = crc32fast::Hasher::new();

@@ -551,7 +551,7 @@ mod tests {
     }
 
     #[test]
-    fn far_bodies_are_held_fixed_which_only_stiffens_the_pile() {
+    fn far_bodies_become_fixed_supports_or_loads_bounded_by_their_weight() {
         // Three boxes stacked; the third one is two contacts away from the bottom box.
         let mut m = stacked();
         m.bodies.push(Body {

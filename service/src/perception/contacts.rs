@@ -266,15 +266,7 @@ pub fn find(
             if c.top - c.below > shortest + params.rest_gap_m {
                 continue;
             }
-            let with = match c.below_is {
-                Base::Ground => With::Ground,
-                Base::Object(m) => With::Object(m),
-            };
-            let p = at_height(ground, c.xy, c.below);
-            match groups.iter_mut().find(|(w, _)| *w == with) {
-                Some((_, list)) => list.push(p),
-                None => groups.push((with, vec![p])),
-            }
+            add_foot(&mut groups, c, ground);
         }
         // An object seen nowhere near the ground does not rest on it where its shortest
         // columns happen to stand over ground: whatever holds it there is hidden. It keeps
@@ -311,15 +303,7 @@ pub fn find(
                     if c.top - c.below > least + params.rest_gap_m {
                         continue;
                     }
-                    let with = match c.below_is {
-                        Base::Ground => With::Ground,
-                        Base::Object(m) => With::Object(m),
-                    };
-                    let p = at_height(ground, c.xy, c.below);
-                    match groups.iter_mut().find(|(w, _)| *w == with) {
-                        Some((_, list)) => list.push(p),
-                        None => groups.push((with, vec![p])),
-                    }
+                    add_foot(&mut groups, c, ground);
                 }
             }
         }
@@ -457,6 +441,19 @@ fn axis_strip(o: &Object, feet: &[[f64; 3]], half: f64) -> Vec<[f64; 3]> {
             [x, y, nearest]
         })
         .collect()
+}
+
+/// Adds the foot of column `c` (on what it stands on) to its group in `groups`.
+fn add_foot(groups: &mut Vec<(With, Vec<[f64; 3]>)>, c: &Column, ground: &Plane) {
+    let with = match c.below_is {
+        Base::Ground => With::Ground,
+        Base::Object(m) => With::Object(m),
+    };
+    let p = at_height(ground, c.xy, c.below);
+    match groups.iter_mut().find(|(w, _)| *w == with) {
+        Some((_, list)) => list.push(p),
+        None => groups.push((with, vec![p])),
+    }
 }
 
 /// How far inside its support an object's centre of mass must lie (in plan) to count as

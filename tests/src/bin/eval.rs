@@ -336,11 +336,7 @@ fn perception(
     let checked = mass_errors.len();
     mass_errors.sort_by(f64::total_cmp);
     mass_signed.sort_by(f64::total_cmp);
-    let at = |v: &[f64], q: f64| {
-        v.get((q * (v.len().max(1) - 1) as f64) as usize)
-            .copied()
-            .unwrap_or(f64::NAN)
-    };
+    let at = quantile;
     println!(
         "mass of {checked} matched objects (fused, true material density): median |error| {:.1} %, \
          signed error p10/p50/p90 {:+.0}/{:+.0}/{:+.0} %, true mass inside the interval for {:.0} %",
@@ -351,6 +347,15 @@ fn perception(
         100.0 * inside as f64 / checked.max(1) as f64
     );
     ExitCode::SUCCESS
+}
+
+/// The `q` quantile of `sorted` (ascending; NaN when empty): the value at index
+/// ⌊q·(n − 1)⌋.
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    sorted
+        .get(((sorted.len().max(1) - 1) as f64 * q) as usize)
+        .copied()
+        .unwrap_or(f64::NAN)
 }
 
 /// The truth of pile `seed`: from `cache` when it is there, else simulated (and cached).
@@ -461,12 +466,7 @@ fn mechanics(
             );
         }
         errors.sort_by(f64::total_cmp);
-        let at = |q: f64| {
-            errors
-                .get(((errors.len().max(1) - 1) as f64 * q) as usize)
-                .copied()
-                .unwrap_or(f64::NAN)
-        };
+        let at = |q: f64| quantile(&errors, q);
         println!(
             "{seed:>5} {:>6} {:>6} {:>7.1} {:>7.1} {:>7.1} {cb:>8} {f:>8} {rx:>7} {:>6.1}",
             compared.len(),
@@ -479,11 +479,7 @@ fn mechanics(
         all.extend(errors);
     }
     all.sort_by(f64::total_cmp);
-    let at = |q: f64| {
-        all.get(((all.len().max(1) - 1) as f64 * q) as usize)
-            .copied()
-            .unwrap_or(f64::NAN)
-    };
+    let at = |q: f64| quantile(&all, q);
     println!(
         "\n{} object-directions with both finite: median error {:.1} %, p90 {:.1} %; {capped_both} \
          capped in both, {mismatched_cap} capped in one only, {failed} not computed, \
@@ -583,11 +579,7 @@ fn end_to_end(
             })
             .collect();
         errors.sort_by(f64::total_cmp);
-        let at = |v: &[f64], q: f64| {
-            v.get(((v.len().max(1) - 1) as f64 * q) as usize)
-                .copied()
-                .unwrap_or(f64::NAN)
-        };
+        let at = quantile;
         let show =
             |c: Option<(u16, f64)>| c.map_or("-".to_string(), |(id, n)| format!("{id}/{n:.1}"));
         let ok = r.chose_well(0.10);
@@ -607,11 +599,7 @@ fn end_to_end(
         all.extend(errors);
     }
     all.sort_by(f64::total_cmp);
-    let at = |q: f64| {
-        all.get(((all.len().max(1) - 1) as f64 * q) as usize)
-            .copied()
-            .unwrap_or(f64::NAN)
-    };
+    let at = |q: f64| quantile(&all, q);
     println!(
         "\n{piles} piles: {} object-directions of matched objects (relaxed ones left out; held \
          by the model but not by the truth counts as 100 %): median error {:.1} %, p90 {:.1} %; \

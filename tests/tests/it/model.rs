@@ -5,27 +5,12 @@
 use std::time::Duration;
 
 use stiction_shared::ResponseStatus;
-use stiction_sim::output::{self, Options};
-use stiction_sim::render::Noise;
 use stiction_tests::{Daemon, run};
 
 #[test]
 fn the_daemon_models_a_replayed_pile_and_answers_as_analyze_does() {
     let dir = tempfile::tempdir().unwrap();
-    let options = Options {
-        seed: 3,
-        objects: 4,
-        frames: 3,
-        camera: output::default_camera(),
-        noise: Noise::D435,
-        pose_known: true,
-        remove_sequence: false,
-        cap_n: None,
-        tolerance_n: 0.05,
-    };
-    let catalogue = stiction_sim::catalogue::Catalogue::builtin();
-    let seq = output::generate(&catalogue, &options, dir.path()).unwrap();
-    let capture = dir.path().join(&seq.capture);
+    let capture = stiction_tests::simulated_capture(dir.path(), 3, 4, 3);
 
     let daemon = Daemon::start("model", "[model]\nfuse_frames = 3\n");
     let client = daemon.client();

@@ -47,25 +47,10 @@ fn a_stack_and_a_log_are_three_objects_in_one_noisy_frame_and_in_fused_frames() 
 #[test]
 fn analyze_prints_the_model_and_writes_the_labels_of_a_simulated_capture() {
     use std::time::Duration;
-    use stiction_sim::output::{self, Options};
-    use stiction_sim::render::Noise;
     use stiction_tests::run;
 
     let dir = tempfile::tempdir().unwrap();
-    let options = Options {
-        seed: 3,
-        objects: 4,
-        frames: 3,
-        camera: output::default_camera(),
-        noise: Noise::D435,
-        pose_known: true,
-        remove_sequence: false,
-        cap_n: None,
-        tolerance_n: 0.05,
-    };
-    let catalogue = stiction_sim::catalogue::Catalogue::builtin();
-    let seq = output::generate(&catalogue, &options, dir.path()).unwrap();
-    let capture = dir.path().join(&seq.capture);
+    let capture = stiction_tests::simulated_capture(dir.path(), 3, 4, 3);
     let labels = dir.path().join("predicted.png");
     let out = run(
         "stiction",
