@@ -388,17 +388,33 @@ fn work(
             };
         }
         let depth: Vec<&[u16]> = window.iter().map(|f| f.depth.as_slice()).collect();
-        let analysis =
-            match perception::analyze(&depth, &header, rays.as_ref().expect("built"), perception) {
-                Ok(a) => a,
-                Err(e) => {
-                    fail(shared, format!("frames up to {}: {e}", header.sequence));
-                    window.clear();
-                    continue;
-                }
-            };
+        let rays_now = rays.as_ref().expect("built");
+        // A defect in perception or mechanics on some frame must not stop the model: it is
+        // caught, counted and named like any frame that cannot be modelled.
+        let built = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            perception::analyze(&depth, &header, rays_now, perception)
+                .map(|a| {
+                    let assessed = pile::assess(&a, mechanics, &mechanics.limits, &[]);
+                    (a, assessed)
+                })
+                .map_err(|e| e.to_string())
+        }))
+        .unwrap_or_else(|panic| {
+            let what = panic
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| panic.downcast_ref::<String>().cloned())
+                .unwrap_or_default();
+            Err(format!("an internal error (please report it): {what}"))
+        });
         window.clear();
-        let assessed = pile::assess(&analysis, mechanics, &mechanics.limits, &[]);
+        let (analysis, assessed) = match built {
+            Ok(b) => b,
+            Err(e) => {
+                fail(shared, format!("frames up to {}: {e}", header.sequence));
+                continue;
+            }
+        };
         let previous = shared.current.read().ok().and_then(|c| c.clone());
         let ids = associate(&analysis, previous.as_deref(), &mut next_id);
         let id_of = |l: u32| ids.iter().find(|&&(x, _)| x == l).map_or(0, |&(_, id)| id);

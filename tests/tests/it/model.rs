@@ -143,3 +143,45 @@ fn the_daemon_models_a_replayed_pile_and_answers_as_analyze_does() {
         other => panic!("expected BadRequest, got {other:?}"),
     }
 }
+
+#[test]
+fn frames_that_cannot_be_modelled_are_counted_and_named_and_the_daemon_carries_on() {
+    use stiction_client::FramePublisher;
+    use stiction_shared::{FrameHeader, Intrinsics, Pose};
+
+    let (w, h) = (64u32, 48u32);
+    let daemon = Daemon::start("model-bad", "[model]\nfuse_frames = 2\n");
+    let mut publisher = FramePublisher::new(&daemon.names, None, (w * h) as usize).unwrap();
+    // Valid frames of nothing: every pixel without depth, so there is no ground to find.
+    let empty = vec![0u16; (w * h) as usize];
+    for sequence in 1..=4 {
+        let header = FrameHeader::new(
+            sequence,
+            w,
+            h,
+            0.001,
+            Intrinsics::pinhole(50.0, 50.0, 32.0, 24.0),
+            Some(Pose::IDENTITY),
+        );
+        publisher.publish(header, &empty).unwrap();
+        std::thread::sleep(Duration::from_millis(40));
+    }
+    let client = daemon.client();
+    let refused = stiction_tests::wait_for(Duration::from_secs(10), || {
+        match client.best(None, Duration::from_secs(2)) {
+            Err(stiction_client::QueryError::Refused { status, body })
+                if body.message.contains("could not be modelled") =>
+            {
+                Some((status, body.message))
+            }
+            _ => None,
+        }
+    });
+    let (status, message) = refused.expect("the daemon names why it has no model");
+    assert_eq!(status, ResponseStatus::NoModel);
+    assert!(message.contains("support plane"), "{message}");
+    // Still answering.
+    let s = daemon.status();
+    assert_eq!(s.frames_accepted, 4);
+    assert_eq!(s.model_version, 0);
+}
