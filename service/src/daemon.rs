@@ -63,7 +63,11 @@ impl State {
     fn new(config: DaemonConfig) -> Self {
         let window = config.status.latency_window;
         let log_interval = Duration::from_millis(config.frames.reject_log_interval_ms);
-        let modeller = Modeller::spawn(config.perception, config.mechanics, config.model);
+        let announce = Some((
+            config.names(),
+            config.daemon.iceoryx2_config().map(|p| p.to_owned()),
+        ));
+        let modeller = Modeller::spawn(config.perception, config.mechanics, config.model, announce);
         Self {
             config,
             started: Instant::now(),

@@ -9,18 +9,26 @@
 //! within half its smaller horizontal extent (at least 5 cm), each old id at most once;
 //! every other object gets a new id, and an id is never reused.
 //!
+//! Every new snapshot is announced: a [`ModelSummary`] on the `model_updated` service and
+//! its event, from the worker's own iceoryx2 node.
+//!
 //! This is the first slice of the tracked model (issue 6): every snapshot is a full rebuild;
 //! change detection, incremental updates, persistence and the reported extraction are not
 //! built yet.
 
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex, RwLock};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::prelude::*;
 use serde::Deserialize;
-use stiction_shared::FrameHeader;
 use stiction_shared::query::{BestReport, ContactReport, EffortReport, ObjectReport};
+use stiction_shared::services::{self, Access};
+use stiction_shared::{FrameHeader, ModelSummary, PROTOCOL_VERSION, ServiceNames};
 use tracing::{debug, warn};
 
 use crate::mechanics::{Assessment, Limits, MechanicsParams};
@@ -275,16 +283,26 @@ impl std::fmt::Debug for Modeller {
 
 impl Modeller {
     /// Starts the worker.
+    /// With `announce` (the daemon's service names and iceoryx2 config), it publishes a
+    /// [`ModelSummary`] on every new snapshot.
     pub fn spawn(
         perception: PerceptionParams,
         mechanics: MechanicsParams,
         model: ModelParams,
+        announce: Option<(ServiceNames, Option<PathBuf>)>,
     ) -> Self {
         let shared = Arc::new(Shared::default());
         let worker = Arc::clone(&shared);
         let thread = std::thread::Builder::new()
             .name("stiction-model".into())
-            .spawn(move || work(&worker, &perception, &mechanics, &model))
+            .spawn(move || {
+                let announcer = announce.and_then(|(names, config)| {
+                    Announcer::open(&names, config.as_deref())
+                        .map_err(|e| warn!("model changes will not be announced: {e}"))
+                        .ok()
+                });
+                work(&worker, &perception, &mechanics, &model, announcer.as_ref())
+            })
             .expect("a thread can be spawned");
         Self {
             shared,
@@ -333,11 +351,64 @@ impl Drop for Modeller {
     }
 }
 
+/// The worker's own ports (iceoryx2 ports stay on the thread that made them).
+struct Announcer {
+    publisher: Publisher<ipc::Service, ModelSummary, ()>,
+    notifier: Notifier<ipc::Service>,
+    _node: Node<ipc::Service>,
+}
+
+impl Announcer {
+    fn open(names: &ServiceNames, config: Option<&std::path::Path>) -> anyhow::Result<Self> {
+        let node = services::create_node("stictiond-model", config, false)?;
+        let retry = Duration::from_millis(100);
+        let publisher = services::with_retries(
+            || services::model_updates(&node, names, Access::OpenOrCreate),
+            10,
+            retry,
+        )?
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("cannot publish {}: {e:?}", names.model_updated()))?;
+        let notifier = services::with_retries(
+            || services::event(&node, &names.model_updated(), Access::OpenOrCreate),
+            10,
+            retry,
+        )?
+        .notifier_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("cannot notify {}: {e:?}", names.model_updated()))?;
+        Ok(Self {
+            publisher,
+            notifier,
+            _node: node,
+        })
+    }
+
+    fn announce(&self, snapshot: &Snapshot, limits: &Limits) {
+        let best = snapshot.best(limits);
+        let summary = ModelSummary {
+            protocol_version: PROTOCOL_VERSION,
+            objects: snapshot.objects.len() as u32,
+            model_version: snapshot.version,
+            frame_sequence: snapshot.frame_sequence,
+            best_object: best.as_ref().map_or(0, |b| b.object),
+            best_newtons: best.as_ref().map_or(f64::NAN, |b| b.newtons),
+        };
+        if let Err(e) = self.publisher.send_copy(summary) {
+            warn!("cannot announce model {}: {e:?}", snapshot.version);
+        } else if let Err(e) = self.notifier.notify() {
+            warn!("cannot wake model watchers: {e:?}");
+        }
+    }
+}
+
 fn work(
     shared: &Shared,
     perception: &PerceptionParams,
     mechanics: &MechanicsParams,
     model: &ModelParams,
+    announcer: Option<&Announcer>,
 ) {
     let mut window: Vec<Frame> = Vec::new();
     let mut rays: Option<RayTable> = None;
@@ -434,9 +505,13 @@ fn work(
             header.sequence,
             snapshot.build_time.as_secs_f64() * 1e3
         );
+        let snapshot = Arc::new(snapshot);
         match shared.current.write() {
-            Ok(mut current) => *current = Some(Arc::new(snapshot)),
+            Ok(mut current) => *current = Some(Arc::clone(&snapshot)),
             Err(_) => return,
+        }
+        if let Some(a) = announcer {
+            a.announce(&snapshot, &mechanics.limits);
         }
     }
 }

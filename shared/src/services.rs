@@ -12,7 +12,7 @@ use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateE
 use iceoryx2::service::builder::request_response::RequestResponseOpenOrCreateError;
 use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
 
-use crate::{FrameHeader, QueryRequest, ResponseHeader, ServiceNames};
+use crate::{FrameHeader, ModelSummary, QueryRequest, ResponseHeader, ServiceNames};
 
 /// The depth frame service.
 pub type FrameService = publish_subscribe::PortFactory<ipc::Service, [u16], FrameHeader>;
@@ -21,6 +21,8 @@ pub type QueryService =
     request_response::PortFactory<ipc::Service, QueryRequest, (), [u8], ResponseHeader>;
 /// An event service.
 pub type EventService = event::PortFactory<ipc::Service>;
+/// The model-update announcements: one [`ModelSummary`] per model change.
+pub type ModelService = publish_subscribe::PortFactory<ipc::Service, ModelSummary, ()>;
 
 /// How many processes may publish frames at once (a driver, a replay, a test publisher).
 pub const MAX_FRAME_PUBLISHERS: usize = 4;
@@ -176,6 +178,46 @@ pub fn query(
         )
     })
 }
+
+/// The model-update service: the daemon publishes a [`ModelSummary`] on every model change
+/// (and notifies the event of the same name); a watcher that falls behind keeps the newest.
+pub fn model_updates(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    access: Access,
+) -> Result<ModelService, ServiceError> {
+    let name = names.model_updated();
+    let builder = node
+        .service_builder(&service_name(&name)?)
+        .publish_subscribe::<ModelSummary>()
+        .enable_safe_overflow(true)
+        .history_size(1)
+        .subscriber_max_buffer_size(MODEL_BUFFER)
+        .max_publishers(1)
+        .max_subscribers(MAX_QUERY_CLIENTS);
+    let result = match access {
+        Access::OpenOrCreate => builder.open_or_create(),
+        Access::Open => builder
+            .open()
+            .map_err(PublishSubscribeOpenOrCreateError::from),
+    };
+    result.map_err(|e| {
+        use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError as O;
+        let open = match e {
+            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(o) => Some(o),
+            _ => None,
+        };
+        classify(
+            &name,
+            format!("{e:?}"),
+            open == Some(O::DoesNotExist),
+            open == Some(O::IncompatibleTypes),
+        )
+    })
+}
+
+/// Model updates a watcher's queue holds (the newest win).
+pub const MODEL_BUFFER: usize = 16;
 
 /// An event service: `frames` wakes the daemon for frames, `query` for requests,
 /// `query_responses` wakes clients, `model_updated` announces model changes.

@@ -65,6 +65,18 @@ enum Cmd {
         #[arg(long, default_value_t = 1000, value_name = "MS")]
         timeout_ms: u64,
     },
+    /// Print each change of the daemon's model as it happens (the latest first).
+    Watch {
+        /// Stop after this many changes [default: run until interrupted].
+        #[arg(long, value_name = "N")]
+        count: Option<u64>,
+        /// Give up after this long without a change [default: never].
+        #[arg(long, value_name = "S")]
+        timeout_s: Option<f64>,
+        /// One JSON object per line.
+        #[arg(long)]
+        json: bool,
+    },
     /// Publish a recording (.bag, .db3 or .stcap) as if it were the camera.
     Replay {
         /// The recording.
@@ -329,6 +341,54 @@ fn run(args: Args) -> Result<(), Failure> {
             } else {
                 println!("model {version} (from frame {sequence}):");
                 println!("{}", serde_json::to_string_pretty(&out)?);
+            }
+        }
+        Cmd::Watch {
+            count,
+            timeout_s,
+            json,
+        } => {
+            let watcher = stiction_client::ModelWatcher::connect(&names, ipc_config)?;
+            let stop = stiction_client::cli::stop_flag()?;
+            let mut seen = 0u64;
+            let mut quiet = Instant::now();
+            while count.is_none_or(|c| seen < c) && !stop.load(std::sync::atomic::Ordering::Relaxed)
+            {
+                if let Some(limit) = timeout_s
+                    && quiet.elapsed().as_secs_f64() >= limit
+                {
+                    return Err(Failure(
+                        EXIT_FAILURE,
+                        anyhow::anyhow!("no model change within {limit} s"),
+                    ));
+                }
+                let Some(m) = watcher.next(Duration::from_millis(200))? else {
+                    continue;
+                };
+                seen += 1;
+                quiet = Instant::now();
+                let best = (m.best_object != 0).then_some((m.best_object, m.best_newtons));
+                if json {
+                    println!(
+                        "{}",
+                        serde_json::json!({
+                            "model_version": m.model_version,
+                            "frame_sequence": m.frame_sequence,
+                            "objects": m.objects,
+                            "best": best.map(|(o, n)| serde_json::json!({"object": o, "newtons": n})),
+                        })
+                    );
+                } else {
+                    println!(
+                        "model {} from frame {}: {} object(s), best {}",
+                        m.model_version,
+                        m.frame_sequence,
+                        m.objects,
+                        best.map_or("none within the limits".to_string(), |(o, n)| format!(
+                            "object {o} at {n:.1} N"
+                        ))
+                    );
+                }
             }
         }
         Cmd::Replay {

@@ -14,6 +14,7 @@ fn the_daemon_models_a_replayed_pile_and_answers_as_analyze_does() {
 
     let daemon = Daemon::start("model", "[model]\nfuse_frames = 3\n");
     let client = daemon.client();
+    let watcher = stiction_client::ModelWatcher::connect(&daemon.names, None).unwrap();
     // Before any frame: no model, said so.
     match client.best(None, Duration::from_secs(2)) {
         Err(stiction_client::QueryError::Refused { status, body }) => {
@@ -47,6 +48,14 @@ fn the_daemon_models_a_replayed_pile_and_answers_as_analyze_does() {
     assert_eq!(objects.header.model_version, 1);
     assert_eq!(objects.header.frame_sequence, 3);
     let best = client.best(None, Duration::from_secs(2)).unwrap().body;
+    // The change was announced, with the same best.
+    let m = watcher
+        .next(Duration::from_secs(5))
+        .unwrap()
+        .expect("model 1 announced");
+    assert_eq!((m.model_version, m.frame_sequence), (1, 3));
+    assert_eq!(m.objects as usize, objects.body.len());
+    assert_eq!(m.best_object, best.as_ref().map_or(0, |b| b.object));
 
     // The same frames offline.
     let out = run(
