@@ -250,6 +250,10 @@ fn associate(
     pairs
 }
 
+/// The model worker's nice value: below the frame and query thread's, so that a rebuild
+/// never delays a frame's intake or an answer.
+pub const WORKER_NICENESS: i32 = 10;
+
 /// A new object's centre of mass within this of an old one's can keep its id, whatever
 /// their size, m.
 pub const ASSOCIATE_MIN_M: f64 = 0.05;
@@ -296,6 +300,13 @@ impl Modeller {
         let thread = std::thread::Builder::new()
             .name("stiction-model".into())
             .spawn(move || {
+                // Frames and queries come first: the model waits for a free core.
+                if let Err(e) = rustix::process::setpriority_process(
+                    Some(rustix::thread::gettid()),
+                    WORKER_NICENESS,
+                ) {
+                    debug!("the model worker keeps its priority: {e}");
+                }
                 let announcer = announce.and_then(|(names, config)| {
                     Announcer::open(&names, config.as_deref())
                         .map_err(|e| warn!("model changes will not be announced: {e}"))

@@ -3,12 +3,13 @@
 //! of every object of a 30-object pile, on one core.
 //!
 //!     cargo bench -p stiction-tests --bench mechanics
-//!     (options after `--`: --repeat R timed runs per case, default 15)
+//!     (options after `--`: --repeat R timed runs per case, default 5)
 //!
 //! Each case is solved once untimed, then R times; the table gives the median and the
 //! fastest and slowest run, and the solves each run needed. The models are synthetic
-//! boxes (see `stiction_tests::mechanics_eval::bench_models`), so every run does the same
-//! work.
+//! boxes (see `stiction_tests::mechanics_eval::bench_models`, and a three-layer wall), so
+//! every run does the same work. The pile is timed with the default neighbourhood (2 hops)
+//! and with 1, 3 and 64 (the whole pile).
 
 use std::time::Instant;
 
@@ -16,7 +17,7 @@ use stiction_service::mechanics::{self, MassIntervals, MechanicsParams};
 use stiction_tests::mechanics_eval::{bench_models, wall};
 
 fn main() {
-    let mut repeat = 15usize;
+    let mut repeat = 5usize;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         match a.as_str() {
@@ -39,12 +40,16 @@ fn main() {
         "{:>28} | {:>6} {:>8} | {:>8} {:>8} {:>8} | {:>7}",
         "case", "bodies", "contacts", "median", "min", "max", "solves"
     );
-    let time = |label: &str, model: &mechanics::Model, targets: &[usize], contacts: usize| {
+    let time = |label: &str,
+                model: &mechanics::Model,
+                targets: &[usize],
+                contacts: usize,
+                params: &MechanicsParams| {
         let masses = MassIntervals::exact(model);
         let run = || {
             let mut solves = 0;
             for &t in targets {
-                let a = mechanics::assess(model, t, &masses, None, &[], &params)
+                let a = mechanics::assess(model, t, &masses, None, &[], params)
                     .expect("the bench models stand");
                 solves += a.manifold.solves;
             }
@@ -75,14 +80,18 @@ fn main() {
             &model,
             &[0],
             contacts,
+            &params,
         );
     }
     let pile = wall(3, 10);
     let all: Vec<usize> = (0..pile.bodies.len()).collect();
-    time(
-        "30-object pile, every object",
-        &pile,
-        &all,
-        pile.contacts.len(),
-    );
+    for hops in [1, 2, 3, 64] {
+        time(
+            &format!("30-object pile, hops {hops}"),
+            &pile,
+            &all,
+            pile.contacts.len(),
+            &MechanicsParams { hops, ..params },
+        );
+    }
 }
