@@ -165,5 +165,10 @@ fn the_demo_runs_end_to_end() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(stdout.contains("6 received"), "{stdout}");
+    // The objects of the bundled pile (a block, a log, a lumber with a brick) and the best
+    // extraction.
+    assert!(stdout.contains("3 object(s)"), "{stdout}");
+    assert!(stdout.contains("cylinder"), "{stdout}");
+    assert!(stdout.contains("best: object"), "{stdout}");
     assert!(stdout.contains("demo complete"), "{stdout}");
 }
