@@ -249,6 +249,7 @@ mod tests {
         let c = DaemonConfig::load(&path).unwrap();
         assert_eq!(c.perception, crate::perception::PerceptionParams::default());
         assert_eq!(c.mechanics, crate::mechanics::MechanicsParams::default());
+        assert_eq!(c.model, crate::model::ModelParams::default());
     }
 
     #[test]

@@ -10,6 +10,7 @@
 //! * [`daemon`]: services, the WaitSet loop, query answers.
 //! * [`systemd`]: READY / WATCHDOG / STATUS / STOPPING.
 
+pub mod change;
 pub mod config;
 pub mod daemon;
 pub mod intake;

@@ -2,7 +2,9 @@
 //! from the frames the daemon accepts, swapped in whole, so that a query never waits for
 //! perception.
 //!
-//! The worker takes a frame whenever it is idle (the newest; the camera never waits),
+//! The worker takes a frame whenever it is idle (the newest; the camera never waits). A
+//! frame of the model's camera and pose that shows no changed region
+//! ([`crate::change`]) only confirms the model. Otherwise the worker
 //! gathers `fuse_frames` consecutive frames of one camera and pose, and runs perception and
 //! mechanics on them ([`crate::perception::analyze`], [`crate::pile::assess`]). Each new
 //! object is given the id of the previous snapshot's object whose centre of mass is nearest,
@@ -31,6 +33,7 @@ use stiction_shared::services::{self, Access};
 use stiction_shared::{FrameHeader, ModelSummary, PROTOCOL_VERSION, ServiceNames};
 use tracing::{debug, warn};
 
+use crate::change::{ChangeParams, compare};
 use crate::mechanics::{Assessment, Limits, MechanicsParams};
 use crate::perception::contacts::With;
 use crate::perception::deproject::RayTable;
@@ -43,11 +46,16 @@ use crate::pile::{self, PileMechanics};
 pub struct ModelParams {
     /// Consecutive frames fused into one model (1..=32).
     pub fuse_frames: usize,
+    /// When a frame counts as showing a changed pile.
+    pub change: ChangeParams,
 }
 
 impl Default for ModelParams {
     fn default() -> Self {
-        Self { fuse_frames: 5 }
+        Self {
+            fuse_frames: 5,
+            change: ChangeParams::default(),
+        }
     }
 }
 
@@ -60,7 +68,9 @@ impl ModelParams {
                 format!("must be between 1 and 32, got {}", self.fuse_frames),
             ));
         }
-        Ok(())
+        self.change
+            .check()
+            .map_err(|(key, reason)| (format!("change.{key}"), reason))
     }
 }
 
@@ -88,6 +98,11 @@ pub struct Snapshot {
     assessments: Vec<Option<Assessment>>,
     /// Time to build it: perception and mechanics.
     pub build_time: Duration,
+    /// The header of the newest frame it was built from.
+    pub header: FrameHeader,
+    /// The depth it was built from (fused and smoothed, camera frame, m; NaN = none), for
+    /// change detection.
+    pub depth_m: Vec<f32>,
 }
 
 impl Snapshot {
@@ -269,6 +284,8 @@ struct Shared {
     failures: AtomicU64,
     /// The last such failure, for status and logs.
     last_failure: Mutex<Option<String>>,
+    /// Frames that showed the pile unchanged (the model stands).
+    unchanged: AtomicU64,
 }
 
 /// The worker that builds snapshots, and the latest one.
@@ -341,6 +358,11 @@ impl Modeller {
     /// The latest snapshot.
     pub fn snapshot(&self) -> Option<Arc<Snapshot>> {
         self.shared.current.read().ok()?.clone()
+    }
+
+    /// Frames taken that showed the pile unchanged.
+    pub fn unchanged(&self) -> u64 {
+        self.shared.unchanged.load(Ordering::Relaxed)
     }
 
     /// Frame sets that could not be modelled, and the last reason.
@@ -449,6 +471,25 @@ fn work(
             }
         };
         if let Some(frame) = frame {
+            // A frame of the same camera and pose as the model that shows nothing changed
+            // only confirms it.
+            if window.is_empty()
+                && let Some(current) = shared.current.read().ok().and_then(|c| c.clone())
+                && same_view(&current.header, &frame.header)
+                && compare(
+                    &current.depth_m,
+                    &frame.depth,
+                    frame.header.depth_scale_m,
+                    frame.header.width as usize,
+                    frame.header.intrinsics.fx as f64,
+                    &perception.noise,
+                    &model.change,
+                )
+                .none()
+            {
+                shared.unchanged.fetch_add(1, Ordering::Relaxed);
+                continue;
+            }
             gather(&mut window, frame);
             if window.len() < model.fuse_frames {
                 continue;
@@ -509,6 +550,8 @@ fn work(
             objects,
             assessments: assessed.assessments.into_iter().map(Result::ok).collect(),
             build_time: started.elapsed(),
+            header,
+            depth_m: analysis.depth_m,
         };
         debug!(
             "model {version}: {} objects from frames up to {} in {:.0} ms",
@@ -534,15 +577,19 @@ pub const QUIET: Duration = Duration::from_millis(200);
 /// Adds `frame` to `window`, which it empties first if the frame is of another camera,
 /// size or pose (only those fuse).
 fn gather(window: &mut Vec<Frame>, frame: Frame) {
-    if let Some(first) = window.first() {
-        let (a, b) = (&first.header, &frame.header);
-        let same = (a.width, a.height, a.intrinsics, a.depth_scale_m, a.pose())
-            == (b.width, b.height, b.intrinsics, b.depth_scale_m, b.pose());
-        if !same {
-            window.clear();
-        }
+    if window
+        .first()
+        .is_some_and(|first| !same_view(&first.header, &frame.header))
+    {
+        window.clear();
     }
     window.push(frame);
+}
+
+/// Whether two frames are of one camera, size, depth unit and pose.
+fn same_view(a: &FrameHeader, b: &FrameHeader) -> bool {
+    (a.width, a.height, a.intrinsics, a.depth_scale_m, a.pose())
+        == (b.width, b.height, b.intrinsics, b.depth_scale_m, b.pose())
 }
 
 fn fail(shared: &Shared, why: String) {

@@ -129,6 +129,61 @@ fn the_daemon_models_a_replayed_pile_and_answers_as_analyze_does() {
         }
         (b, _) => panic!("daemon best {b:?}, offline {}", offline["best"]),
     }
+    // The same frames again show nothing changed: the model stands.
+    let before = daemon.status().frames_accepted;
+    let out = run(
+        "stiction",
+        &[
+            "--prefix",
+            &daemon.prefix,
+            "replay",
+            capture.to_str().unwrap(),
+            "--rate",
+            "1",
+        ],
+        Duration::from_secs(30),
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = daemon.status_when(Duration::from_secs(10), |s| s.frames_accepted >= before + 3);
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(daemon.status().model_version, 1, "{s:?}");
+    // Another pile in front of the camera is a change: a new model.
+    let other_dir = tempfile::tempdir().unwrap();
+    let other = stiction_tests::simulated_capture(other_dir.path(), 5, 4, 3);
+    let out = run(
+        "stiction",
+        &[
+            "--prefix",
+            &daemon.prefix,
+            "replay",
+            other.to_str().unwrap(),
+            "--rate",
+            "1",
+        ],
+        Duration::from_secs(30),
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = daemon.status_when(Duration::from_secs(60), |s| s.model_version >= 2);
+    assert_eq!(s.model_version, 2, "{s:?}");
+    let ids: Vec<u64> = client
+        .objects(Duration::from_secs(2))
+        .unwrap()
+        .body
+        .iter()
+        .map(|o| o.id)
+        .collect();
+    let mut unique = ids.clone();
+    unique.sort_unstable();
+    unique.dedup();
+    assert_eq!(unique.len(), ids.len(), "ids are unique: {ids:?}");
     // Tighter limits than any effort: nothing is feasible.
     assert_eq!(
         client

@@ -1,0 +1,182 @@
+//! Change detection: which regions of a new depth frame differ from the depth the model was
+//! built from, beyond the camera's noise.
+//!
+//! The image is cut into square tiles. A pixel differs when both it and the model have depth
+//! there and they disagree by more than `sigmas` times the noise at that range (at least
+//! `min_m`); a tile has changed when at least `tile_fraction` of its comparable pixels
+//! differ. A frame with no changed tile only confirms the model.
+
+use serde::Deserialize;
+
+use crate::perception::NoiseModel;
+
+/// `[model.change]`.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ChangeParams {
+    /// Tile side, pixels.
+    pub tile_px: usize,
+    /// A pixel differs beyond this many noise σ at its range...
+    pub sigmas: f64,
+    /// ... and at least this much, m.
+    pub min_m: f64,
+    /// A tile has changed when this share of its comparable pixels differ.
+    pub tile_fraction: f64,
+    /// Tiles with fewer comparable pixels than this are not judged.
+    pub min_pixels: usize,
+}
+
+impl Default for ChangeParams {
+    fn default() -> Self {
+        Self {
+            tile_px: 16,
+            sigmas: 4.0,
+            min_m: 0.01,
+            tile_fraction: 0.25,
+            min_pixels: 32,
+        }
+    }
+}
+
+impl ChangeParams {
+    /// Checks the numbers: the error names the key.
+    pub fn check(&self) -> Result<(), (String, String)> {
+        if !(4..=256).contains(&self.tile_px) {
+            return Err((
+                "tile_px".into(),
+                format!("must be between 4 and 256, got {}", self.tile_px),
+            ));
+        }
+        for (key, v, lo, hi) in [
+            ("sigmas", self.sigmas, 0.5, 100.0),
+            ("min_m", self.min_m, 0.0, 1.0),
+            ("tile_fraction", self.tile_fraction, 0.01, 1.0),
+        ] {
+            if !(v.is_finite() && (lo..=hi).contains(&v)) {
+                return Err((
+                    key.into(),
+                    format!("must be between {lo} and {hi}, got {v}"),
+                ));
+            }
+        }
+        if self.min_pixels == 0 || self.min_pixels > self.tile_px * self.tile_px {
+            return Err((
+                "min_pixels".into(),
+                format!(
+                    "must be between 1 and tile_px² ({}), got {}",
+                    self.tile_px * self.tile_px,
+                    self.min_pixels
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// What changed.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Change {
+    /// Tiles judged.
+    pub judged: usize,
+    /// The changed tiles, as (column, row) of the tile grid.
+    pub changed: Vec<(usize, usize)>,
+}
+
+impl Change {
+    /// Whether nothing changed.
+    pub fn none(&self) -> bool {
+        self.changed.is_empty()
+    }
+}
+
+/// Compares `frame` (raw units of `depth_scale_m`, 0 = none) with the model's `model_m`
+/// (m, NaN = none), both `width` wide, seen by a camera of focal length `fx`.
+pub fn compare(
+    model_m: &[f32],
+    frame: &[u16],
+    depth_scale_m: f32,
+    width: usize,
+    fx: f64,
+    noise: &NoiseModel,
+    params: &ChangeParams,
+) -> Change {
+    let height = frame.len() / width.max(1);
+    let t = params.tile_px;
+    let (cols, rows) = (width.div_ceil(t), height.div_ceil(t));
+    let mut differ = vec![0u32; cols * rows];
+    let mut compared = vec![0u32; cols * rows];
+    // σ(z) = k z²: one constant per camera.
+    let k = (noise.sigma_m(1.0, fx) * params.sigmas) as f32;
+    let min_m = params.min_m as f32;
+    for v in 0..height {
+        let row = v / t * cols;
+        let line = v * width;
+        let (frame_line, model_line) = (&frame[line..line + width], &model_m[line..line + width]);
+        // One tile's width of the line at a time, counted locally.
+        for (tc, (f, m)) in frame_line.chunks(t).zip(model_line.chunks(t)).enumerate() {
+            let (mut n, mut d) = (0u32, 0u32);
+            // Branch-free, so that the loop vectorises; NaN (no model depth) compares false.
+            for (&raw, &z) in f.iter().zip(m) {
+                let valid = (raw != 0) & (z > 0.0);
+                let diff = (raw as f32 * depth_scale_m - z).abs();
+                n += u32::from(valid);
+                d += u32::from(valid & (diff > (k * z * z).max(min_m)));
+            }
+            compared[row + tc] += n;
+            differ[row + tc] += d;
+        }
+    }
+    let mut change = Change::default();
+    for (tile, (&n, &d)) in compared.iter().zip(&differ).enumerate() {
+        if (n as usize) < params.min_pixels {
+            continue;
+        }
+        change.judged += 1;
+        if d as f64 >= params.tile_fraction * n as f64 {
+            change.changed.push((tile % cols, tile / cols));
+        }
+    }
+    change
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fixture() -> (Vec<f32>, Vec<u16>) {
+        let (w, h) = (64, 48);
+        let model: Vec<f32> = (0..w * h).map(|i| 1.5 + 0.001 * (i % w) as f32).collect();
+        let frame: Vec<u16> = model.iter().map(|z| (z * 1000.0).round() as u16).collect();
+        (model, frame)
+    }
+
+    #[test]
+    fn an_unchanged_frame_changes_no_tile_and_a_moved_object_its_own() {
+        let (model, mut frame) = fixture();
+        let p = ChangeParams::default();
+        let noise = NoiseModel::default();
+        let c = compare(&model, &frame, 0.001, 64, 400.0, &noise, &p);
+        assert!(c.none(), "{c:?}");
+        assert_eq!(c.judged, 12);
+        // Noise of 1 σ everywhere changes nothing.
+        let sigma = noise.sigma_m(1.5, 400.0);
+        for (i, v) in frame.iter_mut().enumerate() {
+            let s = if i % 2 == 0 { 1.0 } else { -1.0 };
+            *v = ((model[i] as f64 + s * sigma) * 1000.0).round() as u16;
+        }
+        assert!(compare(&model, &frame, 0.001, 64, 400.0, &noise, &p).none());
+        // An object 10 cm nearer in pixels 20..30 × 20..30: all inside tile (1, 1), 100 of
+        // its 256 pixels.
+        for v in 20..30 {
+            for u in 20..30 {
+                frame[v * 64 + u] = ((model[v * 64 + u] - 0.1) * 1000.0) as u16;
+            }
+        }
+        let c = compare(&model, &frame, 0.001, 64, 400.0, &noise, &p);
+        assert_eq!(c.changed, vec![(1, 1)], "{c:?}");
+        // Holes are neither change nor sameness.
+        let holes = vec![0u16; frame.len()];
+        let c = compare(&model, &holes, 0.001, 64, 400.0, &noise, &p);
+        assert_eq!((c.judged, c.none()), (0, true));
+    }
+}

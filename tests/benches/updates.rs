@@ -1,0 +1,139 @@
+//! Model update benchmark at 848×480, on one core: checking an unchanged frame against the
+//! model, checking a frame after one object was taken out (which finds the change), and the
+//! full rebuild (perception of 5 fused frames and the mechanics of every object) that follows
+//! any change today.
+//!
+//!     cargo bench -p stiction-tests --bench updates
+//!     (options after `--`: --repeat R timed runs per case, default 7)
+//!
+//! The pile is simulated (seed 3, 6 objects, D435 noise), with the topmost object taken out
+//! and the pile rendered again (the simulator's removal sequence).
+
+use std::time::{Duration, Instant};
+
+use stiction_service::change::{self, ChangeParams};
+use stiction_service::mechanics::MechanicsParams;
+use stiction_service::perception::deproject::RayTable;
+use stiction_service::perception::{self, PerceptionParams};
+use stiction_service::pile;
+use stiction_sim::output::{self, Options};
+use stiction_sim::render::Noise;
+
+fn median_ms(repeat: usize, mut f: impl FnMut()) -> (f64, f64, f64) {
+    f();
+    let mut t: Vec<f64> = (0..repeat)
+        .map(|_| {
+            let t0 = Instant::now();
+            f();
+            t0.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    (t[t.len() / 2], t[0], t[t.len() - 1])
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let repeat = args
+        .iter()
+        .position(|a| a == "--repeat")
+        .map_or(7, |i| args[i + 1].parse().expect("--repeat R"));
+    let dir = tempfile::tempdir().unwrap();
+    let options = Options {
+        seed: 3,
+        objects: 6,
+        frames: 5,
+        camera: output::default_camera(),
+        noise: Noise::D435,
+        pose_known: true,
+        remove_sequence: true,
+        cap_n: None,
+        tolerance_n: 0.05,
+    };
+    let started = Instant::now();
+    let catalogue = stiction_sim::catalogue::Catalogue::builtin();
+    let seq = output::generate(&catalogue, &options, dir.path()).expect("the simulator");
+    eprintln!(
+        "simulated the pile and its removal sequence in {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+    let frames: Vec<_> = stiction_client::recording::open(&dir.path().join(&seq.capture))
+        .unwrap()
+        .map(|f| f.unwrap())
+        .collect();
+    let of_step = |k: usize| -> Vec<&stiction_client::recording::RecordedFrame> {
+        let wanted = &seq.steps[k].frames;
+        frames
+            .iter()
+            .filter(|f| wanted.contains(&f.header.sequence))
+            .collect()
+    };
+    let (before, after) = (of_step(0), of_step(1));
+    let header = before[0].header;
+    let rays = RayTable::new(&header.intrinsics, header.width, header.height).unwrap();
+    let params = PerceptionParams::default();
+    let mechanics = MechanicsParams::default();
+    let depth: Vec<&[u16]> = before.iter().map(|f| f.depth.as_slice()).collect();
+    let analysis = perception::analyze(&depth, &header, &rays, &params).unwrap();
+    let fx = header.intrinsics.fx as f64;
+    let change_params = ChangeParams::default();
+    let check = |frame: &[u16]| {
+        change::compare(
+            &analysis.depth_m,
+            frame,
+            header.depth_scale_m,
+            header.width as usize,
+            fx,
+            &params.noise,
+            &change_params,
+        )
+    };
+    // The frames of the same state never change the model; the first after the removal does.
+    let unchanged = &before[before.len() - 1].depth;
+    let removed = &after[0].depth;
+    let (c0, c1) = (check(unchanged), check(removed));
+    assert!(
+        c0.none(),
+        "an unchanged frame changed {} tiles",
+        c0.changed.len()
+    );
+    assert!(!c1.none(), "the removal went unseen");
+
+    println!(
+        "model updates at {}x{}, {} objects, {repeat} runs, ms (median, min, max)",
+        header.width,
+        header.height,
+        analysis.objects.len()
+    );
+    let row = |name: &str, (m, lo, hi): (f64, f64, f64)| {
+        println!("{name:>40} | {m:>9.3} {lo:>9.3} {hi:>9.3}");
+    };
+    row(
+        "unchanged frame: change check",
+        median_ms(repeat, || {
+            std::hint::black_box(check(unchanged));
+        }),
+    );
+    row(
+        &format!("object removed: change check ({} tiles)", c1.changed.len()),
+        median_ms(repeat, || {
+            std::hint::black_box(check(removed));
+        }),
+    );
+    let after_depth: Vec<&[u16]> = after.iter().map(|f| f.depth.as_slice()).collect();
+    let mut perception_ms = Duration::ZERO;
+    row(
+        "full rebuild: perception + mechanics",
+        median_ms(repeat.min(3), || {
+            let t0 = Instant::now();
+            let a = perception::analyze(&after_depth, &header, &rays, &params).unwrap();
+            perception_ms = t0.elapsed();
+            std::hint::black_box(pile::assess(&a, &mechanics, &mechanics.limits, &[]));
+        }),
+    );
+    println!(
+        "{:>40} | {:>9.3}",
+        "  of which perception (last run)",
+        perception_ms.as_secs_f64() * 1e3
+    );
+}
