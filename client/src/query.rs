@@ -7,7 +7,7 @@ use iceoryx2::port::client::Client;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
-use stiction_shared::query::{BestReport, ObjectReport, decode_body};
+use stiction_shared::query::{BestReport, ExtractionReport, ObjectReport, decode_body};
 use stiction_shared::services::{self, Access, ServiceError};
 use stiction_shared::{
     ErrorBody, PROTOCOL_VERSION, QueryKind, QueryRequest, ResponseHeader, ResponseStatus,
@@ -231,6 +231,27 @@ impl QueryClient {
     /// Every object of the model (without manifolds).
     pub fn objects(&self, timeout: Duration) -> Result<Answer<Vec<ObjectReport>>, QueryError> {
         self.ask(&QueryRequest::new(QueryKind::Objects), timeout)
+    }
+
+    /// Reports that object `id` was (or, `succeeded = false`, was not) taken out, with the
+    /// wrench measured at the wrist while holding it, if known: the daemon journals it.
+    pub fn extracted(
+        &self,
+        id: u64,
+        succeeded: bool,
+        wrench: Option<[f64; 6]>,
+        timeout: Duration,
+    ) -> Result<Answer<ExtractionReport>, QueryError> {
+        let mut request = QueryRequest::new(QueryKind::Extracted);
+        request.object_id = id;
+        if !succeeded {
+            request.flags |= QueryRequest::FLAG_FAILED;
+        }
+        if let Some(w) = wrench {
+            request.flags |= QueryRequest::FLAG_WRENCH;
+            request.wrench = w;
+        }
+        self.ask(&request, timeout)
     }
 
     /// One object, with its manifold samples.

@@ -4,6 +4,7 @@
 //! answered from that state. One thread, one [`WaitSet`], three attachments — frames (with a
 //! deadline that detects a stalled camera), query requests, and a housekeeping tick.
 
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -13,7 +14,7 @@ use iceoryx2::port::server::Server;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
-use stiction_shared::query::{LastFrame, encode_body};
+use stiction_shared::query::{ExtractionReport, LastFrame, encode_body};
 use stiction_shared::services::{self, Access, FrameService};
 use stiction_shared::{
     ErrorBody, FrameHeader, PROTOCOL_VERSION, QueryKind, QueryRequest, ResponseHeader,
@@ -24,8 +25,10 @@ use tracing::{debug, info, warn};
 use crate::config::DaemonConfig;
 use crate::intake::{FrameIntake, Verdict};
 use crate::latency::LatencyWindow;
+use crate::mechanics::G;
 use crate::mechanics::Limits;
 use crate::model::{Frame, Modeller, Snapshot};
+use crate::store::{Extraction, Store};
 use crate::systemd::Systemd;
 
 /// Stage names of the latency summaries.
@@ -57,17 +60,25 @@ struct State {
     bad_requests: u64,
     /// Builds the pile model from the frames, on its own thread.
     modeller: Modeller,
+    /// The registry and the journal.
+    store: Arc<Mutex<Store>>,
 }
 
 impl State {
-    fn new(config: DaemonConfig) -> Self {
+    fn new(config: DaemonConfig, store: Arc<Mutex<Store>>) -> Self {
         let window = config.status.latency_window;
         let log_interval = Duration::from_millis(config.frames.reject_log_interval_ms);
         let announce = Some((
             config.names(),
             config.daemon.iceoryx2_config().map(|p| p.to_owned()),
         ));
-        let modeller = Modeller::spawn(config.perception, config.mechanics, config.model, announce);
+        let modeller = Modeller::spawn(
+            config.perception,
+            config.mechanics,
+            config.model,
+            announce,
+            Some(Arc::clone(&store)),
+        );
         Self {
             config,
             started: Instant::now(),
@@ -81,6 +92,7 @@ impl State {
             queries_answered: 0,
             bad_requests: 0,
             modeller,
+            store,
         }
     }
 
@@ -231,7 +243,8 @@ impl State {
                 self.queries_answered += 1;
                 (ResponseStatus::Ok, encode_body(&self.status()))
             }
-            Some(kind @ (QueryKind::Extracted | QueryKind::WaitForVersion)) => {
+            Some(QueryKind::Extracted) => self.extracted(request, snapshot),
+            Some(kind @ QueryKind::WaitForVersion) => {
                 self.queries_answered += 1;
                 (
                     ResponseStatus::NotImplemented,
@@ -294,6 +307,98 @@ impl State {
                 }
             }
         }
+    }
+
+    /// Records a reported extraction in the journal (one transaction, on this thread: the
+    /// answer waits for the disk) and answers with the entry.
+    fn extracted(
+        &mut self,
+        request: &QueryRequest,
+        snapshot: Option<&Snapshot>,
+    ) -> (ResponseStatus, Vec<u8>) {
+        let error = |message: String| {
+            encode_body(&ErrorBody {
+                message,
+                age_ms: None,
+            })
+        };
+        let Some(snapshot) = snapshot else {
+            self.queries_answered += 1;
+            return (
+                ResponseStatus::NoModel,
+                error("no model yet: no object to report".into()),
+            );
+        };
+        let Some(object) = snapshot.objects.iter().find(|o| o.id == request.object_id) else {
+            self.bad_requests += 1;
+            return (
+                ResponseStatus::UnknownId,
+                error(format!(
+                    "no object {} in model {}",
+                    request.object_id, snapshot.version
+                )),
+            );
+        };
+        let wrench = (request.flags & QueryRequest::FLAG_WRENCH != 0).then_some(request.wrench);
+        if wrench.is_some_and(|w| w.iter().any(|v| !v.is_finite())) {
+            self.bad_requests += 1;
+            return (
+                ResponseStatus::BadRequest,
+                error(format!("the wrench {:?} is not finite", request.wrench)),
+            );
+        }
+        let succeeded = request.flags & QueryRequest::FLAG_FAILED == 0;
+        let entry = Extraction {
+            entry: 0,
+            object: object.id,
+            succeeded,
+            wrench,
+            model_version: snapshot.version,
+            predicted_mass_kg: object.mass_kg,
+            recorded_unix_s: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64()),
+        };
+        let recorded = self
+            .store
+            .lock()
+            .map_err(|_| "the store's lock is poisoned".to_string())
+            .and_then(|mut s| s.record_extraction(&entry).map_err(|e| e.to_string()));
+        let number = match recorded {
+            Ok(n) => n,
+            Err(e) => {
+                warn!("cannot journal the extraction of object {}: {e}", object.id);
+                return (
+                    ResponseStatus::Internal,
+                    error(format!("the extraction was not recorded: {e}")),
+                );
+            }
+        };
+        if succeeded {
+            self.modeller.extracted(object.id);
+        }
+        info!(
+            "journal {number}: object {} {}",
+            object.id,
+            if succeeded {
+                "taken out"
+            } else {
+                "not taken out"
+            }
+        );
+        self.queries_answered += 1;
+        // Held still after the lift, the wrist carries the object's weight.
+        let measured = wrench.map(|w| (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt() / G);
+        let report = ExtractionReport {
+            entry: number,
+            object: object.id,
+            succeeded,
+            model_version: snapshot.version,
+            predicted_mass_kg: object.mass_kg,
+            measured_mass_kg: measured,
+            inside_interval: measured.map(|m| (object.mass_kg[0]..=object.mass_kg[2]).contains(&m)),
+        };
+        (ResponseStatus::Ok, encode_body(&report))
     }
 
     fn serve(&mut self, server: &QueryServer) -> usize {
@@ -479,7 +584,9 @@ pub fn run(config: DaemonConfig) -> Result<()> {
         .attach_interval(tick)
         .context("cannot attach the housekeeping tick")?;
 
-    let mut state = State::new(config);
+    let store = Store::open(&config.daemon.state_dir)
+        .map_err(|e| anyhow::anyhow!("daemon.state_dir: cannot open the store: {e}"))?;
+    let mut state = State::new(config, Arc::new(Mutex::new(store)));
     state.housekeeping(&node, &ports.frames);
     info!(
         "stictiond {} serving prefix '{prefix}'",

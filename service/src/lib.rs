@@ -19,4 +19,5 @@ pub mod mechanics;
 pub mod model;
 pub mod perception;
 pub mod pile;
+pub mod store;
 pub mod systemd;

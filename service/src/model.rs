@@ -39,6 +39,7 @@ use crate::perception::contacts::With;
 use crate::perception::deproject::RayTable;
 use crate::perception::{self, Analysis, PerceptionParams};
 use crate::pile::{self, PileMechanics};
+use crate::store::{Registered, Store};
 
 /// `[model]`: how the daemon builds its model.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -221,20 +222,23 @@ fn reports(
         .collect()
 }
 
-/// Ids for the objects of `analysis`: the previous snapshot's nearest, else new ones from
+/// An object known before this model.
+struct Known {
+    id: u64,
+    centre_of_mass: [f64; 3],
+    extent: [f64; 3],
+}
+
+/// Ids for the objects of `analysis`: the nearest `known` object's, else new ones from
 /// `next_id`.
-fn associate(
-    analysis: &Analysis,
-    previous: Option<&Snapshot>,
-    next_id: &mut u64,
-) -> Vec<(u32, u64)> {
+fn associate(analysis: &Analysis, known: &[Known], next_id: &mut u64) -> Vec<(u32, u64)> {
     let mut taken: Vec<u64> = Vec::new();
     let mut pairs = Vec::new();
     // Nearest pairs first, so that a near match is not lost to a far one.
     let mut candidates: Vec<(f64, u32, u64)> = Vec::new();
-    if let Some(prev) = previous {
+    {
         for o in &analysis.objects {
-            for p in &prev.objects {
+            for p in known {
                 let d: f64 = (0..3)
                     .map(|i| (o.centre_of_mass[i] - p.centre_of_mass[i]).powi(2))
                     .sum::<f64>()
@@ -286,6 +290,8 @@ struct Shared {
     last_failure: Mutex<Option<String>>,
     /// Frames that showed the pile unchanged (the model stands).
     unchanged: AtomicU64,
+    /// Objects reported taken out: their ids are never given again.
+    extracted: Mutex<Vec<u64>>,
 }
 
 /// The worker that builds snapshots, and the latest one.
@@ -311,8 +317,26 @@ impl Modeller {
         mechanics: MechanicsParams,
         model: ModelParams,
         announce: Option<(ServiceNames, Option<PathBuf>)>,
+        store: Option<Arc<Mutex<Store>>>,
     ) -> Self {
         let shared = Arc::new(Shared::default());
+        // What the store remembers: the ids given, and those taken out.
+        let (registry, next_id) = match &store {
+            Some(s) => match s.lock() {
+                Ok(s) => (
+                    s.registry().unwrap_or_else(|e| {
+                        warn!("cannot read the object registry: {e}");
+                        Vec::new()
+                    }),
+                    s.next_id().unwrap_or(1),
+                ),
+                Err(_) => (Vec::new(), 1),
+            },
+            None => (Vec::new(), 1),
+        };
+        if let Ok(mut e) = shared.extracted.lock() {
+            e.extend(registry.iter().filter(|r| r.extracted).map(|r| r.id));
+        }
         let worker = Arc::clone(&shared);
         let thread = std::thread::Builder::new()
             .name("stiction-model".into())
@@ -329,7 +353,19 @@ impl Modeller {
                         .map_err(|e| warn!("model changes will not be announced: {e}"))
                         .ok()
                 });
-                work(&worker, &perception, &mechanics, &model, announcer.as_ref())
+                let memory = Memory {
+                    registry,
+                    next_id,
+                    store,
+                };
+                work(
+                    &worker,
+                    &perception,
+                    &mechanics,
+                    &model,
+                    announcer.as_ref(),
+                    memory,
+                )
             })
             .expect("a thread can be spawned");
         Self {
@@ -358,6 +394,13 @@ impl Modeller {
     /// The latest snapshot.
     pub fn snapshot(&self) -> Option<Arc<Snapshot>> {
         self.shared.current.read().ok()?.clone()
+    }
+
+    /// Notes that object `id` was taken out: no later model gives its id to anything.
+    pub fn extracted(&self, id: u64) {
+        if let Ok(mut e) = self.shared.extracted.lock() {
+            e.push(id);
+        }
     }
 
     /// Frames taken that showed the pile unchanged.
@@ -436,17 +479,32 @@ impl Announcer {
     }
 }
 
+/// What the worker remembers across restarts.
+struct Memory {
+    /// The registry as it was at start: the first model's objects take these ids.
+    registry: Vec<Registered>,
+    /// The next id to give.
+    next_id: u64,
+    /// Where every model is recorded.
+    store: Option<Arc<Mutex<Store>>>,
+}
+
 fn work(
     shared: &Shared,
     perception: &PerceptionParams,
     mechanics: &MechanicsParams,
     model: &ModelParams,
     announcer: Option<&Announcer>,
+    memory: Memory,
 ) {
     let mut window: Vec<Frame> = Vec::new();
     let mut rays: Option<RayTable> = None;
     let mut version = 0u64;
-    let mut next_id = 1u64;
+    let Memory {
+        registry,
+        mut next_id,
+        store,
+    } = memory;
     loop {
         // The next frame; when frames stop coming with some gathered, model those.
         let frame = {
@@ -539,7 +597,36 @@ fn work(
             }
         };
         let previous = shared.current.read().ok().and_then(|c| c.clone());
-        let ids = associate(&analysis, previous.as_deref(), &mut next_id);
+        let taken = shared
+            .extracted
+            .lock()
+            .map(|e| e.clone())
+            .unwrap_or_default();
+        // The previous model's objects, or at start the registry's, minus those taken out.
+        let known: Vec<Known> = match &previous {
+            Some(p) => p
+                .objects
+                .iter()
+                .map(|o| Known {
+                    id: o.id,
+                    centre_of_mass: o.centre_of_mass,
+                    extent: o.extent,
+                })
+                .collect(),
+            None => registry
+                .iter()
+                .map(|r| Known {
+                    id: r.id,
+                    centre_of_mass: r.centre_of_mass,
+                    extent: r.extent,
+                })
+                .collect(),
+        };
+        let known: Vec<Known> = known
+            .into_iter()
+            .filter(|k| !taken.contains(&k.id))
+            .collect();
+        let ids = associate(&analysis, &known, &mut next_id);
         let id_of = |l: u32| ids.iter().find(|&&(x, _)| x == l).map_or(0, |&(_, id)| id);
         let objects = reports(&analysis, &assessed, &mechanics.limits, &id_of);
         version += 1;
@@ -559,6 +646,18 @@ fn work(
             header.sequence,
             snapshot.build_time.as_secs_f64() * 1e3
         );
+        if let Some(store) = &store {
+            let recorded = store
+                .lock()
+                .map_err(|_| "the store's lock is poisoned".to_string())
+                .and_then(|mut s| {
+                    s.record_model(version, &snapshot.objects)
+                        .map_err(|e| e.to_string())
+                });
+            if let Err(e) = recorded {
+                warn!("cannot record model {version}: {e}");
+            }
+        }
         let snapshot = Arc::new(snapshot);
         match shared.current.write() {
             Ok(mut current) => *current = Some(Arc::clone(&snapshot)),

@@ -358,6 +358,25 @@ pub struct BestReport {
     pub candidates: u32,
 }
 
+/// The answer to [`QueryKind::Extracted`]: the journal entry written.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExtractionReport {
+    /// Its number in the journal.
+    pub entry: u64,
+    /// The object.
+    pub object: u64,
+    /// Whether it came out.
+    pub succeeded: bool,
+    /// The model it was reported against.
+    pub model_version: u64,
+    /// The mass the model gave it: lowest, expected, highest, kg.
+    pub predicted_mass_kg: [f64; 3],
+    /// The mass the measured wrench implies (‖force‖ / g, held still), kg.
+    pub measured_mass_kg: Option<f64>,
+    /// Whether the measured mass lies inside the predicted interval.
+    pub inside_interval: Option<bool>,
+}
+
 /// Published (publish-subscribe on [`crate::ServiceNames::model_updated`], with an event of
 /// the same name) every time the model changes, so a controller can react without polling.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]

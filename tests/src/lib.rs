@@ -245,6 +245,48 @@ impl Daemon {
         daemon
     }
 
+    /// Kills it with SIGKILL (no chance to clean up) and starts it again with the same
+    /// prefix, config and state directory; waits until it answers status.
+    pub fn kill_and_restart(&mut self) {
+        let _ = self.process.child.kill();
+        let _ = self.process.child.wait();
+        let config_path = self.dir.path().join("stictiond.toml");
+        let state = self.dir.path().join("state");
+        let log = std::fs::OpenOptions::new()
+            .append(true)
+            .open(self.dir.path().join("stictiond.log"))
+            .expect("the log file");
+        let child = Command::new(bin("stictiond"))
+            .args([
+                "--config",
+                config_path.to_str().unwrap(),
+                "--prefix",
+                &self.prefix,
+            ])
+            .args(["--state-dir", state.to_str().unwrap()])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .expect("restart stictiond");
+        self.process = Process { child };
+        let up = wait_for(Duration::from_secs(10), || {
+            QueryClient::connect(&self.names, None)
+                .ok()
+                .and_then(|c| c.status(Duration::from_millis(500)).ok())
+        });
+        assert!(
+            up.is_some(),
+            "stictiond did not come back: {}",
+            std::fs::read_to_string(self.dir.path().join("stictiond.log")).unwrap_or_default()
+        );
+    }
+
+    /// Its state directory.
+    pub fn state_dir(&self) -> PathBuf {
+        self.dir.path().join("state")
+    }
+
     /// A query client for it.
     pub fn client(&self) -> QueryClient {
         QueryClient::connect(&self.names, None).expect("connect to the daemon")

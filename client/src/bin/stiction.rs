@@ -65,6 +65,24 @@ enum Cmd {
         #[arg(long, default_value_t = 1000, value_name = "MS")]
         timeout_ms: u64,
     },
+    /// Report an extraction to the daemon, which journals it.
+    Extracted {
+        /// The object's id.
+        id: u64,
+        /// It did not come out.
+        #[arg(long)]
+        failed: bool,
+        /// The wrench measured at the wrist while holding it, "fx,fy,fz,tx,ty,tz" (N, N·m,
+        /// world frame).
+        #[arg(long, value_name = "WRENCH", allow_hyphen_values = true)]
+        wrench: Option<String>,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+        /// How long to wait for the answer.
+        #[arg(long, default_value_t = 2000, value_name = "MS")]
+        timeout_ms: u64,
+    },
     /// Print each change of the daemon's model as it happens (the latest first).
     Watch {
         /// Stop after this many changes [default: run until interrupted].
@@ -341,6 +359,57 @@ fn run(args: Args) -> Result<(), Failure> {
             } else {
                 println!("model {version} (from frame {sequence}):");
                 println!("{}", serde_json::to_string_pretty(&out)?);
+            }
+        }
+        Cmd::Extracted {
+            id,
+            failed,
+            wrench,
+            json,
+            timeout_ms,
+        } => {
+            let wrench = wrench
+                .map(|w| {
+                    let v: Vec<f64> = w
+                        .split(',')
+                        .map(|x| x.trim().parse::<f64>())
+                        .collect::<Result<_, _>>()
+                        .map_err(|e| anyhow::anyhow!("--wrench {w:?}: {e}"))?;
+                    <[f64; 6]>::try_from(v.as_slice()).map_err(|_| {
+                        anyhow::anyhow!("--wrench {w:?}: six numbers fx,fy,fz,tx,ty,tz")
+                    })
+                })
+                .transpose()
+                .map_err(usage)?;
+            let client = QueryClient::connect(&names, ipc_config)?;
+            let r = client
+                .extracted(id, !failed, wrench, Duration::from_millis(timeout_ms))?
+                .body;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                println!(
+                    "journal entry {}: object {} {} (model {}); predicted mass {:.1}/{:.1}/{:.1} kg{}",
+                    r.entry,
+                    r.object,
+                    if r.succeeded {
+                        "taken out"
+                    } else {
+                        "not taken out"
+                    },
+                    r.model_version,
+                    r.predicted_mass_kg[0],
+                    r.predicted_mass_kg[1],
+                    r.predicted_mass_kg[2],
+                    r.measured_mass_kg.map_or(String::new(), |m| format!(
+                        ", measured {m:.1} kg ({} the interval)",
+                        if r.inside_interval == Some(true) {
+                            "inside"
+                        } else {
+                            "outside"
+                        }
+                    ))
+                );
             }
         }
         Cmd::Watch {

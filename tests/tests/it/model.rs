@@ -249,3 +249,105 @@ fn frames_that_cannot_be_modelled_are_counted_and_named_and_the_daemon_carries_o
     assert_eq!(s.frames_accepted, 4);
     assert_eq!(s.model_version, 0);
 }
+
+#[test]
+fn a_daemon_killed_mid_sequence_keeps_its_journal_and_its_ids() {
+    use stiction_service::store::Store;
+
+    let dir = tempfile::tempdir().unwrap();
+    let capture = stiction_tests::simulated_capture(dir.path(), 3, 4, 3);
+    let mut daemon = Daemon::start("crash", "[model]\nfuse_frames = 3\n");
+    let replay = |daemon: &Daemon| {
+        let out = run(
+            "stiction",
+            &[
+                "--prefix",
+                &daemon.prefix,
+                "replay",
+                capture.to_str().unwrap(),
+                "--rate",
+                "1",
+            ],
+            Duration::from_secs(30),
+        );
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let s = daemon.status_when(Duration::from_secs(60), |s| s.model_version >= 1);
+        assert!(s.model_version >= 1, "{s:?}");
+    };
+    replay(&daemon);
+    let client = daemon.client();
+    let before = client.objects(Duration::from_secs(2)).unwrap().body;
+    assert!(before.len() >= 2, "{before:?}");
+    let (taken, kept) = (before[0].id, before[1].id);
+    // One taken out with the wrench measured while holding it, one that did not come.
+    let weight = 9.81 * before[0].mass_kg[1];
+    let r = client
+        .extracted(
+            taken,
+            true,
+            Some([0.0, 0.0, weight, 0.0, 0.0, 0.0]),
+            Duration::from_secs(5),
+        )
+        .unwrap()
+        .body;
+    assert_eq!((r.entry, r.object, r.succeeded), (1, taken, true));
+    let measured = r.measured_mass_kg.unwrap();
+    assert!((measured - before[0].mass_kg[1]).abs() < 1e-9 * weight.max(1.0));
+    assert_eq!(r.inside_interval, Some(true));
+    let r = client
+        .extracted(kept, false, None, Duration::from_secs(5))
+        .unwrap()
+        .body;
+    assert_eq!((r.entry, r.succeeded, r.measured_mass_kg), (2, false, None));
+    // An unknown object is named, and not journalled.
+    assert!(
+        client
+            .extracted(999, true, None, Duration::from_secs(5))
+            .is_err()
+    );
+    drop(client);
+
+    daemon.kill_and_restart();
+    // The journal is complete.
+    let journal = Store::open(&daemon.state_dir()).unwrap().journal().unwrap();
+    assert_eq!(
+        journal
+            .iter()
+            .map(|e| (e.entry, e.object, e.succeeded))
+            .collect::<Vec<_>>(),
+        vec![(1, taken, true), (2, kept, false)]
+    );
+    assert_eq!(journal[0].wrench.unwrap()[2], weight);
+    // The same pile again: every object keeps its id, except the one taken out, whose id
+    // is never given again (what looks like it now gets a new one).
+    replay(&daemon);
+    let after = daemon
+        .client()
+        .objects(Duration::from_secs(2))
+        .unwrap()
+        .body;
+    let max_before = before.iter().map(|o| o.id).max().unwrap();
+    for o in &after {
+        assert_ne!(o.id, taken, "the id of an object taken out came back");
+        // The same frames give the same objects (to the last bits of sums in hash order).
+        let old = before
+            .iter()
+            .find(|b| (0..3).all(|i| (b.centre_of_mass[i] - o.centre_of_mass[i]).abs() < 1e-6))
+            .unwrap_or_else(|| {
+                panic!(
+                    "object {} at {:?} was not there before",
+                    o.id, o.centre_of_mass
+                )
+            });
+        if old.id != taken {
+            assert_eq!(o.id, old.id, "object at {:?}", o.centre_of_mass);
+        } else {
+            assert!(o.id > max_before, "a new id for the look-alike: {}", o.id);
+        }
+    }
+    assert_eq!(after.len(), before.len());
+}
