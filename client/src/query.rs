@@ -254,6 +254,21 @@ impl QueryClient {
         self.ask(&request, timeout)
     }
 
+    /// Waits until the daemon's model version exceeds `min_version`, at most `timeout`
+    /// (the daemon's answer then is [`QueryError::Refused`] with `StaleModel`); returns the
+    /// new version.
+    pub fn wait_for_version(
+        &self,
+        min_version: u64,
+        timeout: Duration,
+    ) -> Result<Answer<u64>, QueryError> {
+        let mut request = QueryRequest::new(QueryKind::WaitForVersion);
+        request.min_version = min_version;
+        request.timeout_ms = u32::try_from(timeout.as_millis()).unwrap_or(u32::MAX);
+        // The daemon answers at its deadline; allow for its tick and the trip.
+        self.ask(&request, timeout + Duration::from_secs(2))
+    }
+
     /// One object, with its manifold samples.
     pub fn object(&self, id: u64, timeout: Duration) -> Result<Answer<ObjectReport>, QueryError> {
         let mut request = QueryRequest::new(QueryKind::Object);

@@ -8,6 +8,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
+use iceoryx2::active_request::ActiveRequest;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::server::Server;
@@ -62,6 +63,8 @@ struct State {
     modeller: Modeller,
     /// The registry and the journal.
     store: Arc<Mutex<Store>>,
+    /// Clients waiting for a newer model, with their deadlines.
+    waits: Vec<(ActiveQuery, QueryRequest, Instant)>,
 }
 
 impl State {
@@ -93,6 +96,7 @@ impl State {
             bad_requests: 0,
             modeller,
             store,
+            waits: Vec::new(),
         }
     }
 
@@ -244,12 +248,21 @@ impl State {
                 (ResponseStatus::Ok, encode_body(&self.status()))
             }
             Some(QueryKind::Extracted) => self.extracted(request, snapshot),
-            Some(kind @ QueryKind::WaitForVersion) => {
+            Some(QueryKind::WaitForVersion) => {
+                // Only what `serve` did not hold: a model newer than asked, or a bad timeout.
+                if request.timeout_ms > MAX_WAIT_MS {
+                    self.bad_requests += 1;
+                    return (
+                        ResponseStatus::BadRequest,
+                        error(format!(
+                            "a wait of {} ms is longer than the {MAX_WAIT_MS} ms allowed",
+                            request.timeout_ms
+                        )),
+                    );
+                }
                 self.queries_answered += 1;
-                (
-                    ResponseStatus::NotImplemented,
-                    error(format!("this daemon does not answer {kind:?} yet")),
-                )
+                let version = snapshot.map_or(0, |s| s.version);
+                (ResponseStatus::Ok, encode_body(&version))
             }
             Some(kind) => {
                 let Some(snapshot) = snapshot else {
@@ -414,29 +427,68 @@ impl State {
             };
             let request = *active.payload();
             let snapshot = self.modeller.snapshot();
-            let (status, body) = self.answer(&request, snapshot.as_deref());
-            let header = ResponseHeader {
-                protocol_version: PROTOCOL_VERSION,
-                kind: request.kind,
-                status: status as u32,
-                reserved: 0,
-                model_version: snapshot.as_ref().map_or(0, |s| s.version),
-                frame_sequence: snapshot.as_ref().map_or(0, |s| s.frame_sequence),
-            };
-            let sent_ok = active
-                .loan_slice_uninit(body.len())
-                .map_err(|e| format!("{e:?}"))
-                .and_then(|mut response| {
-                    *response.user_header_mut() = header;
-                    response
-                        .write_from_slice(&body)
-                        .send()
-                        .map_err(|e| format!("{e:?}"))
-                });
-            match sent_ok {
-                Ok(()) => sent += 1,
-                Err(e) => warn!("cannot send a response: {e}"),
+            let version = snapshot.as_ref().map_or(0, |s| s.version);
+            // A wait for a newer model than there is is answered when one comes, or when
+            // its time is up.
+            if request.query_kind() == Some(QueryKind::WaitForVersion)
+                && request.protocol_version == PROTOCOL_VERSION
+                && version <= request.min_version
+                && request.timeout_ms <= MAX_WAIT_MS
+            {
+                let deadline = Instant::now() + Duration::from_millis(request.timeout_ms as u64);
+                self.waits.push((active, request, deadline));
+                continue;
             }
+            let (status, body) = self.answer(&request, snapshot.as_deref());
+            sent += usize::from(respond(
+                &active,
+                &request,
+                status,
+                &body,
+                snapshot.as_deref(),
+            ));
+        }
+        sent + self.answer_waits()
+    }
+
+    /// Answers the waits whose model has come or whose time is up.
+    fn answer_waits(&mut self) -> usize {
+        if self.waits.is_empty() {
+            return 0;
+        }
+        let snapshot = self.modeller.snapshot();
+        let version = snapshot.as_ref().map_or(0, |s| s.version);
+        let now = Instant::now();
+        let mut sent = 0;
+        let waits = std::mem::take(&mut self.waits);
+        for (active, request, deadline) in waits {
+            let (status, body) = if version > request.min_version {
+                (ResponseStatus::Ok, encode_body(&version))
+            } else if now >= deadline {
+                (
+                    ResponseStatus::StaleModel,
+                    encode_body(&ErrorBody {
+                        message: format!(
+                            "no model after version {} within {} ms (the model is version {version})",
+                            request.min_version, request.timeout_ms
+                        ),
+                        age_ms: snapshot.as_ref().map(|s| {
+                            u64::try_from(s.built.elapsed().as_millis()).unwrap_or(u64::MAX)
+                        }),
+                    }),
+                )
+            } else {
+                self.waits.push((active, request, deadline));
+                continue;
+            };
+            self.queries_answered += 1;
+            sent += usize::from(respond(
+                &active,
+                &request,
+                status,
+                &body,
+                snapshot.as_deref(),
+            ));
         }
         sent
     }
@@ -482,6 +534,43 @@ impl State {
         }
         self.camera_stalled = stalled;
     }
+}
+
+/// The longest a client may wait for a new model, ms.
+pub const MAX_WAIT_MS: u32 = 600_000;
+
+type ActiveQuery = ActiveRequest<ipc::Service, QueryRequest, (), [u8], ResponseHeader>;
+
+/// Sends one response; whether it went.
+fn respond(
+    active: &ActiveQuery,
+    request: &QueryRequest,
+    status: ResponseStatus,
+    body: &[u8],
+    snapshot: Option<&Snapshot>,
+) -> bool {
+    let header = ResponseHeader {
+        protocol_version: PROTOCOL_VERSION,
+        kind: request.kind,
+        status: status as u32,
+        reserved: 0,
+        model_version: snapshot.map_or(0, |s| s.version),
+        frame_sequence: snapshot.map_or(0, |s| s.frame_sequence),
+    };
+    let sent = active
+        .loan_slice_uninit(body.len())
+        .map_err(|e| format!("{e:?}"))
+        .and_then(|mut response| {
+            *response.user_header_mut() = header;
+            response
+                .write_from_slice(body)
+                .send()
+                .map_err(|e| format!("{e:?}"))
+        });
+    if let Err(e) = &sent {
+        warn!("cannot send a response: {e}");
+    }
+    sent.is_ok()
 }
 
 /// The daemon's ports.
@@ -613,6 +702,11 @@ pub fn run(config: DaemonConfig) -> Result<()> {
                 warn!("cannot wake clients: {e:?}");
             }
         } else if id.has_event_from(&tick_guard) {
+            if state.answer_waits() > 0
+                && let Err(e) = ports.response_notifier.notify()
+            {
+                warn!("cannot wake clients: {e:?}");
+            }
             state.housekeeping(&node, &ports.frames);
             systemd.alive(&state.status_line());
         }

@@ -431,6 +431,8 @@ impl Drop for Modeller {
 struct Announcer {
     publisher: Publisher<ipc::Service, ModelSummary, ()>,
     notifier: Notifier<ipc::Service>,
+    /// Wakes the daemon's own loop (it answers the clients waiting for a new model).
+    daemon: Notifier<ipc::Service>,
     _node: Node<ipc::Service>,
 }
 
@@ -454,9 +456,18 @@ impl Announcer {
         .notifier_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("cannot notify {}: {e:?}", names.model_updated()))?;
+        let daemon = services::with_retries(
+            || services::event(&node, &names.query(), Access::OpenOrCreate),
+            10,
+            retry,
+        )?
+        .notifier_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("cannot notify {}: {e:?}", names.query()))?;
         Ok(Self {
             publisher,
             notifier,
+            daemon,
             _node: node,
         })
     }
@@ -475,6 +486,9 @@ impl Announcer {
             warn!("cannot announce model {}: {e:?}", snapshot.version);
         } else if let Err(e) = self.notifier.notify() {
             warn!("cannot wake model watchers: {e:?}");
+        }
+        if let Err(e) = self.daemon.notify() {
+            warn!("cannot wake the daemon for its waiting clients: {e:?}");
         }
     }
 }

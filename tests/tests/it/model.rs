@@ -23,6 +23,13 @@ fn the_daemon_models_a_replayed_pile_and_answers_as_analyze_does() {
         }
         other => panic!("expected NoModel, got {other:?}"),
     }
+    // A client waits for the first model while the frames come.
+    let names = daemon.names.clone();
+    let waiter = std::thread::spawn(move || {
+        let c = stiction_client::QueryClient::connect(&names, None).unwrap();
+        c.wait_for_version(0, Duration::from_secs(60))
+            .map(|a| a.body)
+    });
     // Paced, so that the model's worker takes all three frames.
     let out = run(
         "stiction",
@@ -43,6 +50,15 @@ fn the_daemon_models_a_replayed_pile_and_answers_as_analyze_does() {
     );
     let status = daemon.status_when(Duration::from_secs(60), |s| s.model_version >= 1);
     assert_eq!(status.model_version, 1, "{status:?}");
+    assert_eq!(waiter.join().unwrap().unwrap(), 1);
+    // A wait with nothing coming ends at its deadline, said so.
+    match client.wait_for_version(1, Duration::from_millis(300)) {
+        Err(stiction_client::QueryError::Refused { status, body }) => {
+            assert_eq!(status, ResponseStatus::StaleModel);
+            assert!(body.age_ms.is_some(), "{body:?}");
+        }
+        other => panic!("expected StaleModel, got {other:?}"),
+    }
 
     let objects = client.objects(Duration::from_secs(2)).unwrap();
     assert_eq!(objects.header.model_version, 1);
