@@ -219,12 +219,6 @@ impl State {
         request: &QueryRequest,
         snapshot: Option<&Snapshot>,
     ) -> (ResponseStatus, Vec<u8>) {
-        let error = |message: String| {
-            encode_body(&ErrorBody {
-                message,
-                age_ms: None,
-            })
-        };
         if request.protocol_version != PROTOCOL_VERSION {
             self.bad_requests += 1;
             return (
@@ -329,12 +323,6 @@ impl State {
         request: &QueryRequest,
         snapshot: Option<&Snapshot>,
     ) -> (ResponseStatus, Vec<u8>) {
-        let error = |message: String| {
-            encode_body(&ErrorBody {
-                message,
-                age_ms: None,
-            })
-        };
         let Some(snapshot) = snapshot else {
             self.queries_answered += 1;
             return (
@@ -534,6 +522,14 @@ impl State {
         }
         self.camera_stalled = stalled;
     }
+}
+
+/// The body of an error answer.
+fn error(message: String) -> Vec<u8> {
+    encode_body(&ErrorBody {
+        message,
+        age_ms: None,
+    })
 }
 
 /// The longest a client may wait for a new model, ms.

@@ -24,7 +24,7 @@ use stiction_shared::services::{self, Access};
 use stiction_shared::{
     PROTOCOL_VERSION, QueryKind, QueryRequest, ResponseHeader, ResponseStatus, ServiceNames,
 };
-use stiction_tests::{Daemon, run, unique_prefix, wait_for};
+use stiction_tests::{Daemon, unique_prefix, wait_for};
 
 /// Restricts process `pid` (or, for `None`, the calling thread) to CPU `cpu`; best effort.
 fn pin(pid: Option<u32>, cpu: usize) {
@@ -145,23 +145,7 @@ fn main() {
     let dir = tempfile::tempdir().unwrap();
     let capture = stiction_tests::simulated_capture(dir.path(), 3, 6, 2);
     let daemon = Daemon::start("bench-q", "[model]\nfuse_frames = 2\n");
-    let out = run(
-        "stiction",
-        &[
-            "--prefix",
-            &daemon.prefix,
-            "replay",
-            capture.to_str().unwrap(),
-            "--rate",
-            "1",
-        ],
-        Duration::from_secs(30),
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    daemon.replay(&capture);
     let status = daemon.status_when(Duration::from_secs(120), |s| s.model_version >= 1);
     assert!(status.model_version >= 1, "the daemon built no model");
     if pinned {

@@ -282,6 +282,29 @@ impl Daemon {
         );
     }
 
+    /// Replays `recording` into it at its recorded pace (so that the model's worker takes
+    /// every frame) with `stiction replay`; panics with its stderr when that fails.
+    pub fn replay(&self, recording: &std::path::Path) {
+        let out = run(
+            "stiction",
+            &[
+                "--prefix",
+                &self.prefix,
+                "replay",
+                recording.to_str().unwrap(),
+                "--rate",
+                "1",
+            ],
+            Duration::from_secs(30),
+        );
+        assert!(
+            out.status.success(),
+            "stiction replay {}: {}",
+            recording.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+
     /// Its state directory.
     pub fn state_dir(&self) -> PathBuf {
         self.dir.path().join("state")

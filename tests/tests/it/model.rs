@@ -31,23 +31,7 @@ fn the_daemon_models_a_replayed_pile_and_answers_as_analyze_does() {
             .map(|a| a.body)
     });
     // Paced, so that the model's worker takes all three frames.
-    let out = run(
-        "stiction",
-        &[
-            "--prefix",
-            &daemon.prefix,
-            "replay",
-            capture.to_str().unwrap(),
-            "--rate",
-            "1",
-        ],
-        Duration::from_secs(30),
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    daemon.replay(&capture);
     let status = daemon.status_when(Duration::from_secs(60), |s| s.model_version >= 1);
     assert_eq!(status.model_version, 1, "{status:?}");
     assert_eq!(waiter.join().unwrap().unwrap(), 1);
@@ -147,46 +131,14 @@ fn the_daemon_models_a_replayed_pile_and_answers_as_analyze_does() {
     }
     // The same frames again show nothing changed: the model stands.
     let before = daemon.status().frames_accepted;
-    let out = run(
-        "stiction",
-        &[
-            "--prefix",
-            &daemon.prefix,
-            "replay",
-            capture.to_str().unwrap(),
-            "--rate",
-            "1",
-        ],
-        Duration::from_secs(30),
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    daemon.replay(&capture);
     let s = daemon.status_when(Duration::from_secs(10), |s| s.frames_accepted >= before + 3);
     std::thread::sleep(Duration::from_millis(500));
     assert_eq!(daemon.status().model_version, 1, "{s:?}");
     // Another pile in front of the camera is a change: a new model.
     let other_dir = tempfile::tempdir().unwrap();
     let other = stiction_tests::simulated_capture(other_dir.path(), 5, 4, 3);
-    let out = run(
-        "stiction",
-        &[
-            "--prefix",
-            &daemon.prefix,
-            "replay",
-            other.to_str().unwrap(),
-            "--rate",
-            "1",
-        ],
-        Duration::from_secs(30),
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    daemon.replay(&other);
     let s = daemon.status_when(Duration::from_secs(60), |s| s.model_version >= 2);
     assert_eq!(s.model_version, 2, "{s:?}");
     let ids: Vec<u64> = client
@@ -274,23 +226,7 @@ fn a_daemon_killed_mid_sequence_keeps_its_journal_and_its_ids() {
     let capture = stiction_tests::simulated_capture(dir.path(), 3, 4, 3);
     let mut daemon = Daemon::start("crash", "[model]\nfuse_frames = 3\n");
     let replay = |daemon: &Daemon| {
-        let out = run(
-            "stiction",
-            &[
-                "--prefix",
-                &daemon.prefix,
-                "replay",
-                capture.to_str().unwrap(),
-                "--rate",
-                "1",
-            ],
-            Duration::from_secs(30),
-        );
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        daemon.replay(&capture);
         let s = daemon.status_when(Duration::from_secs(60), |s| s.model_version >= 1);
         assert!(s.model_version >= 1, "{s:?}");
     };
