@@ -80,6 +80,16 @@ enum Command {
         #[arg(long)]
         verbose: bool,
     },
+    /// A removal sequence through a real daemon (built binaries needed): after each object
+    /// is taken out, is it gone, do the others keep their ids, and how much do their
+    /// efforts move.
+    Removal {
+        #[command(flatten)]
+        set: PileSet,
+        /// Frames of each state (the daemon fuses them all).
+        #[arg(long, default_value_t = 2)]
+        frames: usize,
+    },
     /// Segmentation against the simulator's labels, single frames and fused frames.
     Perception {
         #[command(flatten)]
@@ -142,6 +152,7 @@ fn main() -> ExitCode {
                 verbose,
             )
         }
+        Command::Removal { set, frames } => removal(&set, frames),
         Command::Perception {
             set,
             frames,
@@ -609,6 +620,175 @@ fn end_to_end(
         100.0 * at(0.5),
         100.0 * at(0.9),
         100.0 * good as f64 / piles.max(1) as f64
+    );
+    ExitCode::SUCCESS
+}
+
+/// The nearest true object (its id) to `com`, within 10 cm.
+fn nearest_true(truth: &stiction_sim::truth::Truth, com: [f64; 3]) -> Option<usize> {
+    truth
+        .objects
+        .iter()
+        .map(|o| {
+            let d: f64 = (0..3).map(|i| (o.centre_of_mass[i] - com[i]).powi(2)).sum();
+            (d.sqrt(), o.id)
+        })
+        .filter(|(d, _)| *d <= 0.10)
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, id)| id)
+}
+
+fn removal(set: &PileSet, frames: usize) -> ExitCode {
+    use std::time::Duration;
+    use stiction_client::FramePublisher;
+    use stiction_sim::output::{self, Options};
+    let catalogue = Catalogue::builtin();
+    println!(
+        "removal sequences through stictiond ({} objects, {frames} frames per state, fused); \
+         model objects are matched to the nearest true object (10 cm)\n",
+        set.objects
+    );
+    println!(
+        "{:>5} {:>4} {:>8} {:>7} {:>7} {:>10} {:>12} {:>13}",
+        "seed", "step", "removed", "version", "gone", "ids kept", "effort med %", "frames to see"
+    );
+    let (mut kept_all, mut total_all, mut gone_all, mut steps_all) = (0, 0, 0, 0);
+    let mut shifts = Vec::new();
+    for seed in set.first_seed..set.first_seed + set.piles {
+        let dir = tempfile::tempdir().expect("a temporary directory");
+        let options = Options {
+            seed,
+            objects: set.objects,
+            frames,
+            camera: output::default_camera(),
+            noise: stiction_sim::render::Noise::D435,
+            pose_known: true,
+            remove_sequence: true,
+            cap_n: None,
+            tolerance_n: 0.05,
+        };
+        let seq = match output::generate(&catalogue, &options, dir.path()) {
+            Ok(s) => s,
+            Err(e) => {
+                println!("{seed:>5} rejected: {e}");
+                continue;
+            }
+        };
+        let recorded: Vec<_> =
+            match stiction_client::recording::open(&dir.path().join(&seq.capture)) {
+                Ok(r) => r.filter_map(Result::ok).collect(),
+                Err(e) => {
+                    println!("{seed:>5} cannot read its capture: {e}");
+                    continue;
+                }
+            };
+        let daemon = stiction_tests::Daemon::start(
+            "eval-removal",
+            &format!("[model]\nfuse_frames = {frames}\n"),
+        );
+        let client = daemon.client();
+        let Ok(mut publisher) = FramePublisher::new(&daemon.names, None, recorded[0].depth.len())
+        else {
+            println!("{seed:>5} cannot publish frames");
+            continue;
+        };
+        let mut previous: Option<Vec<stiction_shared::query::ObjectReport>> = None;
+        let mut version = 0;
+        let mut sequence = 0;
+        for step in &seq.steps {
+            let mut seen_after = None;
+            for (k, f) in recorded
+                .iter()
+                .filter(|f| step.frames.contains(&f.header.sequence))
+                .enumerate()
+            {
+                sequence += 1;
+                let mut header = f.header;
+                header.sequence = sequence;
+                let _ = publisher.publish(header, &f.depth);
+                std::thread::sleep(Duration::from_millis(60));
+                seen_after.get_or_insert(k + 1);
+            }
+            let Ok(answer) = client.wait_for_version(version, Duration::from_secs(60)) else {
+                println!("{seed:>5} {:>4} no new model", step.step);
+                break;
+            };
+            version = answer.body;
+            let Ok(objects) = client.objects(Duration::from_secs(2)).map(|a| a.body) else {
+                break;
+            };
+            if let (Some(before), Some(removed)) = (&previous, step.removed) {
+                steps_all += 1;
+                // Gone: no object of the new model sits where the removed one was.
+                let removed_at = before
+                    .iter()
+                    .filter(|b| {
+                        seq.steps[step.step - 1]
+                            .ground_truth
+                            .objects
+                            .iter()
+                            .any(|o| {
+                                o.id == removed && {
+                                    let d: f64 = (0..3)
+                                        .map(|i| {
+                                            (o.centre_of_mass[i] - b.centre_of_mass[i]).powi(2)
+                                        })
+                                        .sum();
+                                    d.sqrt() <= 0.10
+                                }
+                            })
+                    })
+                    .map(|b| b.id)
+                    .collect::<Vec<_>>();
+                let gone = !objects.iter().any(|o| removed_at.contains(&o.id));
+                gone_all += usize::from(gone);
+                // Kept: objects of the old model on untouched true objects keep their ids.
+                let (mut kept, mut total) = (0, 0);
+                let mut moved = Vec::new();
+                for b in before.iter().filter(|b| !removed_at.contains(&b.id)) {
+                    let Some(t) =
+                        nearest_true(&seq.steps[step.step - 1].ground_truth, b.centre_of_mass)
+                    else {
+                        continue;
+                    };
+                    if t == removed {
+                        continue;
+                    }
+                    total += 1;
+                    if let Some(o) = objects.iter().find(|o| o.id == b.id) {
+                        kept += 1;
+                        let n = |x: &stiction_shared::query::ObjectReport| {
+                            x.effort.as_ref().and_then(|e| e.newtons[1])
+                        };
+                        if let (Some(a), Some(c)) = (n(b), n(o)) {
+                            // Relative to at least 1 N: a relaxed object's effort can be ~0.
+                            moved.push((c - a).abs() / a.max(1.0));
+                        }
+                    }
+                }
+                moved.sort_by(f64::total_cmp);
+                kept_all += kept;
+                total_all += total;
+                println!(
+                    "{seed:>5} {:>4} {removed:>8} {version:>7} {:>7} {:>10} {:>12.1} {:>13}",
+                    step.step,
+                    if gone { "yes" } else { "no" },
+                    format!("{kept}/{total}"),
+                    100.0 * quantile(&moved, 0.5),
+                    seen_after.unwrap_or(0).max(frames),
+                );
+                shifts.extend(moved);
+            }
+            previous = Some(objects);
+        }
+    }
+    shifts.sort_by(f64::total_cmp);
+    println!(
+        "\n{steps_all} removals: the removed object gone in {gone_all}; {kept_all} of {total_all} \
+         untouched objects kept their id; their efforts moved by a median {:.1} %, p90 {:.1} % \
+         (the model is rebuilt whole from new, noisy frames)",
+        100.0 * quantile(&shifts, 0.5),
+        100.0 * quantile(&shifts, 0.9)
     );
     ExitCode::SUCCESS
 }
