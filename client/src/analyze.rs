@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use serde_json::{Value, json};
 use stiction_service::mechanics::{Assessment, Limits, MechanicsParams};
-use stiction_service::perception::contacts::{ObjectContact, With};
+use stiction_service::perception::contacts::{self, ObjectContact, With};
 use stiction_service::perception::deproject::RayTable;
 use stiction_service::perception::objects::{Object, Shape};
 use stiction_service::perception::segment::{GROUND, NONE};
@@ -201,7 +201,8 @@ fn shape_json(o: &Object) -> Value {
     }
 }
 
-fn mean(points: &[[f64; 3]]) -> [f64; 3] {
+/// The mean of `points` (a contact patch's centre).
+pub fn mean(points: &[[f64; 3]]) -> [f64; 3] {
     let n = points.len().max(1) as f64;
     [0, 1, 2].map(|k| points.iter().map(|p| p[k]).sum::<f64>() / n)
 }
@@ -217,18 +218,8 @@ impl Report {
     fn object_json(&self, k: usize, o: &Object) -> Value {
         let a = &self.analysis;
         let m = &self.mechanics;
-        let contacts: Vec<Value> = a
-            .contacts
-            .iter()
-            .filter_map(|c| {
-                if c.object == o.label {
-                    Some(contact_json(c))
-                } else if c.with == With::Object(o.label) {
-                    c.reversed().map(|r| contact_json(&r))
-                } else {
-                    None
-                }
-            })
+        let contacts: Vec<Value> = contacts::seen_from(&a.contacts, o.label)
+            .map(|c| contact_json(&c))
             .collect();
         let mut out = json!({
             "id": o.label,
@@ -355,11 +346,7 @@ impl Report {
         );
         let m = &self.mechanics;
         for (k, o) in a.objects.iter().enumerate() {
-            let touching = a
-                .contacts
-                .iter()
-                .filter(|c| c.object == o.label || c.with == With::Object(o.label))
-                .count();
+            let touching = contacts::seen_from(&a.contacts, o.label).count();
             let (effort, direction, feasible) = match &m.assessments[k] {
                 Ok(e) => {
                     let n = |v: Option<f64>| v.map_or("held".to_string(), |v| format!("{v:.1}"));

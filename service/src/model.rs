@@ -34,8 +34,8 @@ use stiction_shared::{FrameHeader, ModelSummary, PROTOCOL_VERSION, ServiceNames}
 use tracing::{debug, warn};
 
 use crate::change::{ChangeParams, compare};
-use crate::mechanics::{Assessment, Limits, MechanicsParams};
-use crate::perception::contacts::With;
+use crate::mechanics::{self, Assessment, Limits, MechanicsParams};
+use crate::perception::contacts::{self, With};
 use crate::perception::deproject::RayTable;
 use crate::perception::{self, Analysis, PerceptionParams};
 use crate::pile::{self, PileMechanics};
@@ -107,19 +107,19 @@ pub struct Snapshot {
 }
 
 impl Snapshot {
-    /// The best extraction under `limits`: the feasible object of least expected effort
-    /// (objects of a pile that cannot stand as perceived are never chosen).
+    /// The best extraction under `limits`: the first of [`mechanics::rank`] if it is
+    /// feasible (objects of a pile that cannot stand as perceived never are).
     pub fn best(&self, limits: &Limits) -> Option<BestReport> {
-        let (k, a) = self
-            .assessments
-            .iter()
-            .enumerate()
-            .filter_map(|(k, a)| a.as_ref().map(|a| (k, a)))
-            .filter(|(_, a)| a.feasible(limits))
-            .min_by(|x, y| {
-                let n = |a: &Assessment| a.newtons[1].unwrap_or(f64::INFINITY);
-                n(x.1).total_cmp(&n(y.1))
-            })?;
+        let assessed = || {
+            self.assessments
+                .iter()
+                .enumerate()
+                .filter_map(|(k, a)| a.as_ref().map(|a| (k, a)))
+        };
+        let k = *mechanics::rank(assessed(), limits).first()?;
+        let a = self.assessments[k]
+            .as_ref()
+            .filter(|a| a.feasible(limits))?;
         let high = a.newtons[2]?;
         Some(BestReport {
             object: self.objects[k].id,
@@ -129,7 +129,7 @@ impl Snapshot {
             torque_nm: a.torque_nm,
             limits: [limits.max_force_n, limits.max_torque_nm],
             force_margin_n: limits.max_force_n - high,
-            candidates: self.assessments.iter().flatten().count() as u32,
+            candidates: assessed().count() as u32,
         })
     }
 
@@ -162,26 +162,15 @@ fn reports(
         .iter()
         .enumerate()
         .map(|(k, o)| {
-            let contacts = analysis
-                .contacts
-                .iter()
-                .filter_map(|c| {
-                    let seen = if c.object == o.label {
-                        Some(c.clone())
-                    } else if c.with == With::Object(o.label) {
-                        c.reversed()
-                    } else {
-                        None
-                    }?;
-                    Some(ContactReport {
-                        with: match seen.with {
-                            With::Ground => None,
-                            With::Object(l) => Some(id_of(l)),
-                        },
-                        kind: seen.kind().name().to_string(),
-                        points: seen.points.clone(),
-                        normal: seen.normal,
-                    })
+            let contacts = contacts::seen_from(&analysis.contacts, o.label)
+                .map(|seen| ContactReport {
+                    with: match seen.with {
+                        With::Ground => None,
+                        With::Object(l) => Some(id_of(l)),
+                    },
+                    kind: seen.kind().name().to_string(),
+                    normal: seen.normal,
+                    points: seen.points,
                 })
                 .collect();
             let (effort, effort_error, feasible, manifold) = match &mechanics.assessments[k] {
@@ -236,19 +225,17 @@ fn associate(analysis: &Analysis, known: &[Known], next_id: &mut u64) -> Vec<(u3
     let mut pairs = Vec::new();
     // Nearest pairs first, so that a near match is not lost to a far one.
     let mut candidates: Vec<(f64, u32, u64)> = Vec::new();
-    {
-        for o in &analysis.objects {
-            for p in known {
-                let d: f64 = (0..3)
-                    .map(|i| (o.centre_of_mass[i] - p.centre_of_mass[i]).powi(2))
-                    .sum::<f64>()
-                    .sqrt();
-                let reach = (0.5 * o.box_size[0].min(o.box_size[1]))
-                    .min(0.5 * p.extent[0].min(p.extent[1]))
-                    .max(ASSOCIATE_MIN_M);
-                if d <= reach {
-                    candidates.push((d, o.label, p.id));
-                }
+    for o in &analysis.objects {
+        for p in known {
+            let d: f64 = (0..3)
+                .map(|i| (o.centre_of_mass[i] - p.centre_of_mass[i]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            let reach = (0.5 * o.box_size[0].min(o.box_size[1]))
+                .min(0.5 * p.extent[0].min(p.extent[1]))
+                .max(ASSOCIATE_MIN_M);
+            if d <= reach {
+                candidates.push((d, o.label, p.id));
             }
         }
     }

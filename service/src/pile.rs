@@ -116,16 +116,13 @@ pub fn assess_model(
     let assessments: Vec<Result<Assessment, MechanicsError>> = (0..labels.len())
         .map(|t| mechanics::assess(&model, t, masses, None, along, params))
         .collect();
-    let ok: Vec<(usize, Assessment)> = assessments
-        .iter()
-        .enumerate()
-        .filter_map(|(i, a)| a.as_ref().ok().map(|a| (i, a.clone())))
-        .collect();
-    let only: Vec<Assessment> = ok.iter().map(|(_, a)| a.clone()).collect();
-    let ranking = mechanics::rank(&only, limits)
-        .into_iter()
-        .map(|k| ok[k].0)
-        .collect();
+    let ranking = mechanics::rank(
+        assessments
+            .iter()
+            .enumerate()
+            .filter_map(|(i, a)| a.as_ref().ok().map(|a| (i, a))),
+        limits,
+    );
     PileMechanics {
         labels,
         model,

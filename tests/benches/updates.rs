@@ -16,8 +16,6 @@ use stiction_service::mechanics::MechanicsParams;
 use stiction_service::perception::deproject::RayTable;
 use stiction_service::perception::{self, PerceptionParams};
 use stiction_service::pile;
-use stiction_sim::output::{self, Options};
-use stiction_sim::render::Noise;
 
 fn median_ms(repeat: usize, mut f: impl FnMut()) -> (f64, f64, f64) {
     f();
@@ -39,20 +37,8 @@ fn main() {
         .position(|a| a == "--repeat")
         .map_or(7, |i| args[i + 1].parse().expect("--repeat R"));
     let dir = tempfile::tempdir().unwrap();
-    let options = Options {
-        seed: 3,
-        objects: 6,
-        frames: 5,
-        camera: output::default_camera(),
-        noise: Noise::D435,
-        pose_known: true,
-        remove_sequence: true,
-        cap_n: None,
-        tolerance_n: 0.05,
-    };
     let started = Instant::now();
-    let catalogue = stiction_sim::catalogue::Catalogue::builtin();
-    let seq = output::generate(&catalogue, &options, dir.path()).expect("the simulator");
+    let seq = stiction_tests::simulated_sequence(dir.path(), 3, 6, 5, true).expect("the simulator");
     eprintln!(
         "simulated the pile and its removal sequence in {:.1} s",
         started.elapsed().as_secs_f64()

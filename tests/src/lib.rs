@@ -341,14 +341,16 @@ impl Daemon {
     }
 }
 
-/// Writes a simulated capture of pile `seed` (`objects` objects, `frames` frames, full D435
-/// noise, the default camera, its pose in the frames) into `dir`; returns its path.
-pub fn simulated_capture(
+/// Writes a simulated pile `seed` (`objects` objects, `frames` frames of every state, full
+/// D435 noise, the default camera, its pose in the frames, no hold tests) into `dir`; with
+/// `remove_sequence`, the objects are then taken out one by one, topmost first.
+pub fn simulated_sequence(
     dir: &std::path::Path,
     seed: u64,
     objects: usize,
     frames: usize,
-) -> PathBuf {
+    remove_sequence: bool,
+) -> Result<stiction_sim::output::Sequence, stiction_sim::output::OutputError> {
     use stiction_sim::output::{self, Options};
     let options = Options {
         seed,
@@ -357,12 +359,26 @@ pub fn simulated_capture(
         camera: output::default_camera(),
         noise: stiction_sim::render::Noise::D435,
         pose_known: true,
-        remove_sequence: false,
+        remove_sequence,
         cap_n: None,
         tolerance_n: 0.05,
     };
-    let catalogue = stiction_sim::catalogue::Catalogue::builtin();
-    let seq = output::generate(&catalogue, &options, dir).expect("the simulator writes the pile");
+    output::generate(
+        &stiction_sim::catalogue::Catalogue::builtin(),
+        &options,
+        dir,
+    )
+}
+
+/// [`simulated_sequence`] of one state; returns the capture's path.
+pub fn simulated_capture(
+    dir: &std::path::Path,
+    seed: u64,
+    objects: usize,
+    frames: usize,
+) -> PathBuf {
+    let seq = simulated_sequence(dir, seed, objects, frames, false)
+        .expect("the simulator writes the pile");
     dir.join(&seq.capture)
 }
 

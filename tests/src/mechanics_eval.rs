@@ -301,6 +301,7 @@ pub fn end_to_end(
     params: &MechanicsParams,
     true_density: bool,
 ) -> EndToEnd {
+    use stiction_service::perception::objects::ObjectParams;
     use stiction_service::pile;
     let analysis = &e.fused;
     let score = &e.score.fused;
@@ -309,7 +310,7 @@ pub fn end_to_end(
     if true_density {
         for o in &mut objects {
             if let Some((_, density)) = true_of(o.label).and_then(|t| e.masses.get(&t)) {
-                let [b0, b1] = [0.6, 1.3];
+                let [b0, b1] = ObjectParams::default().volume_band;
                 let v = o.volume_m3;
                 o.mass_kg = [v * b0 * density, v * density, v * b1 * density];
             }

@@ -210,10 +210,7 @@ fn report_json(o: &stiction_shared::query::ObjectReport) -> serde_json::Value {
         .contacts
         .iter()
         .map(|c| {
-            let n = c.points.len().max(1) as f64;
-            let point: Vec<f64> = (0..3)
-                .map(|k| c.points.iter().map(|p| p[k]).sum::<f64>() / n)
-                .collect();
+            let point = analyze::mean(&c.points);
             serde_json::json!({
                 "with": c.with.map_or(serde_json::json!("ground"), |w| serde_json::json!(w)),
                 "kind": c.kind,

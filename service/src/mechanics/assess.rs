@@ -306,20 +306,24 @@ pub fn assess(
     })
 }
 
-/// Indices of `assessments` ranked for extraction: feasible ones first, then those not
-/// relaxed, each by least expected effort; objects held beyond the cap last.
-pub fn rank(assessments: &[Assessment], limits: &Limits) -> Vec<usize> {
-    let mut order: Vec<usize> = (0..assessments.len()).collect();
-    let key = |a: &Assessment| {
-        (
-            !a.feasible(limits),
-            a.relaxed,
-            a.newtons[1].unwrap_or(f64::INFINITY),
-        )
-    };
-    order.sort_by(|&i, &j| {
-        let (a, b) = (key(&assessments[i]), key(&assessments[j]));
-        a.0.cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.total_cmp(&b.2))
-    });
-    order
+/// The `candidates` (each with its index) ranked for extraction, as their indices: feasible
+/// ones first, then those not relaxed, each by least expected effort; objects held beyond
+/// the cap last. Equal ones keep their order.
+pub fn rank<'a>(
+    candidates: impl IntoIterator<Item = (usize, &'a Assessment)>,
+    limits: &Limits,
+) -> Vec<usize> {
+    let mut keyed: Vec<(usize, (bool, bool, f64))> = candidates
+        .into_iter()
+        .map(|(i, a)| {
+            let key = (
+                !a.feasible(limits),
+                a.relaxed,
+                a.newtons[1].unwrap_or(f64::INFINITY),
+            );
+            (i, key)
+        })
+        .collect();
+    keyed.sort_by(|(_, a), (_, b)| a.0.cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.total_cmp(&b.2)));
+    keyed.into_iter().map(|(i, _)| i).collect()
 }

@@ -406,7 +406,6 @@ mod tests {
             };
             let (found, _, _) = manifold::refine(&mut p, d, hit, 8).unwrap();
             assert!(found.newtons.unwrap() <= start * (1.0 + 1e-6), "{d:?}");
-            // And where it stops no other direction is cheaper than the true least.
         }
     }
 
@@ -450,7 +449,7 @@ mod tests {
             .collect();
         // The top box (about 22 N) is cheaper than the stack's bottom.
         let roomy = Limits::default();
-        assert_eq!(rank(&all, &roomy), vec![1, 0]);
+        assert_eq!(rank(all.iter().enumerate(), &roomy), vec![1, 0]);
         // A gripper of 10 N can do neither; of 30 N only the top box.
         let weak = Limits {
             max_force_n: 10.0,

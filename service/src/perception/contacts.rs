@@ -185,6 +185,23 @@ impl ObjectContact {
     }
 }
 
+/// Every contact of object `label` in `contacts` (which hold each touching pair once), seen
+/// from it: its normal into it, the other side in `with`.
+pub fn seen_from(
+    contacts: &[ObjectContact],
+    label: u32,
+) -> impl Iterator<Item = ObjectContact> + '_ {
+    contacts.iter().filter_map(move |c| {
+        if c.object == label {
+            Some(c.clone())
+        } else if c.with == With::Object(label) {
+            c.reversed()
+        } else {
+            None
+        }
+    })
+}
+
 /// At most `keep` points of `points`: the extremes along evenly spread horizontal
 /// directions (and the lowest and highest), in the order found.
 fn extremes(points: &[[f64; 3]], keep: usize) -> Vec<[f64; 3]> {

@@ -641,8 +641,6 @@ fn nearest_true(truth: &stiction_sim::truth::Truth, com: [f64; 3]) -> Option<usi
 fn removal(set: &PileSet, frames: usize) -> ExitCode {
     use std::time::Duration;
     use stiction_client::FramePublisher;
-    use stiction_sim::output::{self, Options};
-    let catalogue = Catalogue::builtin();
     println!(
         "removal sequences through stictiond ({} objects, {frames} frames per state, fused); \
          model objects are matched to the nearest true object (10 cm)\n",
@@ -656,24 +654,14 @@ fn removal(set: &PileSet, frames: usize) -> ExitCode {
     let mut shifts = Vec::new();
     for seed in set.first_seed..set.first_seed + set.piles {
         let dir = tempfile::tempdir().expect("a temporary directory");
-        let options = Options {
-            seed,
-            objects: set.objects,
-            frames,
-            camera: output::default_camera(),
-            noise: stiction_sim::render::Noise::D435,
-            pose_known: true,
-            remove_sequence: true,
-            cap_n: None,
-            tolerance_n: 0.05,
-        };
-        let seq = match output::generate(&catalogue, &options, dir.path()) {
-            Ok(s) => s,
-            Err(e) => {
-                println!("{seed:>5} rejected: {e}");
-                continue;
-            }
-        };
+        let seq =
+            match stiction_tests::simulated_sequence(dir.path(), seed, set.objects, frames, true) {
+                Ok(s) => s,
+                Err(e) => {
+                    println!("{seed:>5} rejected: {e}");
+                    continue;
+                }
+            };
         let recorded: Vec<_> =
             match stiction_client::recording::open(&dir.path().join(&seq.capture)) {
                 Ok(r) => r.filter_map(Result::ok).collect(),
