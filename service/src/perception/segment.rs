@@ -23,7 +23,11 @@
 //!    boundary hardly.
 //! 8. The visible parts of a compound object (pallet boards, truss chords: parallel,
 //!    equally long, ends aligned, side by side) are merged.
-//! 9. A small region nearly touching a larger neighbour in space joins it (a side seen
+//! 9. The two sides of an object crossed by a closer one are merged: regions that both
+//!    disappear behind the same occluder, continue each other's surface across it, and
+//!    between which the image shows only the occluder (a board over a barrier, a pipe
+//!    across a log).
+//! 10. A small region nearly touching a larger neighbour in space joins it (a side seen
 //!    edge-on, cut off by its own steepness).
 
 use serde::Deserialize;
@@ -83,6 +87,14 @@ pub struct SegmentParams {
     pub absorb_area_m2: f64,
     /// ...when the median gap across their image boundary is at most this, m.
     pub absorb_gap_m: f64,
+    /// Two regions either side of a closer occluder (step 9) are one object when at most
+    /// this far apart (0: never), m...
+    pub bridge_max_gap_m: f64,
+    /// ...their surfaces next to the occluder are parallel within this, and the line
+    /// between them leaves those surfaces by at most this, degrees...
+    pub bridge_deg: f64,
+    /// ...plus this, m.
+    pub bridge_plane_m: f64,
 }
 
 impl Default for SegmentParams {
@@ -107,6 +119,9 @@ impl Default for SegmentParams {
             parts_min_length_m: 0.3,
             absorb_area_m2: 0.006,
             absorb_gap_m: 0.03,
+            bridge_max_gap_m: 0.5,
+            bridge_deg: 12.0,
+            bridge_plane_m: 0.015,
         }
     }
 }
@@ -559,12 +574,233 @@ pub fn segment(
     }
     let convex = merge_convex(labels, count, depth, points, normals, view, params);
     let parts = merge_parts(convex, points, params);
-    let mut seg = absorb_small(parts, depth, points, view, params);
+    let bridged = bridge_occlusions(parts, depth, points, view, params);
+    let mut seg = absorb_small(bridged, depth, points, view, params);
     seg.creases = crease;
     seg
 }
 
-/// Step 9: a small region beside a larger one, nearly touching it in space, is a piece of
+/// How far (pixels) past unlabelled pixels [`bridge_occlusions`] looks for the region
+/// beside a boundary pixel: depth edges leave a seam of pixels without data or normals.
+const OCCLUSION_REACH: usize = 4;
+
+/// At most this many boundary pixels of a region are compared in [`bridge_occlusions`].
+const BRIDGE_SAMPLES: usize = 160;
+
+/// Step 9: an object crossed by a closer one (a board lying over a barrier, a pipe across
+/// a log) is seen as two regions, one each side of the occluder. Two regions are merged
+/// when
+/// * both disappear behind the same closer region (their boundary with it is a depth jump
+///   towards the camera);
+/// * the image line between their nearest boundary pixels crosses only pixels closer to
+///   the camera than the surface spanning the two would be (no ground, nothing behind it:
+///   if the image shows what lies behind, the object is not there), at most half of them
+///   without data, and spans at most `bridge_max_gap_m`;
+/// * their surfaces next to the occluder (the points within a few centimetres of those
+///   pixels) are parallel within `bridge_deg`, and the line between them leaves those
+///   surfaces by at most `bridge_deg` plus `bridge_plane_m`;
+/// * a slender region (three times longer than wide) has the other on its axis: two boards
+///   lying side by side under a third are two boards.
+fn bridge_occlusions(
+    mut seg: Segmentation,
+    depth: &[f32],
+    points: &[[f32; 3]],
+    view: &View,
+    params: &SegmentParams,
+) -> Segmentation {
+    use nalgebra::Vector3;
+    if params.bridge_max_gap_m <= 0.0 || seg.count < 2 {
+        return seg;
+    }
+    let (w, h) = (view.width, view.height);
+    let g = gain(params);
+    let labels = &seg.labels;
+    let is_object = |l: u32| l != NONE && l != GROUND;
+    // The pixels of each region that lie beside a closer region: (region, occluder).
+    let mut occluded: std::collections::HashMap<(u32, u32), Vec<usize>> = Default::default();
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            let a = labels[i];
+            if !is_object(a) {
+                continue;
+            }
+            for (du, dv) in [(1isize, 0isize), (-1, 0), (0, 1), (0, -1)] {
+                for k in 1..=OCCLUSION_REACH as isize {
+                    let (uu, vv) = (u as isize + du * k, v as isize + dv * k);
+                    if uu < 0 || vv < 0 || uu >= w as isize || vv >= h as isize {
+                        break;
+                    }
+                    let j = vv as usize * w + uu as usize;
+                    let c = labels[j];
+                    if c == NONE {
+                        continue;
+                    }
+                    if is_object(c)
+                        && c != a
+                        && depth[j] < depth[i] - jump(view, params, g, depth[i], k as usize)
+                    {
+                        occluded.entry((a, c)).or_default().push(i);
+                    }
+                    break;
+                }
+            }
+        }
+    }
+    let mut behind: std::collections::BTreeMap<u32, Vec<u32>> = Default::default();
+    for &(a, c) in occluded.keys() {
+        if occluded[&(a, c)].len() >= 3 {
+            behind.entry(c).or_default().push(a);
+        }
+    }
+    let shapes = parts(labels, seg.count, points);
+    let point = |i: usize| {
+        let p = points[i];
+        Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
+    };
+    let patch_m = 0.06;
+    // The plane (centroid, unit normal) of a region's points within `patch_m` of `centre`.
+    let patch = |region: u32, centre: Vector3<f64>| -> Option<(Vector3<f64>, Vector3<f64>)> {
+        let (mut sum, mut count) = (Vector3::zeros(), 0usize);
+        let mut near = Vec::new();
+        for (i, &l) in labels.iter().enumerate() {
+            if l == region {
+                let p = point(i);
+                if (p - centre).norm_squared() <= patch_m * patch_m {
+                    sum += p;
+                    count += 1;
+                    near.push(p);
+                }
+            }
+        }
+        if count < 10 {
+            return None;
+        }
+        let mean = sum / count as f64;
+        let scatter = near
+            .iter()
+            .fold(nalgebra::Matrix3::zeros(), |m, p| m + (p - mean) * (p - mean).transpose());
+        let e = scatter.symmetric_eigen();
+        let k = e.eigenvalues.imin();
+        Some((mean, e.eigenvectors.column(k).into_owned()))
+    };
+    let sin_deg = params.bridge_deg.to_radians().sin();
+    let cos_deg = params.bridge_deg.to_radians().cos();
+    // A slender region's axis line passes within half its width (plus the plane
+    // tolerance) of the other region's centroid.
+    let on_axis = |s: &Part, other: &Part| {
+        let length = s.along.1 - s.along.0;
+        if length < 3.0 * s.width {
+            return true;
+        }
+        let d = other.centroid - s.centroid;
+        (d - s.axis * d.dot(&s.axis)).norm() <= 0.5 * s.width + params.bridge_plane_m
+    };
+    let mut sets = UnionFind::new(seg.count as usize + 1);
+    for (&c, regions) in &behind {
+        for (x, &a) in regions.iter().enumerate() {
+            for &b in &regions[x + 1..] {
+                if sets.find(a) == sets.find(b) {
+                    continue;
+                }
+                let (Some(sa), Some(sb)) = (shapes[a as usize], shapes[b as usize]) else {
+                    continue;
+                };
+                if !on_axis(&sa, &sb) || !on_axis(&sb, &sa) {
+                    continue;
+                }
+                // The nearest pair of boundary pixels, in the image.
+                let sample = |list: &Vec<usize>| -> Vec<usize> {
+                    let stride = list.len().div_ceil(BRIDGE_SAMPLES).max(1);
+                    list.iter().step_by(stride).copied().collect()
+                };
+                let (ea, eb) = (sample(&occluded[&(a, c)]), sample(&occluded[&(b, c)]));
+                let mut nearest = (usize::MAX, 0, 0);
+                for &i in &ea {
+                    for &j in &eb {
+                        let (du, dv) = ((i % w).abs_diff(j % w), (i / w).abs_diff(j / w));
+                        let d2 = du * du + dv * dv;
+                        if d2 < nearest.0 {
+                            nearest = (d2, i, j);
+                        }
+                    }
+                }
+                let (_, i, j) = nearest;
+                let (pa, pb) = (point(i), point(j));
+                let gap = (pb - pa).norm();
+                if gap > params.bridge_max_gap_m {
+                    continue;
+                }
+                if !hidden_between(labels, depth, view, params, (a, i), (b, j)) {
+                    continue;
+                }
+                let (Some((ca, na)), Some((cb, nb))) = (patch(a, pa), patch(b, pb)) else {
+                    continue;
+                };
+                let cos = na.dot(&nb);
+                if cos.abs() < cos_deg {
+                    continue;
+                }
+                let normal = (na + nb * cos.signum()).normalize();
+                let d = cb - ca;
+                if d.dot(&normal).abs() <= params.bridge_plane_m + d.norm() * sin_deg {
+                    sets.union(a, b);
+                }
+            }
+        }
+    }
+    seg.count = relabel(&mut seg.labels, seg.count, |l| sets.find(l));
+    seg
+}
+
+/// Whether the image line from pixel `i` of region `a` to pixel `j` of region `b` crosses
+/// only pixels closer to the camera than the surface between them (its depth interpolated
+/// as a plane's, linearly in 1/z), or without data, those at most half.
+fn hidden_between(
+    labels: &[u32],
+    depth: &[f32],
+    view: &View,
+    params: &SegmentParams,
+    (a, i): (u32, usize),
+    (b, j): (u32, usize),
+) -> bool {
+    let w = view.width;
+    let (u0, v0, u1, v1) = (
+        (i % w) as f64,
+        (i / w) as f64,
+        (j % w) as f64,
+        (j / w) as f64,
+    );
+    let steps = (u1 - u0).abs().max((v1 - v0).abs()).ceil() as usize;
+    let (inv0, inv1) = (1.0 / depth[i] as f64, 1.0 / depth[j] as f64);
+    let g = gain(params);
+    let (mut closer, mut empty) = (0usize, 0usize);
+    for s in 1..steps {
+        let t = s as f64 / steps as f64;
+        let (u, v) = (u0 + t * (u1 - u0), v0 + t * (v1 - v0));
+        let k = v.round() as usize * w + u.round() as usize;
+        let l = labels[k];
+        if l == a || l == b {
+            continue;
+        }
+        if l == NONE {
+            empty += 1;
+            continue;
+        }
+        if l == GROUND {
+            return false;
+        }
+        let z = 1.0 / (inv0 + t * (inv1 - inv0));
+        if (depth[k] as f64) < z - jump(view, params, g, z as f32, 1) as f64 {
+            closer += 1;
+        } else {
+            return false;
+        }
+    }
+    closer > 0 && empty <= closer
+}
+
+/// Step 10: a small region beside a larger one, nearly touching it in space, is a piece of
 /// it: a side seen edge-on, cut off by its own steepness. It joins the neighbour it shares
 /// the longest image boundary with, when the median gap across that boundary is at most
 /// `absorb_gap_m`.
