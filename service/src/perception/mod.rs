@@ -22,6 +22,7 @@ use stiction_shared::FrameHeader;
 pub mod contacts;
 pub mod deproject;
 pub mod fuse;
+mod merge;
 pub mod objects;
 pub mod plane;
 pub mod segment;

@@ -21,18 +21,21 @@
 //! 7. Regions whose common boundary is, on average over all its pixel pairs, not concave
 //!    are merged: a crease test between two pixels can be fooled by noise, the mean over a
 //!    boundary hardly.
-//! 8. The visible parts of a compound object (pallet boards, truss chords: parallel,
-//!    equally long, ends aligned, side by side) are merged.
-//! 9. The two sides of an object crossed by a closer one are merged: regions that both
+//! 8. The two sides of an object crossed by a closer one are merged: regions that both
 //!    disappear behind the same occluder, continue each other's surface across it, and
 //!    between which the image shows only the occluder (a board over a barrier, a pipe
 //!    across a log).
+//! 9. The visible parts of a compound object (pallet boards, truss chords: parallel,
+//!    equally long, ends aligned or hidden, side by side) are merged.
 //! 10. A small region nearly touching a larger neighbour in space joins it (a side seen
 //!    edge-on, cut off by its own steepness).
+//!
+//! Steps 8–10 are in `merge.rs`.
 
 use serde::Deserialize;
 
 use super::NoiseModel;
+use super::merge;
 use super::plane::Plane;
 
 /// The label of a pixel on the support plane.
@@ -219,14 +222,14 @@ fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
 
 /// The largest depth step between two pixels `k` apart that is still one surface, m, at
 /// depth `z` (σ already reduced by the smoothing `gain`).
-fn jump(view: &View, params: &SegmentParams, gain: f64, z: f32, k: usize) -> f32 {
+pub(super) fn jump(view: &View, params: &SegmentParams, gain: f64, z: f32, k: usize) -> f32 {
     let z = z as f64;
     (params.jump_sigmas * view.sigma_m(z) / gain + k as f64 * params.jump_slope * z / view.fx)
         as f32
 }
 
 /// The smoothing's noise reduction.
-fn gain(params: &SegmentParams) -> f64 {
+pub(super) fn gain(params: &SegmentParams) -> f64 {
     (2 * params.smoothing_radius + 1) as f64
 }
 
@@ -341,20 +344,20 @@ pub struct Segmentation {
 }
 
 /// Disjoint sets over pixel indices, by size, with path halving.
-struct UnionFind {
+pub(super) struct UnionFind {
     parent: Vec<u32>,
     size: Vec<u32>,
 }
 
 impl UnionFind {
-    fn new(n: usize) -> Self {
+    pub(super) fn new(n: usize) -> Self {
         Self {
             parent: (0..n as u32).collect(),
             size: vec![1; n],
         }
     }
 
-    fn find(&mut self, mut x: u32) -> u32 {
+    pub(super) fn find(&mut self, mut x: u32) -> u32 {
         while self.parent[x as usize] != x {
             let p = self.parent[x as usize];
             self.parent[x as usize] = self.parent[p as usize];
@@ -363,7 +366,7 @@ impl UnionFind {
         x
     }
 
-    fn union(&mut self, a: u32, b: u32) {
+    pub(super) fn union(&mut self, a: u32, b: u32) {
         let (a, b) = (self.find(a), self.find(b));
         if a == b {
             return;
@@ -573,419 +576,10 @@ pub fn segment(
         frontier.retain(|&i| labels[i] == NONE);
     }
     let convex = merge_convex(labels, count, depth, points, normals, view, params);
-    let parts = merge_parts(convex, points, params);
-    let bridged = bridge_occlusions(parts, depth, points, view, params);
-    let mut seg = absorb_small(bridged, depth, points, view, params);
+    let bridged = merge::bridge_occlusions(convex, depth, points, view, params);
+    let parts = merge::merge_parts(bridged, depth, points, view, params);
+    let mut seg = merge::absorb_small(parts, depth, points, view, params);
     seg.creases = crease;
-    seg
-}
-
-/// How far (pixels) past unlabelled pixels [`bridge_occlusions`] looks for the region
-/// beside a boundary pixel: depth edges leave a seam of pixels without data or normals.
-const OCCLUSION_REACH: usize = 4;
-
-/// At most this many boundary pixels of a region are compared in [`bridge_occlusions`].
-const BRIDGE_SAMPLES: usize = 160;
-
-/// Step 9: an object crossed by a closer one (a board lying over a barrier, a pipe across
-/// a log) is seen as two regions, one each side of the occluder. Two regions are merged
-/// when
-/// * both disappear behind the same closer region (their boundary with it is a depth jump
-///   towards the camera);
-/// * the image line between their nearest boundary pixels crosses only pixels closer to
-///   the camera than the surface spanning the two would be (no ground, nothing behind it:
-///   if the image shows what lies behind, the object is not there), at most half of them
-///   without data, and spans at most `bridge_max_gap_m`;
-/// * their surfaces next to the occluder (the points within a few centimetres of those
-///   pixels) are parallel within `bridge_deg`, and the line between them leaves those
-///   surfaces by at most `bridge_deg` plus `bridge_plane_m`;
-/// * a slender region (three times longer than wide) has the other on its axis: two boards
-///   lying side by side under a third are two boards.
-fn bridge_occlusions(
-    mut seg: Segmentation,
-    depth: &[f32],
-    points: &[[f32; 3]],
-    view: &View,
-    params: &SegmentParams,
-) -> Segmentation {
-    use nalgebra::Vector3;
-    if params.bridge_max_gap_m <= 0.0 || seg.count < 2 {
-        return seg;
-    }
-    let (w, h) = (view.width, view.height);
-    let g = gain(params);
-    let labels = &seg.labels;
-    let is_object = |l: u32| l != NONE && l != GROUND;
-    // The pixels of each region that lie beside a closer region: (region, occluder).
-    let mut occluded: std::collections::HashMap<(u32, u32), Vec<usize>> = Default::default();
-    for v in 0..h {
-        for u in 0..w {
-            let i = v * w + u;
-            let a = labels[i];
-            if !is_object(a) {
-                continue;
-            }
-            for (du, dv) in [(1isize, 0isize), (-1, 0), (0, 1), (0, -1)] {
-                for k in 1..=OCCLUSION_REACH as isize {
-                    let (uu, vv) = (u as isize + du * k, v as isize + dv * k);
-                    if uu < 0 || vv < 0 || uu >= w as isize || vv >= h as isize {
-                        break;
-                    }
-                    let j = vv as usize * w + uu as usize;
-                    let c = labels[j];
-                    if c == NONE {
-                        continue;
-                    }
-                    if is_object(c)
-                        && c != a
-                        && depth[j] < depth[i] - jump(view, params, g, depth[i], k as usize)
-                    {
-                        occluded.entry((a, c)).or_default().push(i);
-                    }
-                    break;
-                }
-            }
-        }
-    }
-    let mut behind: std::collections::BTreeMap<u32, Vec<u32>> = Default::default();
-    for &(a, c) in occluded.keys() {
-        if occluded[&(a, c)].len() >= 3 {
-            behind.entry(c).or_default().push(a);
-        }
-    }
-    let shapes = parts(labels, seg.count, points);
-    let point = |i: usize| {
-        let p = points[i];
-        Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
-    };
-    let patch_m = 0.06;
-    // The plane (centroid, unit normal) of a region's points within `patch_m` of `centre`.
-    let patch = |region: u32, centre: Vector3<f64>| -> Option<(Vector3<f64>, Vector3<f64>)> {
-        let (mut sum, mut count) = (Vector3::zeros(), 0usize);
-        let mut near = Vec::new();
-        for (i, &l) in labels.iter().enumerate() {
-            if l == region {
-                let p = point(i);
-                if (p - centre).norm_squared() <= patch_m * patch_m {
-                    sum += p;
-                    count += 1;
-                    near.push(p);
-                }
-            }
-        }
-        if count < 10 {
-            return None;
-        }
-        let mean = sum / count as f64;
-        let scatter = near
-            .iter()
-            .fold(nalgebra::Matrix3::zeros(), |m, p| m + (p - mean) * (p - mean).transpose());
-        let e = scatter.symmetric_eigen();
-        let k = e.eigenvalues.imin();
-        Some((mean, e.eigenvectors.column(k).into_owned()))
-    };
-    let sin_deg = params.bridge_deg.to_radians().sin();
-    let cos_deg = params.bridge_deg.to_radians().cos();
-    // A slender region's axis line passes within half its width (plus the plane
-    // tolerance) of the other region's centroid.
-    let on_axis = |s: &Part, other: &Part| {
-        let length = s.along.1 - s.along.0;
-        if length < 3.0 * s.width {
-            return true;
-        }
-        let d = other.centroid - s.centroid;
-        (d - s.axis * d.dot(&s.axis)).norm() <= 0.5 * s.width + params.bridge_plane_m
-    };
-    let mut sets = UnionFind::new(seg.count as usize + 1);
-    for (&c, regions) in &behind {
-        for (x, &a) in regions.iter().enumerate() {
-            for &b in &regions[x + 1..] {
-                if sets.find(a) == sets.find(b) {
-                    continue;
-                }
-                let (Some(sa), Some(sb)) = (shapes[a as usize], shapes[b as usize]) else {
-                    continue;
-                };
-                if !on_axis(&sa, &sb) || !on_axis(&sb, &sa) {
-                    continue;
-                }
-                // The nearest pair of boundary pixels, in the image.
-                let sample = |list: &Vec<usize>| -> Vec<usize> {
-                    let stride = list.len().div_ceil(BRIDGE_SAMPLES).max(1);
-                    list.iter().step_by(stride).copied().collect()
-                };
-                let (ea, eb) = (sample(&occluded[&(a, c)]), sample(&occluded[&(b, c)]));
-                let mut nearest = (usize::MAX, 0, 0);
-                for &i in &ea {
-                    for &j in &eb {
-                        let (du, dv) = ((i % w).abs_diff(j % w), (i / w).abs_diff(j / w));
-                        let d2 = du * du + dv * dv;
-                        if d2 < nearest.0 {
-                            nearest = (d2, i, j);
-                        }
-                    }
-                }
-                let (_, i, j) = nearest;
-                let (pa, pb) = (point(i), point(j));
-                let gap = (pb - pa).norm();
-                if gap > params.bridge_max_gap_m {
-                    continue;
-                }
-                if !hidden_between(labels, depth, view, params, (a, i), (b, j)) {
-                    continue;
-                }
-                let (Some((ca, na)), Some((cb, nb))) = (patch(a, pa), patch(b, pb)) else {
-                    continue;
-                };
-                let cos = na.dot(&nb);
-                if cos.abs() < cos_deg {
-                    continue;
-                }
-                let normal = (na + nb * cos.signum()).normalize();
-                let d = cb - ca;
-                if d.dot(&normal).abs() <= params.bridge_plane_m + d.norm() * sin_deg {
-                    sets.union(a, b);
-                }
-            }
-        }
-    }
-    seg.count = relabel(&mut seg.labels, seg.count, |l| sets.find(l));
-    seg
-}
-
-/// Whether the image line from pixel `i` of region `a` to pixel `j` of region `b` crosses
-/// only pixels closer to the camera than the surface between them (its depth interpolated
-/// as a plane's, linearly in 1/z), or without data, those at most half.
-fn hidden_between(
-    labels: &[u32],
-    depth: &[f32],
-    view: &View,
-    params: &SegmentParams,
-    (a, i): (u32, usize),
-    (b, j): (u32, usize),
-) -> bool {
-    let w = view.width;
-    let (u0, v0, u1, v1) = (
-        (i % w) as f64,
-        (i / w) as f64,
-        (j % w) as f64,
-        (j / w) as f64,
-    );
-    let steps = (u1 - u0).abs().max((v1 - v0).abs()).ceil() as usize;
-    let (inv0, inv1) = (1.0 / depth[i] as f64, 1.0 / depth[j] as f64);
-    let g = gain(params);
-    let (mut closer, mut empty) = (0usize, 0usize);
-    for s in 1..steps {
-        let t = s as f64 / steps as f64;
-        let (u, v) = (u0 + t * (u1 - u0), v0 + t * (v1 - v0));
-        let k = v.round() as usize * w + u.round() as usize;
-        let l = labels[k];
-        if l == a || l == b {
-            continue;
-        }
-        if l == NONE {
-            empty += 1;
-            continue;
-        }
-        if l == GROUND {
-            return false;
-        }
-        let z = 1.0 / (inv0 + t * (inv1 - inv0));
-        if (depth[k] as f64) < z - jump(view, params, g, z as f32, 1) as f64 {
-            closer += 1;
-        } else {
-            return false;
-        }
-    }
-    closer > 0 && empty <= closer
-}
-
-/// Step 10: a small region beside a larger one, nearly touching it in space, is a piece of
-/// it: a side seen edge-on, cut off by its own steepness. It joins the neighbour it shares
-/// the longest image boundary with, when the median gap across that boundary is at most
-/// `absorb_gap_m`.
-fn absorb_small(
-    mut seg: Segmentation,
-    depth: &[f32],
-    points: &[[f32; 3]],
-    view: &View,
-    params: &SegmentParams,
-) -> Segmentation {
-    let (w, h) = (view.width, view.height);
-    let n = seg.count as usize + 1;
-    let is_object = |l: u32| l != NONE && l != GROUND;
-    let mut area = vec![0.0f64; n];
-    for (&l, &z) in seg.labels.iter().zip(depth) {
-        if is_object(l) {
-            area[l as usize] += (z as f64 / view.fx).powi(2);
-        }
-    }
-    // Gaps across each boundary, per (small, other) pair.
-    let mut gaps: std::collections::HashMap<(u32, u32), Vec<f32>> = Default::default();
-    for v in 0..h {
-        for u in 0..w {
-            let i = v * w + u;
-            let a = seg.labels[i];
-            if !is_object(a) {
-                continue;
-            }
-            for j in [i + 1, i + w] {
-                if (j == i + 1 && u + 1 >= w) || (j == i + w && v + 1 >= h) {
-                    continue;
-                }
-                let b = seg.labels[j];
-                if !is_object(b) || b == a {
-                    continue;
-                }
-                let d = sub(points[i], points[j]);
-                let gap = dot(d, d).sqrt();
-                for (small, other) in [(a, b), (b, a)] {
-                    if area[small as usize] < params.absorb_area_m2
-                        && area[other as usize] > area[small as usize]
-                    {
-                        gaps.entry((small, other)).or_default().push(gap);
-                    }
-                }
-            }
-        }
-    }
-    let mut into = vec![0u32; n];
-    let mut best_len = vec![0usize; n];
-    for ((small, other), mut g) in gaps {
-        g.sort_by(f32::total_cmp);
-        let median = g[g.len() / 2] as f64;
-        if median <= params.absorb_gap_m && g.len() > best_len[small as usize] {
-            best_len[small as usize] = g.len();
-            into[small as usize] = other;
-        }
-    }
-    // Follow chains (a small piece into a piece that itself joins another).
-    let target = |mut l: u32| {
-        for _ in 0..n {
-            if into[l as usize] == 0 {
-                break;
-            }
-            l = into[l as usize];
-        }
-        l
-    };
-    seg.count = relabel(&mut seg.labels, seg.count, target);
-    seg
-}
-
-/// The shape of a region that [`merge_parts`] compares.
-#[derive(Debug, Clone, Copy)]
-struct Part {
-    centroid: nalgebra::Vector3<f64>,
-    /// Unit major axis.
-    axis: nalgebra::Vector3<f64>,
-    /// Extent along the axis, from the centroid: (min, max), m.
-    along: (f64, f64),
-    /// Extent across (along the second axis), m.
-    width: f64,
-}
-
-fn parts(labels: &[u32], count: u32, points: &[[f32; 3]]) -> Vec<Option<Part>> {
-    use nalgebra::{Matrix3, Vector3};
-    let n = count as usize + 1;
-    let mut sum = vec![Vector3::zeros(); n];
-    let mut pixels = vec![0usize; n];
-    for (&l, p) in labels.iter().zip(points) {
-        if l != NONE && l != GROUND {
-            sum[l as usize] += Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-            pixels[l as usize] += 1;
-        }
-    }
-    let centroid: Vec<Vector3<f64>> = (0..n).map(|l| sum[l] / pixels[l].max(1) as f64).collect();
-    let mut scatter = vec![Matrix3::zeros(); n];
-    for (&l, p) in labels.iter().zip(points) {
-        if l != NONE && l != GROUND {
-            let d = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64) - centroid[l as usize];
-            scatter[l as usize] += d * d.transpose();
-        }
-    }
-    let axes: Vec<Option<(Vector3<f64>, Vector3<f64>)>> = (0..n)
-        .map(|l| {
-            if l == 0 || pixels[l] < 10 {
-                return None;
-            }
-            let e = scatter[l].symmetric_eigen();
-            let mut order = [0, 1, 2];
-            order.sort_by(|&a, &b| e.eigenvalues[b].total_cmp(&e.eigenvalues[a]));
-            Some((
-                e.eigenvectors.column(order[0]).into_owned(),
-                e.eigenvectors.column(order[1]).into_owned(),
-            ))
-        })
-        .collect();
-    let mut extent = vec![(f64::INFINITY, f64::NEG_INFINITY, 0.0f64, 0.0f64); n];
-    for (&l, p) in labels.iter().zip(points) {
-        if l == NONE || l == GROUND {
-            continue;
-        }
-        if let Some((a, b)) = axes[l as usize] {
-            let d = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64) - centroid[l as usize];
-            let e = &mut extent[l as usize];
-            let (x, y) = (d.dot(&a), d.dot(&b));
-            e.0 = e.0.min(x);
-            e.1 = e.1.max(x);
-            e.2 = e.2.min(y);
-            e.3 = e.3.max(y);
-        }
-    }
-    (0..n)
-        .map(|l| {
-            axes[l].map(|(axis, _)| Part {
-                centroid: centroid[l],
-                axis,
-                along: (extent[l].0, extent[l].1),
-                width: extent[l].3 - extent[l].2,
-            })
-        })
-        .collect()
-}
-
-/// Step 8: the visible parts of one compound object — a pallet's deck boards, a truss's
-/// chords — are separate regions with nothing between them but gaps. Long, slender regions
-/// that are parallel, as long as each other, with their ends aligned and close side by
-/// side are taken as parts of one object: loose debris of equal length lying exactly side
-/// by side is rarer than a pallet.
-fn merge_parts(mut seg: Segmentation, points: &[[f32; 3]], params: &SegmentParams) -> Segmentation {
-    let parts = parts(&seg.labels, seg.count, points);
-    let cos_parallel = params.parts_parallel_deg.to_radians().cos();
-    let tol = params.parts_end_m;
-    let slender = |p: &Part| {
-        let length = p.along.1 - p.along.0;
-        length >= params.parts_min_length_m && length >= 3.0 * p.width
-    };
-    let mut sets = UnionFind::new(seg.count as usize + 1);
-    for a in 1..=seg.count as usize {
-        let Some(pa) = parts[a].filter(slender) else {
-            continue;
-        };
-        for (b, pb) in parts.iter().enumerate().skip(a + 1) {
-            let Some(pb) = pb.filter(slender) else {
-                continue;
-            };
-            if pa.axis.dot(&pb.axis).abs() < cos_parallel {
-                continue;
-            }
-            // b's extent along a's axis, from a's centroid.
-            let offset = (pb.centroid - pa.centroid).dot(&pa.axis);
-            let sign = pa.axis.dot(&pb.axis).signum();
-            let (b0, b1) = if sign > 0.0 {
-                (offset + pb.along.0, offset + pb.along.1)
-            } else {
-                (offset - pb.along.1, offset - pb.along.0)
-            };
-            let aligned = (b0 - pa.along.0).abs() <= tol && (b1 - pa.along.1).abs() <= tol;
-            let across = pb.centroid - pa.centroid - pa.axis * offset;
-            if aligned && across.norm() <= params.parts_max_gap_m {
-                sets.union(a as u32, b as u32);
-            }
-        }
-    }
-    seg.count = relabel(&mut seg.labels, seg.count, |l| sets.find(l));
     seg
 }
 
@@ -1037,7 +631,7 @@ fn merge_convex(
 /// Renumbers the objects of `labels` (1..=count) so that each takes the number of its
 /// group, `root(label)` naming the group, numbered 1.. in order of first label; returns the
 /// number of groups. Ground and no-data pixels stay as they are.
-fn relabel(labels: &mut [u32], count: u32, mut root: impl FnMut(u32) -> u32) -> u32 {
+pub(super) fn relabel(labels: &mut [u32], count: u32, mut root: impl FnMut(u32) -> u32) -> u32 {
     let mut new_id = vec![0u32; count as usize + 1];
     let mut groups = 0;
     for l in 1..=count {

@@ -1,0 +1,532 @@
+//! The region-merging rules of segmentation (steps 8–10 of [`super::segment`]): what the
+//! pixel-level steps leave as separate regions but is one object — the two sides of an
+//! object crossed by a closer one, the boards of a pallet, a side seen edge-on.
+//!
+//! Every rule looks at the boundaries between regions: the pairs of pixels of two regions
+//! that face each other in the image, across at most [`REACH`] pixels without a label
+//! (a depth edge leaves a seam without data or normals).
+
+use std::collections::HashMap;
+
+use nalgebra::{Matrix3, Vector3};
+
+use super::segment::{
+    GROUND, NONE, SegmentParams, Segmentation, UnionFind, View, gain, jump, relabel,
+};
+
+/// How far (pixels) across unlabelled pixels a boundary pixel's neighbour is looked for.
+const REACH: usize = 4;
+
+/// At most this many boundary pixels of a region are compared when bridging.
+const BRIDGE_SAMPLES: usize = 160;
+
+/// Points within this of a boundary pixel make the surface there, m.
+const PATCH_M: f64 = 0.06;
+
+fn is_object(l: u32) -> bool {
+    l != NONE && l != GROUND
+}
+
+fn point(points: &[[f32; 3]], i: usize) -> Vector3<f64> {
+    let p = points[i];
+    Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
+}
+
+/// Two pixels of different regions facing each other in the image.
+#[derive(Debug, Clone, Copy)]
+struct Facing {
+    /// The pixel of the region with the smaller label.
+    i: usize,
+    /// The other region's.
+    j: usize,
+    /// Pixels between them, 1..=REACH.
+    k: u8,
+}
+
+/// The boundaries of a segmentation, and what the rules need of its regions.
+struct Regions<'a> {
+    labels: &'a [u32],
+    depth: &'a [f32],
+    points: &'a [[f32; 3]],
+    view: &'a View,
+    params: &'a SegmentParams,
+    /// Per pair of regions (smaller label first), their facing pixels.
+    between: HashMap<(u32, u32), Vec<Facing>>,
+    /// Each region's image bounding box: (u0, v0, u1, v1), inclusive.
+    bbox: Vec<(usize, usize, usize, usize)>,
+    /// Each region's surface seen, m².
+    area: Vec<f64>,
+}
+
+impl<'a> Regions<'a> {
+    fn new(
+        seg: &'a Segmentation,
+        depth: &'a [f32],
+        points: &'a [[f32; 3]],
+        view: &'a View,
+        params: &'a SegmentParams,
+    ) -> Self {
+        let (w, h) = (view.width, view.height);
+        let labels = &seg.labels[..];
+        let n = seg.count as usize + 1;
+        let mut between: HashMap<(u32, u32), Vec<Facing>> = HashMap::new();
+        let mut bbox = vec![(usize::MAX, usize::MAX, 0, 0); n];
+        let mut area = vec![0.0f64; n];
+        for v in 0..h {
+            for u in 0..w {
+                let i = v * w + u;
+                let a = labels[i];
+                if !is_object(a) {
+                    continue;
+                }
+                let b = &mut bbox[a as usize];
+                *b = (b.0.min(u), b.1.min(v), b.2.max(u), b.3.max(v));
+                area[a as usize] += (depth[i] as f64 / view.fx).powi(2);
+                // Rightwards and downwards: every facing pair once.
+                for (du, dv) in [(1usize, 0usize), (0, 1)] {
+                    for k in 1..=REACH {
+                        let (uu, vv) = (u + du * k, v + dv * k);
+                        if uu >= w || vv >= h {
+                            break;
+                        }
+                        let j = vv * w + uu;
+                        let c = labels[j];
+                        if c == NONE {
+                            continue;
+                        }
+                        if is_object(c) && c != a {
+                            let facing = if a < c {
+                                Facing { i, j, k: k as u8 }
+                            } else {
+                                Facing { i: j, j: i, k: k as u8 }
+                            };
+                            between.entry((a.min(c), a.max(c))).or_default().push(facing);
+                        }
+                        break;
+                    }
+                }
+            }
+        }
+        Self {
+            labels,
+            depth,
+            points,
+            view,
+            params,
+            between,
+            bbox,
+            area,
+        }
+    }
+
+    /// The pixels of region `a` that lie beside a part of region `c` closer to the camera
+    /// (by more than the depth noise and slope allow).
+    fn hidden_behind(&self, a: u32, c: u32) -> Vec<usize> {
+        let Some(facing) = self.between.get(&(a.min(c), a.max(c))) else {
+            return Vec::new();
+        };
+        let g = gain(self.params);
+        facing
+            .iter()
+            .filter_map(|f| {
+                let (pa, pc) = if a < c { (f.i, f.j) } else { (f.j, f.i) };
+                let za = self.depth[pa];
+                let limit = jump(self.view, self.params, g, za, f.k as usize);
+                (self.depth[pc] < za - limit).then_some(pa)
+            })
+            .collect()
+    }
+
+    /// The plane of region `region`'s points within [`PATCH_M`] of `centre`: (centroid,
+    /// unit normal towards the camera); None with fewer than 10 points.
+    fn patch(&self, region: u32, centre: Vector3<f64>) -> Option<(Vector3<f64>, Vector3<f64>)> {
+        let w = self.view.width;
+        let (u0, v0, u1, v1) = self.bbox[region as usize];
+        let mut near = Vec::new();
+        for v in v0..=v1 {
+            for u in u0..=u1 {
+                let i = v * w + u;
+                if self.labels[i] == region {
+                    let p = point(self.points, i);
+                    if (p - centre).norm_squared() <= PATCH_M * PATCH_M {
+                        near.push(p);
+                    }
+                }
+            }
+        }
+        if near.len() < 10 {
+            return None;
+        }
+        let mean = near.iter().sum::<Vector3<f64>>() / near.len() as f64;
+        let scatter = near
+            .iter()
+            .fold(Matrix3::zeros(), |m, p| m + (p - mean) * (p - mean).transpose());
+        let e = scatter.symmetric_eigen();
+        let normal = e.eigenvectors.column(e.eigenvalues.imin()).into_owned();
+        let eye = Vector3::from(self.view.eye);
+        let towards = if normal.dot(&(eye - mean)) < 0.0 { -normal } else { normal };
+        Some((mean, towards))
+    }
+}
+
+/// Step 8: an object crossed by a closer one (a board lying over a barrier, a pipe across
+/// a log) is seen as two regions, one each side of the occluder. Two regions are merged
+/// when
+/// * both disappear behind the same closer region (their boundary with it is a depth jump
+///   towards the camera);
+/// * the image line between their nearest boundary pixels crosses only pixels closer to
+///   the camera than the surface spanning the two would be (no ground, nothing behind it:
+///   if the image shows what lies behind, the object is not there), at most half of them
+///   without data, and spans at most `bridge_max_gap_m`;
+/// * their surfaces next to the occluder (the points within [`PATCH_M`] of those pixels)
+///   are parallel within `bridge_deg`, and the line between them leaves those surfaces by
+///   at most `bridge_deg` plus `bridge_plane_m`;
+/// * a slender region (three times longer than wide) has the other on its axis: two boards
+///   lying side by side under a third are two boards.
+pub(super) fn bridge_occlusions(
+    mut seg: Segmentation,
+    depth: &[f32],
+    points: &[[f32; 3]],
+    view: &View,
+    params: &SegmentParams,
+) -> Segmentation {
+    if params.bridge_max_gap_m <= 0.0 || seg.count < 2 {
+        return seg;
+    }
+    let w = view.width;
+    let regions = Regions::new(&seg, depth, points, view, params);
+    // Per occluder, the regions behind it and their pixels beside it.
+    let mut behind: std::collections::BTreeMap<u32, Vec<(u32, Vec<usize>)>> = Default::default();
+    let mut pairs: Vec<(u32, u32)> = regions.between.keys().copied().collect();
+    pairs.sort_unstable();
+    for (a, b) in pairs {
+        for (back, front) in [(a, b), (b, a)] {
+            let hidden = regions.hidden_behind(back, front);
+            if hidden.len() >= 3 {
+                behind.entry(front).or_default().push((back, hidden));
+            }
+        }
+    }
+    let shapes = parts(&seg.labels, seg.count, points);
+    let sin_deg = params.bridge_deg.to_radians().sin();
+    let cos_deg = params.bridge_deg.to_radians().cos();
+    // A slender region's axis line passes within half its width (plus the plane
+    // tolerance) of the other region's centroid.
+    let on_axis = |s: &Part, other: &Part| {
+        if !s.slender(3.0) {
+            return true;
+        }
+        let d = other.centroid - s.centroid;
+        (d - s.axis * d.dot(&s.axis)).norm() <= 0.5 * s.width + params.bridge_plane_m
+    };
+    let sample = |list: &[usize]| -> Vec<usize> {
+        let stride = list.len().div_ceil(BRIDGE_SAMPLES).max(1);
+        list.iter().step_by(stride).copied().collect()
+    };
+    let mut sets = UnionFind::new(seg.count as usize + 1);
+    for hidden in behind.values() {
+        for (x, (a, beside_a)) in hidden.iter().enumerate() {
+            for (b, beside_b) in &hidden[x + 1..] {
+                let (a, b) = (*a, *b);
+                if sets.find(a) == sets.find(b) {
+                    continue;
+                }
+                let (Some(sa), Some(sb)) = (shapes[a as usize], shapes[b as usize]) else {
+                    continue;
+                };
+                if !on_axis(&sa, &sb) || !on_axis(&sb, &sa) {
+                    continue;
+                }
+                // The nearest pair of pixels beside the occluder, in the image.
+                let mut nearest = (usize::MAX, 0, 0);
+                for &i in &sample(beside_a) {
+                    for &j in &sample(beside_b) {
+                        let (du, dv) = ((i % w).abs_diff(j % w), (i / w).abs_diff(j / w));
+                        let d2 = du * du + dv * dv;
+                        if d2 < nearest.0 {
+                            nearest = (d2, i, j);
+                        }
+                    }
+                }
+                let (_, i, j) = nearest;
+                let (pa, pb) = (point(points, i), point(points, j));
+                if (pb - pa).norm() > params.bridge_max_gap_m
+                    || !hidden_between(&regions, (a, i), (b, j))
+                {
+                    continue;
+                }
+                let (Some((ca, na)), Some((cb, nb))) = (regions.patch(a, pa), regions.patch(b, pb))
+                else {
+                    continue;
+                };
+                let cos = na.dot(&nb);
+                if cos < cos_deg {
+                    continue;
+                }
+                let normal = (na + nb).normalize();
+                let d = cb - ca;
+                if d.dot(&normal).abs() <= params.bridge_plane_m + d.norm() * sin_deg {
+                    sets.union(a, b);
+                }
+            }
+        }
+    }
+    drop(regions);
+    seg.count = relabel(&mut seg.labels, seg.count, |l| sets.find(l));
+    seg
+}
+
+/// Whether the image line from pixel `i` of region `a` to pixel `j` of region `b` crosses
+/// only pixels closer to the camera than the surface between them (its depth interpolated
+/// as a plane's, linearly in 1/z), or without data, those at most half.
+fn hidden_between(regions: &Regions, (a, i): (u32, usize), (b, j): (u32, usize)) -> bool {
+    let (labels, depth, view) = (regions.labels, regions.depth, regions.view);
+    let w = view.width;
+    let (u0, v0, u1, v1) = (
+        (i % w) as f64,
+        (i / w) as f64,
+        (j % w) as f64,
+        (j / w) as f64,
+    );
+    let steps = (u1 - u0).abs().max((v1 - v0).abs()).ceil() as usize;
+    let (inv0, inv1) = (1.0 / depth[i] as f64, 1.0 / depth[j] as f64);
+    let g = gain(regions.params);
+    let (mut closer, mut empty) = (0usize, 0usize);
+    for s in 1..steps {
+        let t = s as f64 / steps as f64;
+        let (u, v) = (u0 + t * (u1 - u0), v0 + t * (v1 - v0));
+        let k = v.round() as usize * w + u.round() as usize;
+        let l = labels[k];
+        if l == a || l == b {
+            continue;
+        }
+        if l == NONE {
+            empty += 1;
+            continue;
+        }
+        if l == GROUND {
+            return false;
+        }
+        let z = 1.0 / (inv0 + t * (inv1 - inv0));
+        if (depth[k] as f64) < z - jump(view, regions.params, g, z as f32, 1) as f64 {
+            closer += 1;
+        } else {
+            return false;
+        }
+    }
+    closer > 0 && empty <= closer
+}
+
+/// Step 10: a small region beside a larger one, nearly touching it in space, is a piece of
+/// it: a side seen edge-on, cut off by its own steepness. It joins the neighbour it shares
+/// the longest image boundary with, when the median gap across that boundary is at most
+/// `absorb_gap_m`.
+pub(super) fn absorb_small(
+    mut seg: Segmentation,
+    depth: &[f32],
+    points: &[[f32; 3]],
+    view: &View,
+    params: &SegmentParams,
+) -> Segmentation {
+    let regions = Regions::new(&seg, depth, points, view, params);
+    let n = seg.count as usize + 1;
+    let area = &regions.area;
+    let mut into = vec![0u32; n];
+    let mut best_len = vec![0usize; n];
+    let mut pairs: Vec<(&(u32, u32), &Vec<Facing>)> = regions.between.iter().collect();
+    pairs.sort_unstable_by_key(|(k, _)| **k);
+    for (&(a, b), facing) in pairs {
+        for (small, other) in [(a, b), (b, a)] {
+            if area[small as usize] >= params.absorb_area_m2
+                || area[other as usize] <= area[small as usize]
+            {
+                continue;
+            }
+            let mut gaps: Vec<f64> = facing
+                .iter()
+                .map(|f| (point(points, f.i) - point(points, f.j)).norm())
+                .collect();
+            gaps.sort_by(f64::total_cmp);
+            let median = gaps[gaps.len() / 2];
+            if median <= params.absorb_gap_m && gaps.len() > best_len[small as usize] {
+                best_len[small as usize] = gaps.len();
+                into[small as usize] = other;
+            }
+        }
+    }
+    drop(regions);
+    // Follow chains (a small piece into a piece that itself joins another).
+    let target = |mut l: u32| {
+        for _ in 0..n {
+            if into[l as usize] == 0 {
+                break;
+            }
+            l = into[l as usize];
+        }
+        l
+    };
+    seg.count = relabel(&mut seg.labels, seg.count, target);
+    seg
+}
+
+/// The shape of a region: its principal axis and extents.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Part {
+    centroid: nalgebra::Vector3<f64>,
+    /// Unit major axis.
+    axis: nalgebra::Vector3<f64>,
+    /// Extent along the axis, from the centroid: (min, max), m.
+    along: (f64, f64),
+    /// Extent across (along the second axis), m.
+    width: f64,
+}
+
+pub(super) fn parts(labels: &[u32], count: u32, points: &[[f32; 3]]) -> Vec<Option<Part>> {
+    use nalgebra::{Matrix3, Vector3};
+    let n = count as usize + 1;
+    let mut sum = vec![Vector3::zeros(); n];
+    let mut pixels = vec![0usize; n];
+    for (&l, p) in labels.iter().zip(points) {
+        if l != NONE && l != GROUND {
+            sum[l as usize] += Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            pixels[l as usize] += 1;
+        }
+    }
+    let centroid: Vec<Vector3<f64>> = (0..n).map(|l| sum[l] / pixels[l].max(1) as f64).collect();
+    let mut scatter = vec![Matrix3::zeros(); n];
+    for (&l, p) in labels.iter().zip(points) {
+        if l != NONE && l != GROUND {
+            let d = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64) - centroid[l as usize];
+            scatter[l as usize] += d * d.transpose();
+        }
+    }
+    let axes: Vec<Option<(Vector3<f64>, Vector3<f64>)>> = (0..n)
+        .map(|l| {
+            if l == 0 || pixels[l] < 10 {
+                return None;
+            }
+            let e = scatter[l].symmetric_eigen();
+            let mut order = [0, 1, 2];
+            order.sort_by(|&a, &b| e.eigenvalues[b].total_cmp(&e.eigenvalues[a]));
+            Some((
+                e.eigenvectors.column(order[0]).into_owned(),
+                e.eigenvectors.column(order[1]).into_owned(),
+            ))
+        })
+        .collect();
+    let mut extent = vec![(f64::INFINITY, f64::NEG_INFINITY, 0.0f64, 0.0f64); n];
+    for (&l, p) in labels.iter().zip(points) {
+        if l == NONE || l == GROUND {
+            continue;
+        }
+        if let Some((a, b)) = axes[l as usize] {
+            let d = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64) - centroid[l as usize];
+            let e = &mut extent[l as usize];
+            let (x, y) = (d.dot(&a), d.dot(&b));
+            e.0 = e.0.min(x);
+            e.1 = e.1.max(x);
+            e.2 = e.2.min(y);
+            e.3 = e.3.max(y);
+        }
+    }
+    (0..n)
+        .map(|l| {
+            axes[l].map(|(axis, _)| Part {
+                centroid: centroid[l],
+                axis,
+                along: (extent[l].0, extent[l].1),
+                width: extent[l].3 - extent[l].2,
+            })
+        })
+        .collect()
+}
+
+impl Part {
+    /// Length along the axis, m.
+    fn length(&self) -> f64 {
+        self.along.1 - self.along.0
+    }
+
+    /// Whether it is at least `ratio` times longer than wide.
+    fn slender(&self, ratio: f64) -> bool {
+        self.length() >= ratio * self.width
+    }
+}
+
+/// Step 9: the visible parts of one compound object — a pallet's deck boards, a truss's
+/// chords — are separate regions with nothing between them but gaps. Long, slender regions
+/// that are parallel, as long as each other, with their ends aligned and close side by
+/// side are taken as parts of one object: loose debris of equal length lying exactly side
+/// by side is rarer than a pallet. An end that disappears behind a closer region may fall
+/// short of the other's: the rest of the part is hidden.
+pub(super) fn merge_parts(
+    mut seg: Segmentation,
+    depth: &[f32],
+    points: &[[f32; 3]],
+    view: &View,
+    params: &SegmentParams,
+) -> Segmentation {
+    let parts = parts(&seg.labels, seg.count, points);
+    let tol = params.parts_end_m;
+    // Whether each region's (min, max) end along its axis disappears behind another region.
+    let regions = Regions::new(&seg, depth, points, view, params);
+    let mut hidden_ends = vec![(false, false); seg.count as usize + 1];
+    for &(a, b) in regions.between.keys() {
+        for (back, front) in [(a, b), (b, a)] {
+            let Some(part) = parts[back as usize] else {
+                continue;
+            };
+            for i in regions.hidden_behind(back, front) {
+                let x = (point(points, i) - part.centroid).dot(&part.axis);
+                let ends = &mut hidden_ends[back as usize];
+                ends.0 |= x <= part.along.0 + tol;
+                ends.1 |= x >= part.along.1 - tol;
+            }
+        }
+    }
+    drop(regions);
+    let cos_parallel = params.parts_parallel_deg.to_radians().cos();
+    let slender = |p: &Part| p.length() >= params.parts_min_length_m && p.slender(3.0);
+    // One end of each: aligned, or the one that falls short is hidden.
+    let end_ok = |a: f64, b: f64, a_hidden: bool, b_hidden: bool, max_side: bool| {
+        let (short_a, short_b) = if max_side {
+            (a < b - tol, b < a - tol)
+        } else {
+            (a > b + tol, b > a + tol)
+        };
+        (!short_a || a_hidden) && (!short_b || b_hidden)
+    };
+    let mut sets = UnionFind::new(seg.count as usize + 1);
+    for a in 1..=seg.count as usize {
+        let Some(pa) = parts[a].filter(slender) else {
+            continue;
+        };
+        for (b, pb) in parts.iter().enumerate().skip(a + 1) {
+            let Some(pb) = pb.filter(slender) else {
+                continue;
+            };
+            if pa.axis.dot(&pb.axis).abs() < cos_parallel {
+                continue;
+            }
+            // b's extent along a's axis, from a's centroid, and whether those ends are hidden.
+            let offset = (pb.centroid - pa.centroid).dot(&pa.axis);
+            let (hb0, hb1) = hidden_ends[b];
+            let (b0, b1, hb0, hb1) = if pa.axis.dot(&pb.axis) > 0.0 {
+                (offset + pb.along.0, offset + pb.along.1, hb0, hb1)
+            } else {
+                (offset - pb.along.1, offset - pb.along.0, hb1, hb0)
+            };
+            let (ha0, ha1) = hidden_ends[a];
+            let aligned = end_ok(pa.along.0, b0, ha0, hb0, false)
+                && end_ok(pa.along.1, b1, ha1, hb1, true)
+                // Most of each lies alongside the other.
+                && b1.min(pa.along.1) - b0.max(pa.along.0) >= 0.5 * pa.length().min(b1 - b0);
+            let across = pb.centroid - pa.centroid - pa.axis * offset;
+            if aligned && across.norm() <= params.parts_max_gap_m {
+                sets.union(a as u32, b as u32);
+            }
+        }
+    }
+    seg.count = relabel(&mut seg.labels, seg.count, |l| sets.find(l));
+    seg
+}
