@@ -458,7 +458,9 @@ impl Part {
 /// that are parallel, as long as each other, with their ends aligned and close side by
 /// side are taken as parts of one object: loose debris of equal length lying exactly side
 /// by side is rarer than a pallet. An end that disappears behind a closer region may fall
-/// short of the other's: the rest of the part is hidden.
+/// short of the other's: the rest of the part is hidden. Parts parallel within
+/// `parts_exact_deg` (a truss's chords, a pallet's boards) need not have their ends aligned
+/// at all: loose debris is hardly ever that parallel.
 pub(super) fn merge_parts(
     mut seg: Segmentation,
     depth: &[f32],
@@ -486,6 +488,7 @@ pub(super) fn merge_parts(
     }
     drop(regions);
     let cos_parallel = params.parts_parallel_deg.to_radians().cos();
+    let cos_exact = params.parts_exact_deg.to_radians().cos();
     let slender = |p: &Part| p.length() >= params.parts_min_length_m && p.slender(3.0);
     // One end of each: aligned, or the one that falls short is hidden.
     let end_ok = |a: f64, b: f64, a_hidden: bool, b_hidden: bool, max_side: bool| {
@@ -517,8 +520,9 @@ pub(super) fn merge_parts(
                 (offset - pb.along.1, offset - pb.along.0, hb1, hb0)
             };
             let (ha0, ha1) = hidden_ends[a];
-            let aligned = end_ok(pa.along.0, b0, ha0, hb0, false)
-                && end_ok(pa.along.1, b1, ha1, hb1, true)
+            let exact = pa.axis.dot(&pb.axis).abs() >= cos_exact;
+            let aligned = (exact
+                || end_ok(pa.along.0, b0, ha0, hb0, false) && end_ok(pa.along.1, b1, ha1, hb1, true))
                 // Most of each lies alongside the other.
                 && b1.min(pa.along.1) - b0.max(pa.along.0) >= 0.5 * pa.length().min(b1 - b0);
             let across = pb.centroid - pa.centroid - pa.axis * offset;

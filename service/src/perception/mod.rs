@@ -194,6 +194,7 @@ impl PerceptionParams {
             0.0,
             100.0,
         )?;
+        within("segment.parts_exact_deg", s.parts_exact_deg, 0.0, 90.0)?;
         within("segment.absorb_area_m2", s.absorb_area_m2, 0.0, 10.0)?;
         within("segment.absorb_gap_m", s.absorb_gap_m, 0.0, 1.0)?;
         within("segment.bridge_max_gap_m", s.bridge_max_gap_m, 0.0, 10.0)?;

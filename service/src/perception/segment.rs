@@ -86,6 +86,8 @@ pub struct SegmentParams {
     pub parts_max_gap_m: f64,
     /// ...and at least this long (and three times longer than wide), m.
     pub parts_min_length_m: f64,
+    /// Parts parallel within this need not have their ends aligned, degrees.
+    pub parts_exact_deg: f64,
     /// A region smaller than this (m² seen) joins a larger neighbour (step 9)...
     pub absorb_area_m2: f64,
     /// ...when the median gap across their image boundary is at most this, m.
@@ -120,6 +122,7 @@ impl Default for SegmentParams {
             parts_end_m: 0.05,
             parts_max_gap_m: 0.35,
             parts_min_length_m: 0.3,
+            parts_exact_deg: 1.5,
             absorb_area_m2: 0.006,
             absorb_gap_m: 0.03,
             bridge_max_gap_m: 0.5,
