@@ -98,9 +98,16 @@ impl<'a> Regions<'a> {
                             let facing = if a < c {
                                 Facing { i, j, k: k as u8 }
                             } else {
-                                Facing { i: j, j: i, k: k as u8 }
+                                Facing {
+                                    i: j,
+                                    j: i,
+                                    k: k as u8,
+                                }
                             };
-                            between.entry((a.min(c), a.max(c))).or_default().push(facing);
+                            between
+                                .entry((a.min(c), a.max(c)))
+                                .or_default()
+                                .push(facing);
                         }
                         break;
                     }
@@ -158,13 +165,17 @@ impl<'a> Regions<'a> {
             return None;
         }
         let mean = near.iter().sum::<Vector3<f64>>() / near.len() as f64;
-        let scatter = near
-            .iter()
-            .fold(Matrix3::zeros(), |m, p| m + (p - mean) * (p - mean).transpose());
+        let scatter = near.iter().fold(Matrix3::zeros(), |m, p| {
+            m + (p - mean) * (p - mean).transpose()
+        });
         let e = scatter.symmetric_eigen();
         let normal = e.eigenvectors.column(e.eigenvalues.imin()).into_owned();
         let eye = Vector3::from(self.view.eye);
-        let towards = if normal.dot(&(eye - mean)) < 0.0 { -normal } else { normal };
+        let towards = if normal.dot(&(eye - mean)) < 0.0 {
+            -normal
+        } else {
+            normal
+        };
         Some((mean, towards))
     }
 }
@@ -255,17 +266,33 @@ pub(super) fn bridge_occlusions(
                 {
                     continue;
                 }
-                let (Some((ca, na)), Some((cb, nb))) = (regions.patch(a, pa), regions.patch(b, pb))
-                else {
-                    continue;
+                // The surfaces where each disappears, next to the nearest pixels or, for a
+                // cylinder whose nearest pixels lie on different flanks, around the middle of
+                // its pixels beside the occluder.
+                let middle = |beside: &[usize]| {
+                    let mean = beside
+                        .iter()
+                        .map(|&i| point(points, i))
+                        .sum::<Vector3<f64>>()
+                        / beside.len() as f64;
+                    beside
+                        .iter()
+                        .map(|&i| point(points, i))
+                        .min_by(|p, q| (p - mean).norm().total_cmp(&(q - mean).norm()))
+                        .unwrap_or(mean)
                 };
-                let cos = na.dot(&nb);
-                if cos < cos_deg {
-                    continue;
-                }
-                let normal = (na + nb).normalize();
-                let d = cb - ca;
-                if d.dot(&normal).abs() <= params.bridge_plane_m + d.norm() * sin_deg {
+                let continues = |from: Vector3<f64>, to: Vector3<f64>| {
+                    let (Some((ca, na)), Some((cb, nb))) =
+                        (regions.patch(a, from), regions.patch(b, to))
+                    else {
+                        return false;
+                    };
+                    let d = cb - ca;
+                    na.dot(&nb) >= cos_deg
+                        && d.dot(&(na + nb).normalize()).abs()
+                            <= params.bridge_plane_m + d.norm() * sin_deg
+                };
+                if continues(pa, pb) || continues(middle(beside_a), middle(beside_b)) {
                     sets.union(a, b);
                 }
             }
