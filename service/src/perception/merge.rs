@@ -11,7 +11,7 @@ use std::collections::HashMap;
 use nalgebra::{Matrix3, Vector3};
 
 use super::segment::{
-    GROUND, NONE, SegmentParams, Segmentation, UnionFind, View, gain, jump, relabel,
+    GROUND, Jump, NONE, SegmentParams, Segmentation, UnionFind, View, relabel,
 };
 
 /// How far (pixels) across unlabelled pixels a boundary pixel's neighbour is looked for.
@@ -132,13 +132,13 @@ impl<'a> Regions<'a> {
         let Some(facing) = self.between.get(&(a.min(c), a.max(c))) else {
             return Vec::new();
         };
-        let g = gain(self.params);
+        let jump = Jump::new(self.view, self.params);
         facing
             .iter()
             .filter_map(|f| {
                 let (pa, pc) = if a < c { (f.i, f.j) } else { (f.j, f.i) };
                 let za = self.depth[pa];
-                let limit = jump(self.view, self.params, g, za, f.k as usize);
+                let limit = jump.at(za, f.k as usize);
                 (self.depth[pc] < za - limit).then_some(pa)
             })
             .collect()
@@ -317,7 +317,7 @@ fn hidden_between(regions: &Regions, (a, i): (u32, usize), (b, j): (u32, usize))
     );
     let steps = (u1 - u0).abs().max((v1 - v0).abs()).ceil() as usize;
     let (inv0, inv1) = (1.0 / depth[i] as f64, 1.0 / depth[j] as f64);
-    let g = gain(regions.params);
+    let jump = Jump::new(view, regions.params);
     let (mut closer, mut empty) = (0usize, 0usize);
     for s in 1..steps {
         let t = s as f64 / steps as f64;
@@ -335,7 +335,7 @@ fn hidden_between(regions: &Regions, (a, i): (u32, usize), (b, j): (u32, usize))
             return false;
         }
         let z = 1.0 / (inv0 + t * (inv1 - inv0));
-        if (depth[k] as f64) < z - jump(view, regions.params, g, z as f32, 1) as f64 {
+        if (depth[k] as f64) < z - jump.at(z as f32, 1) as f64 {
             closer += 1;
         } else {
             return false;

@@ -10,9 +10,9 @@
 //! * [`plane`]: the support plane;
 //! * cropping to the [`Workspace`];
 //! * [`segment`]: normals, creases and regions: the object candidates;
-//! * [`objects`]: per object, principal axes, an oriented box, volume and mass.
-//!
-//! Not built yet (issue 4): cuboid and cylinder fits, contacts.
+//! * [`objects`]: per object, principal axes, an oriented box, a cuboid or cylinder fit,
+//!   volume and mass;
+//! * [`contacts`]: the contacts between objects and with the ground.
 
 use std::time::{Duration, Instant};
 
@@ -348,9 +348,10 @@ pub fn analyze(
     )?
     .plane;
     lap("plane", &mut timings);
-    let normals = segment::normals(&points, &depth_m, &view, seg);
+    let object = segment::candidates(&depth_m, &points, &ground, &inside, &view, seg);
+    let normals = segment::normals(&points, &depth_m, &object, &view, seg);
     lap("normals", &mut timings);
-    let segmentation = segment::segment(&depth_m, &points, &normals, &ground, &inside, &view, seg);
+    let segmentation = segment::segment(&depth_m, &points, &normals, &object, &inside, &view, seg);
     lap("segment", &mut timings);
     let (objects, columns) = objects::describe(&segmentation, &points, &ground, &params.objects);
     lap("objects", &mut timings);

@@ -154,7 +154,13 @@ pub struct View {
 impl View {
     /// σ of one pixel's depth at depth `z`, after fusion (before smoothing), m.
     pub fn sigma_m(&self, z: f64) -> f64 {
-        self.noise.sigma_m(z, self.fx) / (self.frames.max(1) as f64).sqrt()
+        self.sigma_per_z2() * z * z
+    }
+
+    /// σ of one pixel's depth divided by the depth squared, after fusion, 1/m: the
+    /// constant of [`View::sigma_m`], for loops over every pixel.
+    pub fn sigma_per_z2(&self) -> f64 {
+        self.noise.sigma_m(1.0, self.fx) / (self.frames.max(1) as f64).sqrt()
     }
 }
 
@@ -167,7 +173,8 @@ pub fn smooth(depth_m: &[f32], view: &View, radius: usize, sigmas: f64) -> Vec<f
     if radius == 0 {
         return depth_m.to_vec();
     }
-    let gate = |z: f32| (sigmas * view.sigma_m(z as f64)) as f32;
+    let per_z2 = (sigmas * view.sigma_per_z2()) as f32;
+    let gate = |z: f32| per_z2 * z * z;
     let mut across = vec![f32::NAN; depth_m.len()];
     for v in 0..h {
         let row = &depth_m[v * w..(v + 1) * w];
@@ -223,12 +230,27 @@ fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
     ]
 }
 
-/// The largest depth step between two pixels `k` apart that is still one surface, m, at
-/// depth `z` (σ already reduced by the smoothing `gain`).
-pub(super) fn jump(view: &View, params: &SegmentParams, gain: f64, z: f32, k: usize) -> f32 {
-    let z = z as f64;
-    (params.jump_sigmas * view.sigma_m(z) / gain + k as f64 * params.jump_slope * z / view.fx)
-        as f32
+/// The largest depth step between two pixels `k` apart that is still one surface:
+/// `jump_sigmas` σ of the smoothed depth plus `jump_slope` pixel footprints per pixel.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Jump {
+    per_z2: f32,
+    per_z_px: f32,
+}
+
+impl Jump {
+    pub(super) fn new(view: &View, params: &SegmentParams) -> Self {
+        Self {
+            per_z2: (params.jump_sigmas * view.sigma_per_z2() / gain(params)) as f32,
+            per_z_px: (params.jump_slope / view.fx) as f32,
+        }
+    }
+
+    /// The step at depth `z` between pixels `k` apart, m.
+    #[inline]
+    pub(super) fn at(&self, z: f32, k: usize) -> f32 {
+        z * (self.per_z2 * z + k as f32 * self.per_z_px)
+    }
 }
 
 /// The smoothing's noise reduction.
@@ -237,26 +259,28 @@ pub(super) fn gain(params: &SegmentParams) -> f64 {
 }
 
 /// Per-pixel unit normals of organised `points` (world frame, NaN = no data), towards the
-/// camera; NaN where the neighbourhood `step` pixels either side has no data or crosses a
+/// camera, at the pixels `wanted` (the object candidates: the ground's are never used); NaN
+/// elsewhere and where the neighbourhood `step` pixels either side has no data or crosses a
 /// depth jump. `depth` is the image the points came from.
 pub fn normals(
     points: &[[f32; 3]],
     depth: &[f32],
+    wanted: &[bool],
     view: &View,
     params: &SegmentParams,
 ) -> Vec<[f32; 3]> {
     let (w, h, s) = (view.width, view.height, params.step.max(1));
-    let g = gain(params);
+    let jump = Jump::new(view, params);
     let mut out = vec![[f32::NAN; 3]; points.len()];
     let eye = view.eye.map(|c| c as f32);
     for v in s..h.saturating_sub(s) {
         for u in s..w.saturating_sub(s) {
             let i = v * w + u;
             let z = depth[i];
-            if z.is_nan() {
+            if z.is_nan() || !wanted[i] {
                 continue;
             }
-            let limit = jump(view, params, g, z, s);
+            let limit = jump.at(z, s);
             let ok = |j: usize| (depth[j] - z).abs() <= limit;
             let (l, r, t, b) = (i - s, i + s, i - s * w, i + s * w);
             // Central differences where both sides continue the surface, else one-sided.
@@ -299,7 +323,7 @@ fn smooth_normals(
         return normals.to_vec();
     }
     let (w, h) = (view.width, view.height);
-    let g = gain(params);
+    let jump = Jump::new(view, params);
     let pass = |input: &[[f32; 3]], horizontal: bool| -> Vec<[f32; 3]> {
         let mut out = vec![[f32::NAN; 3]; input.len()];
         for v in 0..h {
@@ -308,7 +332,7 @@ fn smooth_normals(
                 if input[i][0].is_nan() {
                     continue;
                 }
-                let limit = jump(view, params, g, depth[i], r);
+                let limit = jump.at(depth[i], r);
                 let mut acc = [0.0f32; 3];
                 let (lo, hi) = if horizontal {
                     (u.saturating_sub(r), (u + r + 1).min(w))
@@ -411,14 +435,14 @@ fn step_pairs(
     mut visit: impl FnMut(StepPair),
 ) {
     let (w, h, s) = (view.width, view.height, params.step.max(1));
-    let g = gain(params);
+    let jump = Jump::new(view, params);
     for v in 0..h {
         for u in 0..w {
             let i = v * w + u;
             if !keep(i) || normals[i][0].is_nan() {
                 continue;
             }
-            let limit = jump(view, params, g, depth[i], s);
+            let limit = jump.at(depth[i], s);
             for (du, dv) in [(s, 0), (0, s)] {
                 if u + du >= w || v + dv >= h {
                     continue;
@@ -444,37 +468,57 @@ fn step_pairs(
     }
 }
 
+/// Step 3: the object candidates, the pixels with data inside the workspace (`inside`)
+/// further from the support plane `ground` (world frame, normal up) than `ground_sigmas` σ
+/// of the smoothed depth and `ground_min_m`; the others with data inside are ground.
+pub fn candidates(
+    depth: &[f32],
+    points: &[[f32; 3]],
+    ground: &Plane,
+    inside: &[bool],
+    view: &View,
+    params: &SegmentParams,
+) -> Vec<bool> {
+    let per_z2 = params.ground_sigmas * view.sigma_per_z2() / gain(params);
+    depth
+        .iter()
+        .zip(points)
+        .zip(inside)
+        .map(|((&z, &p), &inside)| {
+            if z.is_nan() || !inside {
+                return false;
+            }
+            let z = z as f64;
+            ground.distance(p) > (per_z2 * z * z).max(params.ground_min_m)
+        })
+        .collect()
+}
+
 /// Segments the organised cloud: `depth` (smoothed, metres, NaN = no data), its `points`
-/// and `normals` (world frame), the support plane `ground` (world frame, normal up), and
+/// and `normals` (world frame), the object candidates `object` ([`candidates`]), and
 /// `inside` (whether each pixel is in the workspace).
 pub fn segment(
     depth: &[f32],
     points: &[[f32; 3]],
     normals: &[[f32; 3]],
-    ground: &Plane,
+    object: &[bool],
     inside: &[bool],
     view: &View,
     params: &SegmentParams,
 ) -> Segmentation {
     let (w, h, s) = (view.width, view.height, params.step.max(1));
     let n = w * h;
-    let g = gain(params);
-    let mut labels = vec![NONE; n];
-    // Candidate object pixels; ground and no-data settle here.
-    let mut object = vec![false; n];
-    for i in 0..n {
-        let z = depth[i];
-        if z.is_nan() || !inside[i] {
-            continue;
-        }
-        let tolerance =
-            (params.ground_sigmas * view.sigma_m(z as f64) / g).max(params.ground_min_m);
-        if ground.distance(points[i]) <= tolerance {
-            labels[i] = GROUND;
-        } else {
-            object[i] = true;
-        }
-    }
+    let jump = Jump::new(view, params);
+    // Pixels with data in the workspace that are not object candidates are ground.
+    let mut labels: Vec<u32> = (0..n)
+        .map(|i| {
+            if !object[i] && inside[i] && !depth[i].is_nan() {
+                GROUND
+            } else {
+                NONE
+            }
+        })
+        .collect();
     // Creases.
     let cos_crease = params.crease_deg.to_radians().cos();
     let mut crease = vec![false; n];
@@ -506,7 +550,7 @@ pub fn segment(
             if !member(i) {
                 continue;
             }
-            let limit = jump(view, params, g, depth[i], 1);
+            let limit = jump.at(depth[i], 1);
             if u + 1 < w && member(i + 1) && (depth[i + 1] - depth[i]).abs() <= limit {
                 sets.union(i as u32, (i + 1) as u32);
             }
@@ -543,7 +587,7 @@ pub fn segment(
         let mut taken = Vec::new();
         for &i in &frontier {
             let (u, v) = (i % w, i / w);
-            let limit = jump(view, params, g, depth[i], 1);
+            let limit = jump.at(depth[i], 1);
             let mut best: Option<(f32, u32)> = None;
             let mut consider = |j: usize| {
                 let l = labels[j];
