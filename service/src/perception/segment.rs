@@ -174,44 +174,52 @@ pub fn smooth(depth_m: &[f32], view: &View, radius: usize, sigmas: f64) -> Vec<f
         return depth_m.to_vec();
     }
     let per_z2 = (sigmas * view.sigma_per_z2()) as f32;
-    let gate = |z: f32| per_z2 * z * z;
+    // Each pass adds, per pixel, the neighbours within the gate of the centre; NaN (no data)
+    // fails every comparison, as a neighbour and as a centre. Row by row, so that the
+    // compiler can vectorise the inner loops.
+    let mut sum = vec![0.0f32; w];
+    let mut count = vec![0u32; w];
     let mut across = vec![f32::NAN; depth_m.len()];
     for v in 0..h {
         let row = &depth_m[v * w..(v + 1) * w];
-        for u in 0..w {
-            let z = row[u];
-            if z.is_nan() {
-                continue;
-            }
-            let window = &row[u.saturating_sub(radius)..(u + radius + 1).min(w)];
-            across[v * w + u] = gated_mean(window.iter().copied(), z, gate(z));
+        for o in -(radius as isize)..=radius as isize {
+            let lo = (-o).max(0) as usize;
+            let hi = (w as isize - o.max(0)) as usize;
+            let shifted = &row[(lo as isize + o) as usize..(hi as isize + o) as usize];
+            gate_add(&row[lo..hi], shifted, per_z2, &mut sum[lo..hi], &mut count[lo..hi]);
         }
+        finish(&mut sum, &mut count, &mut across[v * w..(v + 1) * w]);
     }
     let mut out = vec![f32::NAN; depth_m.len()];
     for v in 0..h {
-        for u in 0..w {
-            let z = across[v * w + u];
-            if z.is_nan() {
-                continue;
-            }
-            let window =
-                (v.saturating_sub(radius)..(v + radius + 1).min(h)).map(|vv| across[vv * w + u]);
-            out[v * w + u] = gated_mean(window, z, gate(z));
+        let centre = &across[v * w..(v + 1) * w];
+        for vv in v.saturating_sub(radius)..(v + radius + 1).min(h) {
+            let other = &across[vv * w..(vv + 1) * w];
+            gate_add(centre, other, per_z2, &mut sum, &mut count);
         }
+        finish(&mut sum, &mut count, &mut out[v * w..(v + 1) * w]);
     }
     out
 }
 
-/// The mean of the values of `window` (NaN = no data) within `gate` of `centre`.
-fn gated_mean(window: impl Iterator<Item = f32>, centre: f32, gate: f32) -> f32 {
-    let (mut sum, mut n) = (0.0f32, 0u32);
-    for d in window {
-        if (d - centre).abs() <= gate {
-            sum += d;
-            n += 1;
-        }
+/// Writes the means `sum / count` (NaN where nothing was counted) into `out`, and clears
+/// `sum` and `count` for the next row.
+fn finish(sum: &mut [f32], count: &mut [u32], out: &mut [f32]) {
+    for ((s, n), o) in sum.iter_mut().zip(count.iter_mut()).zip(out) {
+        *o = if *n > 0 { *s / *n as f32 } else { f32::NAN };
+        *s = 0.0;
+        *n = 0;
     }
-    sum / n as f32
+}
+
+/// Adds each of `other` to `sum` (and counts it) where it lies within the gate
+/// (`per_z2` · z²) of the same place's `centre`.
+fn gate_add(centre: &[f32], other: &[f32], per_z2: f32, sum: &mut [f32], count: &mut [u32]) {
+    for (((&c, &d), s), n) in centre.iter().zip(other).zip(sum).zip(count) {
+        let inside = (d - c).abs() <= per_z2 * c * c;
+        *s += if inside { d } else { 0.0 };
+        *n += inside as u32;
+    }
 }
 
 fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
