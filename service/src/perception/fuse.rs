@@ -81,6 +81,15 @@ pub fn fuse(
         });
     }
     let needed = ((params.min_agreeing * frames.len() as f64).ceil() as usize).max(1);
+    if frames.len() == 1 {
+        // One frame: nothing to agree on; every reading stands.
+        let depth_m = frames[0]
+            .iter()
+            .map(|&d| if d == 0 { f32::NAN } else { d as f32 * depth_scale_m })
+            .collect();
+        let samples = frames[0].iter().map(|&d| u8::from(d != 0)).collect();
+        return Ok(Fused { depth_m, samples });
+    }
     let scale = depth_scale_m as f64;
     let mut depth_m = vec![f32::NAN; n];
     let mut samples = vec![0u8; n];

@@ -144,18 +144,23 @@ impl<'a> Regions<'a> {
             .collect()
     }
 
-    /// The plane of region `region`'s points within [`PATCH_M`] of `centre`: (centroid,
-    /// unit normal towards the camera); None with fewer than 10 points.
-    fn patch(&self, region: u32, centre: Vector3<f64>) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    /// The plane of region `region`'s points within [`PATCH_M`] of pixel `centre`'s:
+    /// (centroid, unit normal towards the camera); None with fewer than 10 points.
+    fn patch(&self, region: u32, centre: usize) -> Option<(Vector3<f64>, Vector3<f64>)> {
         let w = self.view.width;
+        let c = point(self.points, centre);
+        // A point within PATCH_M in space is within this many pixels in the image.
+        let z = (self.depth[centre] as f64 - PATCH_M).max(0.05);
+        let reach = (PATCH_M * self.view.fx / z).ceil() as usize + 1;
+        let (cu, cv) = (centre % w, centre / w);
         let (u0, v0, u1, v1) = self.bbox[region as usize];
         let mut near = Vec::new();
-        for v in v0..=v1 {
-            for u in u0..=u1 {
+        for v in v0.max(cv.saturating_sub(reach))..=v1.min(cv + reach) {
+            for u in u0.max(cu.saturating_sub(reach))..=u1.min(cu + reach) {
                 let i = v * w + u;
                 if self.labels[i] == region {
                     let p = point(self.points, i);
-                    if (p - centre).norm_squared() <= PATCH_M * PATCH_M {
+                    if (p - c).norm_squared() <= PATCH_M * PATCH_M {
                         near.push(p);
                     }
                 }
@@ -275,13 +280,14 @@ pub(super) fn bridge_occlusions(
                         .map(|&i| point(points, i))
                         .sum::<Vector3<f64>>()
                         / beside.len() as f64;
+                    let off = |i: usize| (point(points, i) - mean).norm();
                     beside
                         .iter()
-                        .map(|&i| point(points, i))
-                        .min_by(|p, q| (p - mean).norm().total_cmp(&(q - mean).norm()))
-                        .unwrap_or(mean)
+                        .copied()
+                        .min_by(|&p, &q| off(p).total_cmp(&off(q)))
+                        .expect("at least three pixels beside the occluder")
                 };
-                let continues = |from: Vector3<f64>, to: Vector3<f64>| {
+                let continues = |from: usize, to: usize| {
                     let (Some((ca, na)), Some((cb, nb))) =
                         (regions.patch(a, from), regions.patch(b, to))
                     else {
@@ -292,7 +298,7 @@ pub(super) fn bridge_occlusions(
                         && d.dot(&(na + nb).normalize()).abs()
                             <= params.bridge_plane_m + d.norm() * sin_deg
                 };
-                if continues(pa, pb) || continues(middle(beside_a), middle(beside_b)) {
+                if continues(i, j) || continues(middle(beside_a), middle(beside_b)) {
                     sets.union(a, b);
                 }
             }

@@ -328,15 +328,16 @@ pub fn analyze(
     world_from_camera.apply_all(&mut points);
     view.eye = world_from_camera.apply([0.0; 3]);
     lap("world", &mut timings);
-    let inside: Vec<bool> = points
+    let (inside, cropped): (Vec<bool>, Vec<[f32; 3]>) = points
         .iter()
-        .map(|p| !p[0].is_nan() && params.workspace.contains(*p))
-        .collect();
-    let cropped: Vec<[f32; 3]> = points
-        .iter()
-        .zip(&inside)
-        .map(|(p, &i)| if i { *p } else { [f32::NAN; 3] })
-        .collect();
+        .map(|&p| {
+            if !p[0].is_nan() && params.workspace.contains(p) {
+                (true, p)
+            } else {
+                (false, [f32::NAN; 3])
+            }
+        })
+        .unzip();
     lap("crop", &mut timings);
     let ground = plane::fit(
         &cropped,
