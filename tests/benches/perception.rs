@@ -19,6 +19,12 @@ use stiction_shared::FrameHeader;
 use stiction_sim::catalogue::Catalogue;
 use stiction_sim::render::{self, Camera, Noise};
 
+/// Perception allocates image-sized buffers for every frame. glibc hands them back to the
+/// kernel and page-faults them in again (a sixth of a frame's analysis at 848×480, measured
+/// by the perception bench); mimalloc keeps freed memory for a second before returning it.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// The budget of one frame at 30 fps and at 90 fps, ms.
 const BUDGET_30_MS: f64 = 33.0;
 const BUDGET_90_MS: f64 = 11.0;

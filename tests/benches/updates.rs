@@ -17,6 +17,12 @@ use stiction_service::perception::deproject::RayTable;
 use stiction_service::perception::{self, PerceptionParams};
 use stiction_service::pile;
 
+/// Perception allocates image-sized buffers for every frame. glibc hands them back to the
+/// kernel and page-faults them in again (a sixth of a frame's analysis at 848×480, measured
+/// by the perception bench); mimalloc keeps freed memory for a second before returning it.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn median_ms(repeat: usize, mut f: impl FnMut()) -> (f64, f64, f64) {
     f();
     let mut t: Vec<f64> = (0..repeat)
