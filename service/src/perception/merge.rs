@@ -6,7 +6,7 @@
 //! that face each other in the image, across at most [`REACH`] pixels without a label
 //! (a depth edge leaves a seam without data or normals).
 
-use std::collections::HashMap;
+use rustc_hash::FxHashMap as HashMap;
 
 use nalgebra::{Matrix3, Vector3};
 
@@ -69,7 +69,7 @@ impl<'a> Regions<'a> {
         let (w, h) = (view.width, view.height);
         let labels = &seg.labels[..];
         let n = seg.count as usize + 1;
-        let mut between: HashMap<(u32, u32), Vec<Facing>> = HashMap::new();
+        let mut between: HashMap<(u32, u32), Vec<Facing>> = HashMap::default();
         let mut bbox = vec![(usize::MAX, usize::MAX, 0, 0); n];
         let mut area = vec![0.0f64; n];
         for v in 0..h {

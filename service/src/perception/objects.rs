@@ -192,7 +192,7 @@ pub fn describe(
     let mut hi = vec![[f64::NEG_INFINITY; 2]; n];
     let mut top = vec![f64::NEG_INFINITY; n];
     let mut heights: Vec<Vec<f32>> = vec![Vec::new(); n];
-    let mut cells: std::collections::HashMap<(u32, i32, i32), f64> = Default::default();
+    let mut cells: rustc_hash::FxHashMap<(u32, i32, i32), f64> = Default::default();
     for (&l, p) in seg.labels.iter().zip(points) {
         if l == NONE || l == GROUND {
             continue;
@@ -227,8 +227,8 @@ pub fn describe(
             if h.is_empty() {
                 return 0.0;
             }
-            h.sort_by(f32::total_cmp);
-            h[(h.len() - 1) * 2 / 100] as f64
+            let k = (h.len() - 1) * 2 / 100;
+            *h.select_nth_unstable_by(k, f32::total_cmp).1 as f64
         })
         .collect();
     // Each object's top surface, for what it offers an object above it where the camera
@@ -306,7 +306,7 @@ pub fn describe(
         (dx * cx + dy * cy, -dx * cy + dy * cx)
     };
     let slice = |a: f64| (a / (2.0 * cell)).floor() as i64;
-    let mut ridge: std::collections::HashMap<(u32, i64), f64> = Default::default();
+    let mut ridge: rustc_hash::FxHashMap<(u32, i64), f64> = Default::default();
     for (&(l, i, j), &h) in &cells {
         let (a, _) = frame(l as usize, centre_of(i), centre_of(j));
         let r = ridge.entry((l, slice(a))).or_insert(f64::NEG_INFINITY);

@@ -651,7 +651,7 @@ fn merge_convex(
     params: &SegmentParams,
 ) -> Segmentation {
     // Per pair of regions (smaller label first): Σ concavity, pair count.
-    let mut boundary: std::collections::HashMap<(u32, u32), (f64, u32)> = Default::default();
+    let mut boundary: rustc_hash::FxHashMap<(u32, u32), (f64, u32)> = Default::default();
     let is_object = |l: u32| l != NONE && l != GROUND;
     step_pairs(
         depth,
