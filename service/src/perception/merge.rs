@@ -417,22 +417,23 @@ pub(super) struct Part {
 pub(super) fn parts(labels: &[u32], count: u32, points: &[[f32; 3]]) -> Vec<Option<Part>> {
     use nalgebra::{Matrix3, Vector3};
     let n = count as usize + 1;
+    // First and second moments in one pass (f64: a pile spans metres, its objects'
+    // spreads centimetres, and the cancellation stays far below that).
     let mut sum = vec![Vector3::zeros(); n];
+    let mut second = vec![Matrix3::zeros(); n];
     let mut pixels = vec![0usize; n];
     for (&l, p) in labels.iter().zip(points) {
         if l != NONE && l != GROUND {
-            sum[l as usize] += Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            let q = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            sum[l as usize] += q;
+            second[l as usize] += q * q.transpose();
             pixels[l as usize] += 1;
         }
     }
     let centroid: Vec<Vector3<f64>> = (0..n).map(|l| sum[l] / pixels[l].max(1) as f64).collect();
-    let mut scatter = vec![Matrix3::zeros(); n];
-    for (&l, p) in labels.iter().zip(points) {
-        if l != NONE && l != GROUND {
-            let d = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64) - centroid[l as usize];
-            scatter[l as usize] += d * d.transpose();
-        }
-    }
+    let scatter: Vec<Matrix3<f64>> = (0..n)
+        .map(|l| second[l] - centroid[l] * sum[l].transpose())
+        .collect();
     let axes: Vec<Option<(Vector3<f64>, Vector3<f64>)>> = (0..n)
         .map(|l| {
             if l == 0 || pixels[l] < 10 {
