@@ -17,7 +17,8 @@ use super::NoiseModel;
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PlaneParams {
-    /// RANSAC hypotheses.
+    /// RANSAC hypotheses, at most: it stops as soon as a plane with more support than the
+    /// best so far has become unlikely ([`RANSAC_CONFIDENCE`]).
     pub iterations: usize,
     /// The fit looks at every `stride`-th point (valid or not) of the cloud: a 848×480
     /// frame has far more points than a plane needs.
@@ -47,6 +48,10 @@ impl Default for PlaneParams {
         }
     }
 }
+
+/// RANSAC stops once the chance that none of its hypotheses so far came from three points
+/// of the best plane's support is below 1 − this.
+pub const RANSAC_CONFIDENCE: f64 = 0.9999;
 
 /// A plane `normal · p = offset`, normal unit.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -133,7 +138,10 @@ pub fn fit(
     // Deterministic: the same frame gives the same plane.
     let mut rng = ChaCha8Rng::seed_from_u64(0x5eed);
     let mut best: Option<(usize, Plane)> = None;
-    for _ in 0..params.iterations {
+    let mut needed = params.iterations;
+    let mut tried = 0;
+    while tried < needed {
+        tried += 1;
         let pick = |rng: &mut ChaCha8Rng| sample[rng.random_range(0..sample.len())];
         let Some(plane) = through(pick(&mut rng), pick(&mut rng), pick(&mut rng), eye) else {
             continue;
@@ -150,6 +158,13 @@ pub fn fit(
             .count();
         if best.is_none_or(|(c, _)| count > c) {
             best = Some((count, plane));
+            // Hypotheses enough that one of them drew three of these inliers.
+            let share = count as f64 / sample.len() as f64;
+            let miss = 1.0 - share.powi(3);
+            if miss < 1.0 {
+                let n = ((1.0 - RANSAC_CONFIDENCE).ln() / miss.max(1e-12).ln()).ceil();
+                needed = needed.min(n.max(1.0) as usize);
+            }
         }
     }
     let Some((_, mut plane)) = best else {
