@@ -139,7 +139,10 @@ fn main() {
     println!();
     print!("{:>10}", "objects");
     for r in &results {
-        print!(" | {:>9.1}", median(r.objects.iter().map(|&n| n as f64).collect()));
+        print!(
+            " | {:>9.1}",
+            median(r.objects.iter().map(|&n| n as f64).collect())
+        );
     }
     println!();
     let total = median(results[0].totals.clone());

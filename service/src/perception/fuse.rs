@@ -85,7 +85,13 @@ pub fn fuse(
         // One frame: nothing to agree on; every reading stands.
         let depth_m = frames[0]
             .iter()
-            .map(|&d| if d == 0 { f32::NAN } else { d as f32 * depth_scale_m })
+            .map(|&d| {
+                if d == 0 {
+                    f32::NAN
+                } else {
+                    d as f32 * depth_scale_m
+                }
+            })
             .collect();
         let samples = frames[0].iter().map(|&d| u8::from(d != 0)).collect();
         return Ok(Fused { depth_m, samples });

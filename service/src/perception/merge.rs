@@ -10,9 +10,7 @@ use rustc_hash::FxHashMap as HashMap;
 
 use nalgebra::{Matrix3, Vector3};
 
-use super::segment::{
-    GROUND, Jump, NONE, SegmentParams, Segmentation, UnionFind, View, relabel,
-};
+use super::segment::{GROUND, Jump, NONE, SegmentParams, Segmentation, UnionFind, View, relabel};
 
 /// How far (pixels) across unlabelled pixels a boundary pixel's neighbour is looked for.
 const REACH: usize = 4;

@@ -28,7 +28,7 @@
 //! 9. The visible parts of a compound object (pallet boards, truss chords: parallel,
 //!    equally long, ends aligned or hidden, side by side) are merged.
 //! 10. A small region nearly touching a larger neighbour in space joins it (a side seen
-//!    edge-on, cut off by its own steepness).
+//!     edge-on, cut off by its own steepness).
 //!
 //! Steps 8–10 are in `merge.rs`.
 
@@ -186,7 +186,13 @@ pub fn smooth(depth_m: &[f32], view: &View, radius: usize, sigmas: f64) -> Vec<f
             let lo = (-o).max(0) as usize;
             let hi = (w as isize - o.max(0)) as usize;
             let shifted = &row[(lo as isize + o) as usize..(hi as isize + o) as usize];
-            gate_add(&row[lo..hi], shifted, per_z2, &mut sum[lo..hi], &mut count[lo..hi]);
+            gate_add(
+                &row[lo..hi],
+                shifted,
+                per_z2,
+                &mut sum[lo..hi],
+                &mut count[lo..hi],
+            );
         }
         finish(&mut sum, &mut count, &mut across[v * w..(v + 1) * w]);
     }
