@@ -6,7 +6,12 @@
 //! * [`config`]: `stictiond.toml`, parsed and checked once.
 //! * [`intake`]: which frames are accepted, and the counters.
 //! * [`latency`]: latency summaries.
-//! * [`perception`]: depth frames to objects (in progress).
+//! * [`perception`]: depth frames to objects with mass and contacts.
+//! * [`mechanics`]: the stiction manifold and every object's extraction effort.
+//! * [`pile`]: perception's objects as the mechanics model.
+//! * [`model`]: the tracked pile model the daemon answers from; [`reuse`]: which
+//!   assessments a new model takes over; [`change`]: whether a frame shows a change;
+//!   [`store`]: the registry and extraction journal.
 //! * [`daemon`]: services, the WaitSet loop, query answers.
 //! * [`systemd`]: READY / WATCHDOG / STATUS / STOPPING.
 
@@ -19,5 +24,6 @@ pub mod mechanics;
 pub mod model;
 pub mod perception;
 pub mod pile;
+pub mod reuse;
 pub mod store;
 pub mod systemd;

@@ -6,17 +6,20 @@
 //! frame of the model's camera and pose that shows no changed region
 //! ([`crate::change`]) only confirms the model. Otherwise the worker
 //! gathers `fuse_frames` consecutive frames of one camera and pose, and runs perception and
-//! mechanics on them ([`crate::perception::analyze`], [`crate::pile::assess`]). Each new
+//! mechanics on them ([`crate::perception::analyze`], [`crate::pile`]). Each new
 //! object is given the id of the previous snapshot's object whose centre of mass is nearest,
 //! within half its smaller horizontal extent (at least 5 cm), each old id at most once;
-//! every other object gets a new id, and an id is never reused.
+//! every other object gets a new id, and an id is never reused. An object whose mechanical
+//! neighbourhood is as it was keeps its previous assessment ([`crate::reuse`]): after one
+//! object is taken out, only its neighbours and what it stood on are solved again.
 //!
 //! Every new snapshot is announced: a [`ModelSummary`] on the `model_updated` service and
-//! its event, from the worker's own iceoryx2 node.
+//! its event, from the worker's own iceoryx2 node. The registry of ids and the extraction
+//! journal are kept in [`crate::store`].
 //!
-//! This is the first slice of the tracked model (issue 6): every snapshot is a full rebuild;
-//! change detection, incremental updates, persistence and the reported extraction are not
-//! built yet.
+//! Not built yet (issue 6): re-segmenting only the changed region (every rebuild runs
+//! perception on the whole frame), identity under camera motion, and the mass and friction
+//! refinement from a measured extraction wrench.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -39,6 +42,7 @@ use crate::perception::contacts::{self, With};
 use crate::perception::deproject::RayTable;
 use crate::perception::{self, Analysis, PerceptionParams};
 use crate::pile::{self, PileMechanics};
+use crate::reuse::{self, BodyState, ReuseParams};
 use crate::store::{Registered, Store};
 
 /// `[model]`: how the daemon builds its model.
@@ -49,6 +53,8 @@ pub struct ModelParams {
     pub fuse_frames: usize,
     /// When a frame counts as showing a changed pile.
     pub change: ChangeParams,
+    /// When an object keeps its previous assessment.
+    pub reuse: ReuseParams,
 }
 
 impl Default for ModelParams {
@@ -56,6 +62,7 @@ impl Default for ModelParams {
         Self {
             fuse_frames: 5,
             change: ChangeParams::default(),
+            reuse: ReuseParams::default(),
         }
     }
 }
@@ -71,7 +78,10 @@ impl ModelParams {
         }
         self.change
             .check()
-            .map_err(|(key, reason)| (format!("change.{key}"), reason))
+            .map_err(|(key, reason)| (format!("change.{key}"), reason))?;
+        self.reuse
+            .check()
+            .map_err(|(key, reason)| (format!("reuse.{key}"), reason))
     }
 }
 
@@ -97,6 +107,9 @@ pub struct Snapshot {
     pub objects: Vec<ObjectReport>,
     /// Each object's assessment (for answers under other limits).
     assessments: Vec<Option<Assessment>>,
+    /// What the next model compares to take assessments over ([`crate::reuse`]), per
+    /// object.
+    states: Vec<BodyState>,
     /// Time to build it: perception and mechanics.
     pub build_time: Duration,
     /// The header of the newest frame it was built from.
@@ -156,6 +169,7 @@ fn reports(
     mechanics: &PileMechanics,
     limits: &Limits,
     id_of: &dyn Fn(u32) -> u64,
+    assessed_in: &[u64],
 ) -> Vec<ObjectReport> {
     analysis
         .objects
@@ -181,6 +195,7 @@ fn reports(
                         direction: a.direction,
                         torque_nm: a.torque_nm,
                         relaxed: a.relaxed,
+                        assessed_in: assessed_in[k],
                     }),
                     None,
                     a.feasible(limits),
@@ -571,32 +586,6 @@ fn work(
         }
         let depth: Vec<&[u16]> = window.iter().map(|f| f.depth.as_slice()).collect();
         let rays_now = rays.as_ref().expect("built");
-        // A defect in perception or mechanics on some frame must not stop the model: it is
-        // caught, counted and named like any frame that cannot be modelled.
-        let built = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            perception::analyze(&depth, &header, rays_now, perception)
-                .map(|a| {
-                    let assessed = pile::assess(&a, mechanics, &mechanics.limits, &[]);
-                    (a, assessed)
-                })
-                .map_err(|e| e.to_string())
-        }))
-        .unwrap_or_else(|panic| {
-            let what = panic
-                .downcast_ref::<&str>()
-                .map(|s| s.to_string())
-                .or_else(|| panic.downcast_ref::<String>().cloned())
-                .unwrap_or_default();
-            Err(format!("an internal error (please report it): {what}"))
-        });
-        window.clear();
-        let (analysis, assessed) = match built {
-            Ok(b) => b,
-            Err(e) => {
-                fail(shared, format!("frames up to {}: {e}", header.sequence));
-                continue;
-            }
-        };
         let previous = shared.current.read().ok().and_then(|c| c.clone());
         let taken = shared
             .extracted
@@ -627,9 +616,71 @@ fn work(
             .into_iter()
             .filter(|k| !taken.contains(&k.id))
             .collect();
-        let ids = associate(&analysis, &known, &mut next_id);
-        let id_of = |l: u32| ids.iter().find(|&&(x, _)| x == l).map_or(0, |&(_, id)| id);
-        let objects = reports(&analysis, &assessed, &mechanics.limits, &id_of);
+        let this_version = version + 1;
+        // A defect in perception or mechanics on some frame must not stop the model: it is
+        // caught, counted and named like any frame that cannot be modelled.
+        let built = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            let a = perception::analyze(&depth, &header, rays_now, perception)
+                .map_err(|e| e.to_string())?;
+            let mut ids_next = next_id;
+            let ids = associate(&a, &known, &mut ids_next);
+            let id_of = |l: u32| ids.iter().find(|&&(x, _)| x == l).map_or(0, |&(_, id)| id);
+            let (pile_model, masses, labels) =
+                pile::model_of(&a.objects, &a.contacts, mechanics.friction);
+            let body_ids: Vec<u64> = labels.iter().map(|&l| id_of(l)).collect();
+            let states = reuse::states(&pile_model, &body_ids);
+            // An object whose neighbourhood is as it was keeps its assessment (and the
+            // version it was made in).
+            let carried = |t: usize, m: &mechanics::Model| -> Option<(Assessment, u64)> {
+                let p = previous.as_ref()?;
+                if mechanics.model != mechanics::ModelKind::Pile
+                    || !reuse::unchanged(m, &states, &p.states, t, mechanics.hops, &model.reuse)
+                {
+                    return None;
+                }
+                let k = p.objects.iter().position(|o| o.id == body_ids[t])?;
+                let a = p.assessments[k].clone()?;
+                Some((a, p.objects[k].effort.as_ref()?.assessed_in))
+            };
+            let assessed = pile::assess_model_reusing(
+                pile_model,
+                &masses,
+                labels,
+                mechanics,
+                &mechanics.limits,
+                &[],
+                &|t, m| carried(t, m).map(|c| c.0),
+            );
+            let assessed_in: Vec<u64> = (0..body_ids.len())
+                .map(|t| {
+                    if assessed.reused[t] {
+                        carried(t, &assessed.model).map_or(this_version, |c| c.1)
+                    } else {
+                        this_version
+                    }
+                })
+                .collect();
+            let objects = reports(&a, &assessed, &mechanics.limits, &id_of, &assessed_in);
+            Ok((a, assessed, objects, states, ids_next))
+        }))
+        .unwrap_or_else(|panic| {
+            let what = panic
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| panic.downcast_ref::<String>().cloned())
+                .unwrap_or_default();
+            Err(format!("an internal error (please report it): {what}"))
+        });
+        window.clear();
+        let (analysis, assessed, objects, states, ids_next) = match built {
+            Ok(b) => b,
+            Err(e) => {
+                fail(shared, format!("frames up to {}: {e}", header.sequence));
+                continue;
+            }
+        };
+        next_id = ids_next;
+        let reused = assessed.reused.iter().filter(|&&r| r).count();
         version += 1;
         let snapshot = Snapshot {
             version,
@@ -637,12 +688,13 @@ fn work(
             built: Instant::now(),
             objects,
             assessments: assessed.assessments.into_iter().map(Result::ok).collect(),
+            states,
             build_time: started.elapsed(),
             header,
             depth_m: analysis.depth_m,
         };
         debug!(
-            "model {version}: {} objects from frames up to {} in {:.0} ms",
+            "model {version}: {} objects ({reused} assessments taken over) from frames up to {} in {:.0} ms",
             snapshot.objects.len(),
             header.sequence,
             snapshot.build_time.as_secs_f64() * 1e3

@@ -69,6 +69,8 @@ pub struct PileMechanics {
     pub model: Model,
     /// Per object (in `labels` order): its assessment, or why it has none.
     pub assessments: Vec<Result<Assessment, MechanicsError>>,
+    /// Per object: whether its assessment was taken over rather than solved.
+    pub reused: Vec<bool>,
     /// Assessed objects, best extraction first (indices into `labels`).
     pub ranking: Vec<usize>,
     /// The limits the feasibility and ranking are for.
@@ -112,9 +114,31 @@ pub fn assess_model(
     limits: &Limits,
     along: &[[f64; 3]],
 ) -> PileMechanics {
+    assess_model_reusing(model, masses, labels, params, limits, along, &|_, _| None)
+}
+
+/// [`assess_model`], taking body `i`'s assessment from `reuse(i, &model)` where it gives
+/// one (the daemon's model keeps those of objects whose neighbourhood did not change,
+/// [`crate::reuse`]).
+pub fn assess_model_reusing(
+    model: Model,
+    masses: &MassIntervals,
+    labels: Vec<u32>,
+    params: &MechanicsParams,
+    limits: &Limits,
+    along: &[[f64; 3]],
+    reuse: &dyn Fn(usize, &Model) -> Option<Assessment>,
+) -> PileMechanics {
     let started = Instant::now();
+    let mut reused = vec![false; labels.len()];
     let assessments: Vec<Result<Assessment, MechanicsError>> = (0..labels.len())
-        .map(|t| mechanics::assess(&model, t, masses, None, along, params))
+        .map(|t| match reuse(t, &model) {
+            Some(a) => {
+                reused[t] = true;
+                Ok(a)
+            }
+            None => mechanics::assess(&model, t, masses, None, along, params),
+        })
         .collect();
     let ranking = mechanics::rank(
         assessments
@@ -127,6 +151,7 @@ pub fn assess_model(
         labels,
         model,
         assessments,
+        reused,
         ranking,
         limits: *limits,
         elapsed: started.elapsed(),

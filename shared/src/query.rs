@@ -305,6 +305,9 @@ pub struct EffortReport {
     pub torque_nm: f64,
     /// The pile as perceived cannot stand: an estimate only.
     pub relaxed: bool,
+    /// The model version whose mechanics these are: the snapshot's own, or an earlier
+    /// one's, taken over because nothing near the object has changed since.
+    pub assessed_in: u64,
 }
 
 /// One object of the model.

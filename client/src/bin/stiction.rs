@@ -204,6 +204,7 @@ fn report_json(o: &stiction_shared::query::ObjectReport) -> serde_json::Value {
             "model": e.model,
             "torque_nm": e.torque_nm,
             "relaxed": e.relaxed,
+            "assessed_in": e.assessed_in,
         })
     });
     let contacts: Vec<serde_json::Value> = o

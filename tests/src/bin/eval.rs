@@ -653,10 +653,19 @@ fn removal(set: &PileSet, frames: usize) -> ExitCode {
         set.objects
     );
     println!(
-        "{:>5} {:>4} {:>8} {:>7} {:>7} {:>10} {:>12} {:>13}",
-        "seed", "step", "removed", "version", "gone", "ids kept", "effort med %", "frames to see"
+        "{:>5} {:>4} {:>8} {:>7} {:>7} {:>10} {:>8} {:>12} {:>13}",
+        "seed",
+        "step",
+        "removed",
+        "version",
+        "gone",
+        "ids kept",
+        "carried",
+        "effort med %",
+        "frames to see"
     );
     let (mut kept_all, mut total_all, mut gone_all, mut steps_all) = (0, 0, 0, 0);
+    let mut carried_all = 0;
     let mut shifts = Vec::new();
     for seed in set.first_seed..set.first_seed + set.piles {
         let dir = tempfile::tempdir().expect("a temporary directory");
@@ -737,7 +746,7 @@ fn removal(set: &PileSet, frames: usize) -> ExitCode {
                 let gone = !objects.iter().any(|o| removed_at.contains(&o.id));
                 gone_all += usize::from(gone);
                 // Kept: objects of the old model on untouched true objects keep their ids.
-                let (mut kept, mut total) = (0, 0);
+                let (mut kept, mut total, mut carried) = (0, 0, 0);
                 let mut moved = Vec::new();
                 for b in before.iter().filter(|b| !removed_at.contains(&b.id)) {
                     let Some(t) =
@@ -751,6 +760,11 @@ fn removal(set: &PileSet, frames: usize) -> ExitCode {
                     total += 1;
                     if let Some(o) = objects.iter().find(|o| o.id == b.id) {
                         kept += 1;
+                        // Its effort taken over from an earlier model (nothing near it
+                        // changed).
+                        carried += usize::from(
+                            o.effort.as_ref().is_some_and(|e| e.assessed_in < version),
+                        );
                         let n = |x: &stiction_shared::query::ObjectReport| {
                             x.effort.as_ref().and_then(|e| e.newtons[1])
                         };
@@ -763,11 +777,13 @@ fn removal(set: &PileSet, frames: usize) -> ExitCode {
                 moved.sort_by(f64::total_cmp);
                 kept_all += kept;
                 total_all += total;
+                carried_all += carried;
                 println!(
-                    "{seed:>5} {:>4} {removed:>8} {version:>7} {:>7} {:>10} {:>12.1} {:>13}",
+                    "{seed:>5} {:>4} {removed:>8} {version:>7} {:>7} {:>10} {:>8} {:>12.1} {:>13}",
                     step.step,
                     if gone { "yes" } else { "no" },
                     format!("{kept}/{total}"),
+                    format!("{carried}/{kept}"),
                     100.0 * quantile(&moved, 0.5),
                     seen_after.unwrap_or(0).max(frames),
                 );
@@ -779,8 +795,8 @@ fn removal(set: &PileSet, frames: usize) -> ExitCode {
     shifts.sort_by(f64::total_cmp);
     println!(
         "\n{steps_all} removals: the removed object gone in {gone_all}; {kept_all} of {total_all} \
-         untouched objects kept their id; their efforts moved by a median {:.1} %, p90 {:.1} % \
-         (the model is rebuilt whole from new, noisy frames)",
+         other objects kept their id, {carried_all} of those their effort (nothing near them \
+         changed); their efforts moved by a median {:.1} %, p90 {:.1} %",
         100.0 * quantile(&shifts, 0.5),
         100.0 * quantile(&shifts, 0.9)
     );
