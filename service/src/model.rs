@@ -120,6 +120,40 @@ pub struct Snapshot {
 }
 
 impl Snapshot {
+    /// The snapshot of `built`, from frames up to `header`'s, whose fused and smoothed
+    /// depth was `depth_m`.
+    pub fn new(
+        version: u64,
+        header: FrameHeader,
+        depth_m: Vec<f32>,
+        built: Built,
+        build_time: Duration,
+    ) -> Self {
+        Self {
+            version,
+            frame_sequence: header.sequence,
+            built: Instant::now(),
+            objects: built.objects,
+            assessments: built.assessments,
+            states: built.states,
+            build_time,
+            header,
+            depth_m,
+        }
+    }
+
+    /// The known objects a model after this one gives ids from.
+    pub fn known(&self) -> Vec<Known> {
+        self.objects
+            .iter()
+            .map(|o| Known {
+                id: o.id,
+                centre_of_mass: o.centre_of_mass,
+                extent: o.extent,
+            })
+            .collect()
+    }
+
     /// The best extraction under `limits`: the first of [`mechanics::rank`] if it is
     /// feasible (objects of a pile that cannot stand as perceived never are).
     pub fn best(&self, limits: &Limits) -> Option<BestReport> {
@@ -226,11 +260,15 @@ fn reports(
         .collect()
 }
 
-/// An object known before this model.
-struct Known {
-    id: u64,
-    centre_of_mass: [f64; 3],
-    extent: [f64; 3],
+/// An object known before a model: its id may pass to the new object nearest it.
+#[derive(Debug, Clone, Copy)]
+pub struct Known {
+    /// Its id.
+    pub id: u64,
+    /// Its centre of mass, world frame, m.
+    pub centre_of_mass: [f64; 3],
+    /// Its extent (major, minor, height), m.
+    pub extent: [f64; 3],
 }
 
 /// Ids for the objects of `analysis`: the nearest `known` object's, else new ones from
@@ -270,6 +308,97 @@ fn associate(analysis: &Analysis, known: &[Known], next_id: &mut u64) -> Vec<(u3
     }
     pairs
 }
+
+/// What a new model is built against.
+#[derive(Debug, Clone, Copy)]
+pub struct Next<'a> {
+    /// Its version.
+    pub version: u64,
+    /// The first id a new object may take.
+    pub first_new_id: u64,
+    /// The objects known before it, whose ids its objects may take.
+    pub known: &'a [Known],
+    /// The model before it, whose assessments it may take over.
+    pub previous: Option<&'a Snapshot>,
+}
+
+/// A model's objects, from [`build`].
+#[derive(Debug)]
+pub struct Built {
+    /// The objects, with their manifolds.
+    pub objects: Vec<ObjectReport>,
+    /// Each object's assessment.
+    pub assessments: Vec<Option<Assessment>>,
+    /// Each object's state for the next model's reuse test.
+    pub states: Vec<BodyState>,
+    /// How many assessments were taken over from the previous model.
+    pub reused: usize,
+    /// The first id the next new object may take.
+    pub next_id: u64,
+    /// Time spent on mechanics.
+    pub mechanics_time: Duration,
+}
+
+/// Gives the objects of `analysis` their ids (from `next.known`, else new), and assesses
+/// each with `mechanics`, taking over the previous model's assessment where `reuse`
+/// allows.
+pub fn build(
+    analysis: &Analysis,
+    next: &Next,
+    mechanics: &MechanicsParams,
+    reuse_params: &ReuseParams,
+) -> Built {
+    let mut next_id = next.first_new_id;
+    let ids = associate(analysis, next.known, &mut next_id);
+    let id_of = |l: u32| ids.iter().find(|&&(x, _)| x == l).map_or(0, |&(_, id)| id);
+    let (pile_model, masses, labels) =
+        pile::model_of(&analysis.objects, &analysis.contacts, mechanics.friction);
+    let body_ids: Vec<u64> = labels.iter().map(|&l| id_of(l)).collect();
+    let states = reuse::states(&pile_model, &body_ids);
+    // An object whose neighbourhood is as it was keeps its assessment (and the version it
+    // was made in).
+    let carried = |t: usize, m: &mechanics::Model| -> Option<(Assessment, u64)> {
+        let p = next.previous?;
+        if mechanics.model != mechanics::ModelKind::Pile
+            || !reuse::unchanged(m, &states, &p.states, t, mechanics.hops, reuse_params)
+        {
+            return None;
+        }
+        let k = p.objects.iter().position(|o| o.id == body_ids[t])?;
+        let a = p.assessments[k].clone()?;
+        Some((a, p.objects[k].effort.as_ref()?.assessed_in))
+    };
+    let assessed = pile::assess_model_reusing(
+        pile_model,
+        &masses,
+        labels,
+        mechanics,
+        &mechanics.limits,
+        &[],
+        &|t, m| carried(t, m).map(|c| c.0),
+    );
+    let assessed_in: Vec<u64> = (0..body_ids.len())
+        .map(|t| {
+            if assessed.reused[t] {
+                carried(t, &assessed.model).map_or(next.version, |c| c.1)
+            } else {
+                next.version
+            }
+        })
+        .collect();
+    let objects = reports(analysis, &assessed, &mechanics.limits, &id_of, &assessed_in);
+    Built {
+        objects,
+        reused: assessed.reused.iter().filter(|&&r| r).count(),
+        assessments: assessed.assessments.into_iter().map(Result::ok).collect(),
+        states,
+        next_id,
+        mechanics_time: assessed.elapsed,
+    }
+}
+
+/// How long the daemon waits at start for the model worker to open its announcements.
+pub const ANNOUNCER_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// The model worker's nice value: below the frame and query thread's, so that a rebuild
 /// never delays a frame's intake or an answer.
@@ -340,6 +469,10 @@ impl Modeller {
             e.extend(registry.iter().filter(|r| r.extracted).map(|r| r.id));
         }
         let worker = Arc::clone(&shared);
+        // The worker opens the announcement service itself (its iceoryx2 ports stay on its
+        // thread); the daemon is not ready until it has, so that a watcher connecting once
+        // the daemon is ready finds it.
+        let (opened, announcing) = std::sync::mpsc::sync_channel::<()>(1);
         let thread = std::thread::Builder::new()
             .name("stiction-model".into())
             .spawn(move || {
@@ -355,6 +488,7 @@ impl Modeller {
                         .map_err(|e| warn!("model changes will not be announced: {e}"))
                         .ok()
                 });
+                let _ = opened.send(());
                 let memory = Memory {
                     registry,
                     next_id,
@@ -370,6 +504,12 @@ impl Modeller {
                 )
             })
             .expect("a thread can be spawned");
+        if announcing.recv_timeout(ANNOUNCER_TIMEOUT).is_err() {
+            warn!(
+                "the model worker did not open its announcements within {} s",
+                ANNOUNCER_TIMEOUT.as_secs()
+            );
+        }
         Self {
             shared,
             thread: Some(thread),
@@ -594,15 +734,7 @@ fn work(
             .unwrap_or_default();
         // The previous model's objects, or at start the registry's, minus those taken out.
         let known: Vec<Known> = match &previous {
-            Some(p) => p
-                .objects
-                .iter()
-                .map(|o| Known {
-                    id: o.id,
-                    centre_of_mass: o.centre_of_mass,
-                    extent: o.extent,
-                })
-                .collect(),
+            Some(p) => p.known(),
             None => registry
                 .iter()
                 .map(|r| Known {
@@ -616,52 +748,19 @@ fn work(
             .into_iter()
             .filter(|k| !taken.contains(&k.id))
             .collect();
-        let this_version = version + 1;
         // A defect in perception or mechanics on some frame must not stop the model: it is
         // caught, counted and named like any frame that cannot be modelled.
         let built = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             let a = perception::analyze(&depth, &header, rays_now, perception)
                 .map_err(|e| e.to_string())?;
-            let mut ids_next = next_id;
-            let ids = associate(&a, &known, &mut ids_next);
-            let id_of = |l: u32| ids.iter().find(|&&(x, _)| x == l).map_or(0, |&(_, id)| id);
-            let (pile_model, masses, labels) =
-                pile::model_of(&a.objects, &a.contacts, mechanics.friction);
-            let body_ids: Vec<u64> = labels.iter().map(|&l| id_of(l)).collect();
-            let states = reuse::states(&pile_model, &body_ids);
-            // An object whose neighbourhood is as it was keeps its assessment (and the
-            // version it was made in).
-            let carried = |t: usize, m: &mechanics::Model| -> Option<(Assessment, u64)> {
-                let p = previous.as_ref()?;
-                if mechanics.model != mechanics::ModelKind::Pile
-                    || !reuse::unchanged(m, &states, &p.states, t, mechanics.hops, &model.reuse)
-                {
-                    return None;
-                }
-                let k = p.objects.iter().position(|o| o.id == body_ids[t])?;
-                let a = p.assessments[k].clone()?;
-                Some((a, p.objects[k].effort.as_ref()?.assessed_in))
+            let next = Next {
+                version: version + 1,
+                first_new_id: next_id,
+                known: &known,
+                previous: previous.as_deref(),
             };
-            let assessed = pile::assess_model_reusing(
-                pile_model,
-                &masses,
-                labels,
-                mechanics,
-                &mechanics.limits,
-                &[],
-                &|t, m| carried(t, m).map(|c| c.0),
-            );
-            let assessed_in: Vec<u64> = (0..body_ids.len())
-                .map(|t| {
-                    if assessed.reused[t] {
-                        carried(t, &assessed.model).map_or(this_version, |c| c.1)
-                    } else {
-                        this_version
-                    }
-                })
-                .collect();
-            let objects = reports(&a, &assessed, &mechanics.limits, &id_of, &assessed_in);
-            Ok((a, assessed, objects, states, ids_next))
+            let b = build(&a, &next, mechanics, &model.reuse);
+            Ok((a, b))
         }))
         .unwrap_or_else(|panic| {
             let what = panic
@@ -672,27 +771,17 @@ fn work(
             Err(format!("an internal error (please report it): {what}"))
         });
         window.clear();
-        let (analysis, assessed, objects, states, ids_next) = match built {
+        let (analysis, built) = match built {
             Ok(b) => b,
             Err(e) => {
                 fail(shared, format!("frames up to {}: {e}", header.sequence));
                 continue;
             }
         };
-        next_id = ids_next;
-        let reused = assessed.reused.iter().filter(|&&r| r).count();
+        next_id = built.next_id;
+        let reused = built.reused;
         version += 1;
-        let snapshot = Snapshot {
-            version,
-            frame_sequence: header.sequence,
-            built: Instant::now(),
-            objects,
-            assessments: assessed.assessments.into_iter().map(Result::ok).collect(),
-            states,
-            build_time: started.elapsed(),
-            header,
-            depth_m: analysis.depth_m,
-        };
+        let snapshot = Snapshot::new(version, header, analysis.depth_m, built, started.elapsed());
         debug!(
             "model {version}: {} objects ({reused} assessments taken over) from frames up to {} in {:.0} ms",
             snapshot.objects.len(),

@@ -1,21 +1,25 @@
 //! Model update benchmark at 848×480, on one core: checking an unchanged frame against the
 //! model, checking a frame after one object was taken out (which finds the change), and the
-//! full rebuild (perception of 5 fused frames and the mechanics of every object) that follows
-//! any change today.
+//! rebuild that follows a change: perception of 5 fused frames, then the mechanics of every
+//! object, or (as the daemon does) only of those whose neighbourhood changed, the others
+//! keeping their assessment ([`stiction_service::reuse`]).
 //!
 //!     cargo bench -p stiction-tests --bench updates
-//!     (options after `--`: --repeat R timed runs per case, default 7)
+//!     (options after `--`: --repeat R timed runs per case, default 7; --seed S, default 4;
+//!     --removal K, the K-th removal of the sequence, default 2)
 //!
-//! The pile is simulated (seed 3, 6 objects, D435 noise), with the topmost object taken out
-//! and the pile rendered again (the simulator's removal sequence).
+//! The pile is simulated (6 objects, D435 noise), with its objects taken out topmost first
+//! and the pile rendered again after each (the simulator's removal sequence).
 
 use std::time::{Duration, Instant};
 
 use stiction_service::change::{self, ChangeParams};
 use stiction_service::mechanics::MechanicsParams;
+use stiction_service::model::{self, Next, Snapshot};
 use stiction_service::perception::deproject::RayTable;
 use stiction_service::perception::{self, PerceptionParams};
 use stiction_service::pile;
+use stiction_service::reuse::ReuseParams;
 
 /// Perception allocates image-sized buffers for every frame. glibc hands them back to the
 /// kernel and page-faults them in again (a sixth of a frame's analysis at 848×480, measured
@@ -42,9 +46,16 @@ fn main() {
         .iter()
         .position(|a| a == "--repeat")
         .map_or(7, |i| args[i + 1].parse().expect("--repeat R"));
+    let option = |flag: &str, default: u64| {
+        args.iter()
+            .position(|a| a == flag)
+            .map_or(default, |i| args[i + 1].parse().expect("a number"))
+    };
+    let (seed, removal) = (option("--seed", 4), option("--removal", 2).max(1) as usize);
     let dir = tempfile::tempdir().unwrap();
     let started = Instant::now();
-    let seq = stiction_tests::simulated_sequence(dir.path(), 3, 6, 5, true).expect("the simulator");
+    let seq =
+        stiction_tests::simulated_sequence(dir.path(), seed, 6, 5, true).expect("the simulator");
     eprintln!(
         "simulated the pile and its removal sequence in {:.1} s",
         started.elapsed().as_secs_f64()
@@ -60,7 +71,7 @@ fn main() {
             .filter(|f| wanted.contains(&f.header.sequence))
             .collect()
     };
-    let (before, after) = (of_step(0), of_step(1));
+    let (before, after) = (of_step(removal - 1), of_step(removal));
     let header = before[0].header;
     let rays = RayTable::new(&header.intrinsics, header.width, header.height).unwrap();
     let params = PerceptionParams::default();
@@ -92,7 +103,7 @@ fn main() {
     assert!(!c1.none(), "the removal went unseen");
 
     println!(
-        "model updates at {}x{}, {} objects, {repeat} runs, ms (median, min, max)",
+        "model updates at {}x{}, pile {seed} before removal {removal}, {} objects, {repeat} runs, ms (median, min, max)",
         header.width,
         header.height,
         analysis.objects.len()
@@ -127,5 +138,81 @@ fn main() {
         "{:>40} | {:>9.3}",
         "  of which perception (last run)",
         perception_ms.as_secs_f64() * 1e3
+    );
+    // The daemon's models along the whole removal sequence: each rebuilt against the one
+    // before, solving every object or only those whose neighbourhood changed.
+    let reuse = ReuseParams::default();
+    let off = ReuseParams {
+        enabled: false,
+        ..reuse
+    };
+    let analyse = |k: usize| {
+        let depth: Vec<&[u16]> = of_step(k).iter().map(|f| f.depth.as_slice()).collect();
+        perception::analyze(&depth, &header, &rays, &params).unwrap()
+    };
+    let a0 = analyse(0);
+    let first = Next {
+        version: 1,
+        first_new_id: 1,
+        known: &[],
+        previous: None,
+    };
+    let built = model::build(&a0, &first, &mechanics, &reuse);
+    let mut next_id = built.next_id;
+    let mut current = Snapshot::new(1, header, a0.depth_m.clone(), built, Duration::ZERO);
+    println!();
+    println!(
+        "rebuild's mechanics along the removal sequence, ms (median of {} runs)",
+        repeat.min(3)
+    );
+    println!(
+        "{:>8} {:>8} | {:>12} {:>13} | {:>10}",
+        "removal", "objects", "every object", "changed only", "taken over"
+    );
+    let (mut all_ms, mut changed_ms, mut taken, mut total) = (0.0, 0.0, 0, 0);
+    for k in 1..seq.steps.len() {
+        let a = analyse(k);
+        if a.objects.is_empty() {
+            break;
+        }
+        let known = current.known();
+        let next = Next {
+            version: k as u64 + 1,
+            first_new_id: next_id,
+            known: &known,
+            previous: Some(&current),
+        };
+        let every = median_ms(repeat.min(3), || {
+            std::hint::black_box(model::build(&a, &next, &mechanics, &off));
+        });
+        let changed = median_ms(repeat.min(3), || {
+            std::hint::black_box(model::build(&a, &next, &mechanics, &reuse));
+        });
+        let built = model::build(&a, &next, &mechanics, &reuse);
+        println!(
+            "{k:>8} {:>8} | {:>12.1} {:>13.1} | {:>10}",
+            a.objects.len(),
+            every.0,
+            changed.0,
+            format!("{}/{}", built.reused, built.objects.len())
+        );
+        all_ms += every.0;
+        changed_ms += changed.0;
+        taken += built.reused;
+        total += built.objects.len();
+        next_id = built.next_id;
+        current = Snapshot::new(
+            k as u64 + 1,
+            header,
+            a.depth_m.clone(),
+            built,
+            Duration::ZERO,
+        );
+    }
+    println!(
+        "{:>17} | {all_ms:>12.1} {changed_ms:>13.1} | {:>10}   ratio {:.2}",
+        "total",
+        format!("{taken}/{total}"),
+        changed_ms / all_ms
     );
 }

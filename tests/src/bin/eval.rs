@@ -762,9 +762,8 @@ fn removal(set: &PileSet, frames: usize) -> ExitCode {
                         kept += 1;
                         // Its effort taken over from an earlier model (nothing near it
                         // changed).
-                        carried += usize::from(
-                            o.effort.as_ref().is_some_and(|e| e.assessed_in < version),
-                        );
+                        carried +=
+                            usize::from(o.effort.as_ref().is_some_and(|e| e.assessed_in < version));
                         let n = |x: &stiction_shared::query::ObjectReport| {
                             x.effort.as_ref().and_then(|e| e.newtons[1])
                         };
