@@ -303,3 +303,61 @@ fn a_daemon_killed_mid_sequence_keeps_its_journal_and_its_ids() {
     }
     assert_eq!(after.len(), before.len());
 }
+
+#[test]
+fn after_a_removal_an_object_whose_neighbourhood_is_unchanged_keeps_its_effort() {
+    use stiction_client::FramePublisher;
+
+    let dir = tempfile::tempdir().unwrap();
+    let seq = stiction_tests::simulated_sequence(dir.path(), 4, 6, 2, true).unwrap();
+    let frames: Vec<_> = stiction_client::recording::open(&dir.path().join(&seq.capture))
+        .unwrap()
+        .map(|f| f.unwrap())
+        .collect();
+    let daemon = Daemon::start("reuse", "[model]\nfuse_frames = 2\n");
+    let client = daemon.client();
+    let mut publisher = FramePublisher::new(&daemon.names, None, frames[0].depth.len()).unwrap();
+    let (mut version, mut sequence) = (0, 0);
+    let mut previous: Option<Vec<stiction_shared::query::ObjectReport>> = None;
+    let (mut carried, mut solved) = (0, 0);
+    // Each state of the pile (all of it, then with its objects taken out one by one) in
+    // turn, each modelled before the next comes.
+    for step in &seq.steps {
+        for f in frames
+            .iter()
+            .filter(|f| step.frames.contains(&f.header.sequence))
+        {
+            sequence += 1;
+            let mut header = f.header;
+            header.sequence = sequence;
+            publisher.publish(header, &f.depth).unwrap();
+            std::thread::sleep(Duration::from_millis(60));
+        }
+        version = client
+            .wait_for_version(version, Duration::from_secs(60))
+            .unwrap()
+            .body;
+        let objects = client.objects(Duration::from_secs(2)).unwrap().body;
+        for o in &objects {
+            let Some(e) = &o.effort else { continue };
+            if e.assessed_in < version {
+                // Taken over: exactly the effort the model before gave the same object.
+                carried += 1;
+                let before = previous
+                    .as_ref()
+                    .and_then(|p| p.iter().find(|b| b.id == o.id))
+                    .unwrap_or_else(|| panic!("object {} carried an effort from nowhere", o.id));
+                assert_eq!(before.effort.as_ref(), Some(e), "object {}", o.id);
+            } else {
+                assert_eq!(e.assessed_in, version, "object {}", o.id);
+                solved += 1;
+            }
+        }
+        previous = Some(objects);
+    }
+    assert!(
+        carried >= 1 && solved >= 1,
+        "{carried} efforts taken over, {solved} solved over {} models",
+        seq.steps.len()
+    );
+}
