@@ -288,8 +288,18 @@ pub fn assess(
             .0
             .newtons)
     };
-    let low = at_mass(&masses.low)?;
-    let high = at_mass(&masses.high)?;
+    // When the interval scales every body's mass by one factor (one density prior for the
+    // whole pile), so does the least effort: equilibrium, friction cones and the pull are
+    // homogeneous in the forces. Only a minimum beyond the cap has to be solved again.
+    let mut scaled = |m: &[f64]| -> Result<Option<f64>, MechanicsError> {
+        match (common_factor(m, &masses.expected), manifold.minimum.newtons) {
+            (Some(k), Some(n)) => Ok(Some(n * k).filter(|&f| f <= params.cap_n)),
+            (Some(k), None) if k >= 1.0 => Ok(None),
+            _ => at_mass(m),
+        }
+    };
+    let low = scaled(&masses.low)?;
+    let high = scaled(&masses.high)?;
     let arm = expected.arm();
     let lever = Vector3::from(arm).cross(&Vector3::from(direction)).norm();
     let effort = manifold.effort;
@@ -304,6 +314,19 @@ pub fn assess(
         unbalanced: effort.unbalanced.map(|i| kept[i]),
         manifold,
     })
+}
+
+/// The factor `k` with `m[i] = k · expected[i]` for every body (to 1e-9), if there is one.
+fn common_factor(m: &[f64], expected: &[f64]) -> Option<f64> {
+    let (&m0, &e0) = m.first().zip(expected.first())?;
+    if e0 <= 0.0 {
+        return None;
+    }
+    let k = m0 / e0;
+    m.iter()
+        .zip(expected)
+        .all(|(&mi, &ei)| (mi - k * ei).abs() <= 1e-9 * mi.abs().max(ei.abs()).max(1e-12))
+        .then_some(k)
 }
 
 /// The `candidates` (each with its index) ranked for extraction, as their indices: feasible

@@ -426,6 +426,23 @@ mod tests {
     }
 
     #[test]
+    fn uneven_mass_intervals_are_solved_again() {
+        // Only the top box's mass is uncertain below, only the bottom one's above: no one
+        // factor scales the pile, and each bound is solved (the stack slides as one, so
+        // the least effort goes with its total weight).
+        let m = stacked();
+        let masses = MassIntervals {
+            low: vec![10.0, 2.5],
+            expected: vec![10.0, 5.0],
+            high: vec![20.0, 5.0],
+        };
+        let a = assess(&m, 0, &masses, None, &[], &params()).unwrap();
+        let [low, mid, high] = a.newtons.map(Option::unwrap);
+        close(low, mid * 12.5 / 15.0);
+        close(high, mid * 25.0 / 15.0);
+    }
+
+    #[test]
     fn an_off_centre_lift_tips_the_box_and_the_wrist_carries_the_torque() {
         // Pulled up 0.1 m off centre, the box tips about its far bottom edge (x = −0.2):
         // λ·0.3 = m g·0.2.

@@ -61,6 +61,15 @@ enum Command {
         /// tests take most of the time, and only the model changes between runs.
         #[arg(long)]
         truth_cache: Option<std::path::PathBuf>,
+        /// The manifold search: directions sampled on the sphere...
+        #[arg(long, default_value_t = stiction_service::mechanics::SearchParams::default().samples)]
+        samples: usize,
+        /// ...the best of which start a refinement each...
+        #[arg(long, default_value_t = stiction_service::mechanics::SearchParams::default().starts)]
+        starts: usize,
+        /// ...of at most this many re-aims.
+        #[arg(long, default_value_t = stiction_service::mechanics::SearchParams::default().steps)]
+        steps: usize,
     },
     /// Perception and mechanics together (fused frames) against the hold tests.
     EndToEnd {
@@ -126,13 +135,25 @@ fn main() -> ExitCode {
             model,
             hops,
             truth_cache,
+            samples,
+            starts,
+            steps,
         } => {
             let params = stiction_service::mechanics::MechanicsParams {
                 model,
                 hops,
                 cap_n,
+                search: stiction_service::mechanics::SearchParams {
+                    samples,
+                    starts,
+                    steps,
+                },
                 ..Default::default()
             };
+            if let Err((key, why)) = params.search.check() {
+                eprintln!("--{key}: {why}");
+                return ExitCode::from(2);
+            }
             mechanics(&set, &params, truth_cache.as_deref(), verbose)
         }
         Command::EndToEnd {
