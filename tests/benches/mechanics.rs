@@ -10,10 +10,15 @@
 //! boxes (see `stiction_tests::mechanics_eval::bench_models`, and a three-layer wall), so
 //! every run does the same work. The pile is timed with the default neighbourhood (2 hops)
 //! and with 1, 3 and 64 (the whole pile).
+//!
+//! Then the search's trade-off: on the same pile, the least effort found with fewer
+//! sampled directions, against a dense search (512 directions, 6 refinements of 16 steps),
+//! as the excess over it (median and worst over the 30 objects) next to the time per
+//! object.
 
 use std::time::Instant;
 
-use stiction_service::mechanics::{self, MassIntervals, MechanicsParams};
+use stiction_service::mechanics::{self, MassIntervals, MechanicsParams, SearchParams};
 use stiction_tests::mechanics_eval::{bench_models, wall};
 
 fn main() {
@@ -92,6 +97,50 @@ fn main() {
             &all,
             pile.contacts.len(),
             &MechanicsParams { hops, ..params },
+        );
+    }
+    let masses = MassIntervals::exact(&pile);
+    let least = |search: SearchParams| -> (Vec<f64>, f64) {
+        let p = MechanicsParams { search, ..params };
+        let t0 = Instant::now();
+        let n = all
+            .iter()
+            .map(|&t| {
+                let a = mechanics::assess(&pile, t, &masses, None, &[], &p).expect("it stands");
+                a.newtons[1].unwrap_or(f64::INFINITY)
+            })
+            .collect();
+        (n, t0.elapsed().as_secs_f64() * 1e3 / all.len() as f64)
+    };
+    let (dense, _) = least(SearchParams {
+        samples: 512,
+        starts: 6,
+        steps: 16,
+    });
+    println!();
+    println!(
+        "the search on the 30-object pile against a dense one (512 directions, 6 × 16 refinements)"
+    );
+    println!(
+        "{:>8} {:>7} {:>6} | {:>12} {:>11} | {:>11}",
+        "samples", "starts", "steps", "excess med %", "excess max %", "ms / object"
+    );
+    for (samples, starts, steps) in [(64, 3, 8), (32, 2, 8), (16, 2, 8), (8, 1, 8)] {
+        let (n, ms) = least(SearchParams {
+            samples,
+            starts,
+            steps,
+        });
+        let mut excess: Vec<f64> = n
+            .iter()
+            .zip(&dense)
+            .map(|(a, d)| 100.0 * (a - d) / d)
+            .collect();
+        excess.sort_by(f64::total_cmp);
+        println!(
+            "{samples:>8} {starts:>7} {steps:>6} | {:>12.2} {:>11.2} | {ms:>11.2}",
+            excess[excess.len() / 2],
+            excess[excess.len() - 1]
         );
     }
 }

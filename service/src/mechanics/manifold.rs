@@ -27,8 +27,8 @@ pub struct SearchParams {
 impl Default for SearchParams {
     fn default() -> Self {
         Self {
-            samples: 64,
-            starts: 3,
+            samples: 32,
+            starts: 2,
             steps: 8,
         }
     }
