@@ -119,7 +119,10 @@ fn the_daemon_models_a_replayed_pile_and_answers_as_analyze_does() {
                 .unwrap()
                 .body;
             assert_eq!(one.id, b.object);
-            assert_eq!(one.manifold.len(), 64);
+            assert_eq!(
+                one.manifold.len(),
+                stiction_service::mechanics::SearchParams::default().samples
+            );
             let least = one
                 .manifold
                 .iter()
