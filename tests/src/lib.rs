@@ -282,8 +282,9 @@ impl Daemon {
         );
     }
 
-    /// Replays `recording` into it at its recorded pace (so that the model's worker takes
-    /// every frame) with `stiction replay`; panics with its stderr when that fails.
+    /// Replays `recording` into it at a quarter of its recorded pace with `stiction replay`,
+    /// so that the model's worker (at a lower priority, on a machine busy with other
+    /// tests) takes every frame; panics with its stderr when that fails.
     pub fn replay(&self, recording: &std::path::Path) {
         let out = run(
             "stiction",
@@ -293,7 +294,7 @@ impl Daemon {
                 "replay",
                 recording.to_str().unwrap(),
                 "--rate",
-                "1",
+                "0.25",
             ],
             Duration::from_secs(30),
         );

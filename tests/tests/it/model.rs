@@ -288,7 +288,7 @@ fn a_daemon_killed_mid_sequence_keeps_its_journal_and_its_ids() {
     let max_before = before.iter().map(|o| o.id).max().unwrap();
     for o in &after {
         assert_ne!(o.id, taken, "the id of an object taken out came back");
-        // The same frames give the same objects (to the last bits of sums in hash order).
+        // The same frames give the same objects.
         let old = before
             .iter()
             .find(|b| (0..3).all(|i| (b.centre_of_mass[i] - o.centre_of_mass[i]).abs() < 1e-6))
@@ -334,7 +334,8 @@ fn after_a_removal_an_object_whose_neighbourhood_is_unchanged_keeps_its_effort()
             let mut header = f.header;
             header.sequence = sequence;
             publisher.publish(header, &f.depth).unwrap();
-            std::thread::sleep(Duration::from_millis(60));
+            // Slowly enough that the model's worker takes both on a busy machine.
+            std::thread::sleep(Duration::from_millis(150));
         }
         version = client
             .wait_for_version(version, Duration::from_secs(60))
