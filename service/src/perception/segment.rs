@@ -76,13 +76,8 @@ pub struct SegmentParams {
     /// Two regions whose boundary's mean concavity (LCCP's (n₁ − n₂)·(p₁ − p₂), per metre
     /// of distance: −1 across a right-angled crease) is above minus this are merged...
     pub merge_concavity: f64,
-    /// ...when their boundary has at least this many pixel pairs, and, where it is flat
-    /// (mean concavity within ± `merge_concavity`), the surfaces continue each other: the
-    /// mean step between the pairs leaves their surface by at most this (|n̄·d| / |d|; near
-    /// 1 across a step between parallel surfaces, a plank on a plank).
+    /// ...when their boundary has at least this many pixel pairs.
     pub merge_min_pairs: u32,
-    /// See `merge_min_pairs`.
-    pub merge_max_lift: f64,
     /// Parts of one compound (step 8) are parallel within this, degrees...
     pub parts_parallel_deg: f64,
     /// ...have their ends within this of each other, m...
@@ -123,7 +118,6 @@ impl Default for SegmentParams {
             min_area_m2: 0.0015,
             merge_concavity: 0.15,
             merge_min_pairs: 20,
-            merge_max_lift: 0.3,
             parts_parallel_deg: 6.0,
             parts_end_m: 0.05,
             parts_max_gap_m: 0.35,
@@ -236,10 +230,6 @@ fn gate_add(centre: &[f32], other: &[f32], per_z2: f32, sum: &mut [f32], count: 
 
 fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn add(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
 }
 
 fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
@@ -445,9 +435,6 @@ struct StepPair {
     /// LCCP's measure per unit distance, (n_i − n_j)·(p_i − p_j) / |p_i − p_j|: about −1
     /// across a right-angled concave crease, +1 across a convex edge, 0 on a plane.
     concavity: f32,
-    /// How far the step between them leaves their mean surface, |n̄·(p_i − p_j)| /
-    /// |p_i − p_j|: 0 on one surface, near 1 across a step between parallel ones.
-    lift: f32,
 }
 
 /// Visits every pair of pixels `step` apart (rightwards and downwards) that both pass
@@ -489,7 +476,6 @@ fn step_pairs(
                     offset: (du, dv),
                     cos: dot(normals[i], normals[j]),
                     concavity: dot(sub(normals[i], normals[j]), d) / len,
-                    lift: dot(add(normals[i], normals[j]), d).abs() / (2.0 * len),
                 });
             }
         }
@@ -671,8 +657,7 @@ fn merge_convex(
     params: &SegmentParams,
 ) -> Segmentation {
     // Per pair of regions (smaller label first): Σ concavity, pair count.
-    // Per pair of regions (smaller label first): Σ concavity, Σ lift, pair count.
-    let mut boundary: rustc_hash::FxHashMap<(u32, u32), (f64, f64, u32)> = Default::default();
+    let mut boundary: rustc_hash::FxHashMap<(u32, u32), (f64, u32)> = Default::default();
     let is_object = |l: u32| l != NONE && l != GROUND;
     step_pairs(
         depth,
@@ -686,21 +671,13 @@ fn merge_convex(
             if a != b {
                 let entry = boundary.entry((a.min(b), a.max(b))).or_default();
                 entry.0 += pair.concavity as f64;
-                entry.1 += pair.lift as f64;
-                entry.2 += 1;
+                entry.1 += 1;
             }
         },
     );
     let mut sets = UnionFind::new(count as usize + 1);
-    for (&(a, b), &(concavity, lift, n)) in &boundary {
-        let (concavity, lift) = (concavity / n as f64, lift / n as f64);
-        // Convex, or flat and one surface: parallel surfaces a step apart (a plank on a
-        // plank) meet "flat" too.
-        let flat = concavity <= params.merge_concavity;
-        if n >= params.merge_min_pairs
-            && concavity >= -params.merge_concavity
-            && (!flat || lift <= params.merge_max_lift)
-        {
+    for (&(a, b), &(sum, n)) in &boundary {
+        if n >= params.merge_min_pairs && sum / n as f64 >= -params.merge_concavity {
             sets.union(a, b);
         }
     }

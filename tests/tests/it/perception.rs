@@ -44,64 +44,6 @@ fn a_stack_and_a_log_are_three_objects_in_one_noisy_frame_and_in_fused_frames() 
     }
 }
 
-/// A pose at (x, y, z) turned by `yaw` about the vertical.
-fn turned(x: f32, y: f32, z: f32, yaw: f32) -> rapier3d::prelude::Pose {
-    use rapier3d::prelude::{Pose, Rotation, Vector};
-    Pose::from_parts(Vector::new(x, y, z), Rotation::from_rotation_z(yaw))
-}
-
-/// Scores one noisy frame and 5 fused frames of `scene`, and checks that the fused
-/// analysis (and with `single`, the one of one frame) finds exactly its `objects` true
-/// objects, every one matched.
-fn finds_exactly(scene: &Scene, objects: usize, single: bool) {
-    let e = eval::scene(scene, 11, 5, &PerceptionParams::default()).unwrap();
-    let mut scores = vec![("fused", &e.score.fused)];
-    if single {
-        scores.push(("single", &e.score.single));
-    }
-    for (name, score) in scores {
-        assert_eq!(score.truth, objects, "{name}: {score:?}");
-        assert_eq!(score.predicted, objects, "{name}: {score:?}");
-        assert_eq!(score.true_positives(), objects, "{name}: {score:?}");
-    }
-}
-
-#[test]
-fn a_plank_lying_across_another_is_a_second_object() {
-    // Their tops are parallel and 3 cm apart: the boundary between them is "flat" by
-    // LCCP's measure, but a step, not one surface (`merge_max_lift`; without it they are
-    // one object).
-    let mut scene = Scene::new(0.5);
-    scene.add(&block(6.0, [1.0, 0.2, 0.03]), at(0.0, 0.0, 0.016));
-    scene.add(
-        &block(4.0, [0.9, 0.15, 0.03]),
-        turned(0.1, 0.0, 0.047, std::f32::consts::FRAC_PI_2),
-    );
-    scene.settle(0.5, 5.0).expect("the scene settles");
-    finds_exactly(&scene, 2, true);
-}
-
-#[test]
-fn two_planks_side_by_side_under_a_third_stay_two() {
-    // Each lower plank is seen in two parts; a part of one is never joined to the other's
-    // across the upper plank, though they lie in one plane. (Not quite parallel, nor as
-    // long: exactly parallel boards of one length side by side are a pallet's.)
-    let mut scene = Scene::new(0.5);
-    scene.add(&block(6.0, [1.0, 0.2, 0.03]), at(0.0, -0.11, 0.016));
-    scene.add(
-        &block(5.0, [0.8, 0.2, 0.03]),
-        turned(0.0, 0.17, 0.016, 0.15),
-    );
-    scene.add(
-        &block(4.0, [0.9, 0.15, 0.03]),
-        turned(0.1, 0.0, 0.047, std::f32::consts::FRAC_PI_2),
-    );
-    scene.settle(0.5, 5.0).expect("the scene settles");
-    // On one noisy frame the three 3 cm planks still grow into one region across their
-    // edges (a known limit: issue 4's note); fused frames separate them.
-    finds_exactly(&scene, 3, false);
-}
-
 #[test]
 fn analyze_prints_the_model_and_writes_the_labels_of_a_simulated_capture() {
     use std::time::Duration;
