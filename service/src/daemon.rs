@@ -212,6 +212,12 @@ impl State {
         )
     }
 
+    /// A refused request, counted as bad: `status` and the error body saying `message`.
+    fn refuse(&mut self, status: ResponseStatus, message: String) -> (ResponseStatus, Vec<u8>) {
+        self.bad_requests += 1;
+        (status, error(message))
+    }
+
     /// Answers one request from `snapshot` (the model when the request arrived): the
     /// response status, and the encoded body.
     fn answer(
@@ -220,23 +226,19 @@ impl State {
         snapshot: Option<&Snapshot>,
     ) -> (ResponseStatus, Vec<u8>) {
         if request.protocol_version != PROTOCOL_VERSION {
-            self.bad_requests += 1;
-            return (
+            return self.refuse(
                 ResponseStatus::VersionMismatch,
-                error(format!(
+                format!(
                     "the client speaks stiction protocol {}, this daemon {PROTOCOL_VERSION}",
                     request.protocol_version
-                )),
+                ),
             );
         }
         match request.query_kind() {
-            None => {
-                self.bad_requests += 1;
-                (
-                    ResponseStatus::BadRequest,
-                    error(format!("unknown query kind {}", request.kind)),
-                )
-            }
+            None => self.refuse(
+                ResponseStatus::BadRequest,
+                format!("unknown query kind {}", request.kind),
+            ),
             Some(QueryKind::Status) => {
                 self.queries_answered += 1;
                 (ResponseStatus::Ok, encode_body(&self.status()))
@@ -245,13 +247,12 @@ impl State {
             Some(QueryKind::WaitForVersion) => {
                 // Only what `serve` did not hold: a model newer than asked, or a bad timeout.
                 if request.timeout_ms > MAX_WAIT_MS {
-                    self.bad_requests += 1;
-                    return (
+                    return self.refuse(
                         ResponseStatus::BadRequest,
-                        error(format!(
+                        format!(
                             "a wait of {} ms is longer than the {MAX_WAIT_MS} ms allowed",
                             request.timeout_ms
-                        )),
+                        ),
                     );
                 }
                 self.queries_answered += 1;
@@ -282,13 +283,12 @@ impl State {
                         || !ok(l.max_torque_nm)
                         || l.max_force_n > self.config.mechanics.cap_n
                     {
-                        self.bad_requests += 1;
-                        return (
+                        return self.refuse(
                             ResponseStatus::BadRequest,
-                            error(format!(
+                            format!(
                                 "limits must be positive and the force at most the cap of {} N, got {} N and {} N·m",
                                 self.config.mechanics.cap_n, l.max_force_n, l.max_torque_nm
-                            )),
+                            ),
                         );
                     }
                     l
@@ -331,21 +331,19 @@ impl State {
             );
         };
         let Some(object) = snapshot.objects.iter().find(|o| o.id == request.object_id) else {
-            self.bad_requests += 1;
-            return (
+            return self.refuse(
                 ResponseStatus::UnknownId,
-                error(format!(
+                format!(
                     "no object {} in model {}",
                     request.object_id, snapshot.version
-                )),
+                ),
             );
         };
         let wrench = (request.flags & QueryRequest::FLAG_WRENCH != 0).then_some(request.wrench);
         if wrench.is_some_and(|w| w.iter().any(|v| !v.is_finite())) {
-            self.bad_requests += 1;
-            return (
+            return self.refuse(
                 ResponseStatus::BadRequest,
-                error(format!("the wrench {:?} is not finite", request.wrench)),
+                format!("the wrench {:?} is not finite", request.wrench),
             );
         }
         let succeeded = request.flags & QueryRequest::FLAG_FAILED == 0;

@@ -357,17 +357,26 @@ pub fn build(
     let states = reuse::states(&pile_model, &body_ids);
     // An object whose neighbourhood is as it was keeps its assessment (and the version it
     // was made in).
-    let carried = |t: usize, m: &mechanics::Model| -> Option<(Assessment, u64)> {
-        let p = next.previous?;
-        if mechanics.model != mechanics::ModelKind::Pile
-            || !reuse::unchanged(m, &states, &p.states, t, mechanics.hops, reuse_params)
-        {
-            return None;
-        }
-        let k = p.objects.iter().position(|o| o.id == body_ids[t])?;
-        let a = p.assessments[k].clone()?;
-        Some((a, p.objects[k].effort.as_ref()?.assessed_in))
-    };
+    let carried: Vec<Option<(Assessment, u64)>> = (0..body_ids.len())
+        .map(|t| {
+            let p = next.previous?;
+            if mechanics.model != mechanics::ModelKind::Pile
+                || !reuse::unchanged(
+                    &pile_model,
+                    &states,
+                    &p.states,
+                    t,
+                    mechanics.hops,
+                    reuse_params,
+                )
+            {
+                return None;
+            }
+            let k = p.objects.iter().position(|o| o.id == body_ids[t])?;
+            let a = p.assessments[k].clone()?;
+            Some((a, p.objects[k].effort.as_ref()?.assessed_in))
+        })
+        .collect();
     let assessed = pile::assess_model_reusing(
         pile_model,
         &masses,
@@ -375,16 +384,11 @@ pub fn build(
         mechanics,
         &mechanics.limits,
         &[],
-        &|t, m| carried(t, m).map(|c| c.0),
+        &|t| carried[t].as_ref().map(|c| c.0.clone()),
     );
-    let assessed_in: Vec<u64> = (0..body_ids.len())
-        .map(|t| {
-            if assessed.reused[t] {
-                carried(t, &assessed.model).map_or(next.version, |c| c.1)
-            } else {
-                next.version
-            }
-        })
+    let assessed_in: Vec<u64> = carried
+        .iter()
+        .map(|c| c.as_ref().map_or(next.version, |c| c.1))
         .collect();
     let objects = reports(analysis, &assessed, &mechanics.limits, &id_of, &assessed_in);
     Built {
@@ -590,22 +594,18 @@ impl Announcer {
         .publisher_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("cannot publish {}: {e:?}", names.model_updated()))?;
-        let notifier = services::with_retries(
-            || services::event(&node, &names.model_updated(), Access::OpenOrCreate),
-            10,
-            retry,
-        )?
-        .notifier_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("cannot notify {}: {e:?}", names.model_updated()))?;
-        let daemon = services::with_retries(
-            || services::event(&node, &names.query(), Access::OpenOrCreate),
-            10,
-            retry,
-        )?
-        .notifier_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("cannot notify {}: {e:?}", names.query()))?;
+        let notifier_of = |service: String| -> anyhow::Result<Notifier<ipc::Service>> {
+            services::with_retries(
+                || services::event(&node, &service, Access::OpenOrCreate),
+                10,
+                retry,
+            )?
+            .notifier_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("cannot notify {service}: {e:?}"))
+        };
+        let notifier = notifier_of(names.model_updated())?;
+        let daemon = notifier_of(names.query())?;
         Ok(Self {
             publisher,
             notifier,

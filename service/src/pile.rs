@@ -114,11 +114,11 @@ pub fn assess_model(
     limits: &Limits,
     along: &[[f64; 3]],
 ) -> PileMechanics {
-    assess_model_reusing(model, masses, labels, params, limits, along, &|_, _| None)
+    assess_model_reusing(model, masses, labels, params, limits, along, &|_| None)
 }
 
-/// [`assess_model`], taking body `i`'s assessment from `reuse(i, &model)` where it gives
-/// one (the daemon's model keeps those of objects whose neighbourhood did not change,
+/// [`assess_model`], taking body `i`'s assessment from `reuse(i)` where it gives one (the
+/// daemon's model keeps those of objects whose neighbourhood did not change,
 /// [`crate::reuse`]).
 pub fn assess_model_reusing(
     model: Model,
@@ -127,12 +127,12 @@ pub fn assess_model_reusing(
     params: &MechanicsParams,
     limits: &Limits,
     along: &[[f64; 3]],
-    reuse: &dyn Fn(usize, &Model) -> Option<Assessment>,
+    reuse: &dyn Fn(usize) -> Option<Assessment>,
 ) -> PileMechanics {
     let started = Instant::now();
     let mut reused = vec![false; labels.len()];
     let assessments: Vec<Result<Assessment, MechanicsError>> = (0..labels.len())
-        .map(|t| match reuse(t, &model) {
+        .map(|t| match reuse(t) {
             Some(a) => {
                 reused[t] = true;
                 Ok(a)

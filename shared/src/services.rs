@@ -102,6 +102,22 @@ fn classify(name: &str, debug: String, does_not_exist: bool, incompatible: bool)
     }
 }
 
+/// The [`ServiceError`] of a publish-subscribe service `name` that could not be opened
+/// or created.
+fn pub_sub_error(name: &str, e: PublishSubscribeOpenOrCreateError) -> ServiceError {
+    use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError as O;
+    let open = match e {
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(o) => Some(o),
+        _ => None,
+    };
+    classify(
+        name,
+        format!("{e:?}"),
+        open == Some(O::DoesNotExist),
+        open == Some(O::IncompatibleTypes),
+    )
+}
+
 /// The depth frame service.
 pub fn frames(
     node: &Node<ipc::Service>,
@@ -125,19 +141,7 @@ pub fn frames(
             .open()
             .map_err(PublishSubscribeOpenOrCreateError::from),
     };
-    result.map_err(|e| {
-        use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError as O;
-        let open = match e {
-            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(o) => Some(o),
-            _ => None,
-        };
-        classify(
-            &name,
-            format!("{e:?}"),
-            open == Some(O::DoesNotExist),
-            open == Some(O::IncompatibleTypes),
-        )
-    })
+    result.map_err(|e| pub_sub_error(&name, e))
 }
 
 /// The query service.
@@ -201,19 +205,7 @@ pub fn model_updates(
             .open()
             .map_err(PublishSubscribeOpenOrCreateError::from),
     };
-    result.map_err(|e| {
-        use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError as O;
-        let open = match e {
-            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(o) => Some(o),
-            _ => None,
-        };
-        classify(
-            &name,
-            format!("{e:?}"),
-            open == Some(O::DoesNotExist),
-            open == Some(O::IncompatibleTypes),
-        )
-    })
+    result.map_err(|e| pub_sub_error(&name, e))
 }
 
 /// Model updates a watcher's queue holds (the newest win).

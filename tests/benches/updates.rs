@@ -22,8 +22,8 @@ use stiction_service::pile;
 use stiction_service::reuse::ReuseParams;
 
 /// Perception allocates image-sized buffers for every frame. glibc hands them back to the
-/// kernel and page-faults them in again (a sixth of a frame's analysis at 848×480, measured
-/// by the perception bench); mimalloc keeps freed memory for a second before returning it.
+/// kernel and page-faults them in again (a quarter of a frame's analysis at 848×480,
+/// measured by the perception bench); mimalloc keeps freed memory for a second before returning it.
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 

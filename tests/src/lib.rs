@@ -183,6 +183,18 @@ pub fn run(name: &str, args: &[&str], timeout: Duration) -> Output {
     spawn(name, args).wait(timeout)
 }
 
+/// [`run`], panicking with its stderr unless it succeeds.
+pub fn run_ok(name: &str, args: &[&str], timeout: Duration) -> Output {
+    let out = run(name, args, timeout);
+    assert!(
+        out.status.success(),
+        "{name} {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 /// A real `stictiond` on its own prefix, config and state directory.
 #[derive(Debug)]
 pub struct Daemon {

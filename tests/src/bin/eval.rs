@@ -13,8 +13,8 @@ use stiction_tests::eval;
 use stiction_tests::score::{GraphScore, SegmentationScore};
 
 /// Perception allocates image-sized buffers for every frame. glibc hands them back to the
-/// kernel and page-faults them in again (a sixth of a frame's analysis at 848×480, measured
-/// by the perception bench); mimalloc keeps freed memory for a second before returning it.
+/// kernel and page-faults them in again (a quarter of a frame's analysis at 848×480,
+/// measured by the perception bench); mimalloc keeps freed memory for a second before returning it.
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 

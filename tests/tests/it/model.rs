@@ -5,7 +5,7 @@
 use std::time::Duration;
 
 use stiction_shared::ResponseStatus;
-use stiction_tests::{Daemon, run};
+use stiction_tests::{Daemon, run_ok};
 
 #[test]
 fn the_daemon_models_a_replayed_pile_and_answers_as_analyze_does() {
@@ -58,7 +58,7 @@ fn the_daemon_models_a_replayed_pile_and_answers_as_analyze_does() {
     assert_eq!(m.best_object, best.as_ref().map_or(0, |b| b.object));
 
     // The same frames offline.
-    let out = run(
+    let out = run_ok(
         "stiction",
         &[
             "analyze",
@@ -68,11 +68,6 @@ fn the_daemon_models_a_replayed_pile_and_answers_as_analyze_does() {
             "--json",
         ],
         Duration::from_secs(60),
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
     );
     let offline: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let offline_objects = offline["objects"].as_array().unwrap();

@@ -47,12 +47,12 @@ fn a_stack_and_a_log_are_three_objects_in_one_noisy_frame_and_in_fused_frames() 
 #[test]
 fn analyze_prints_the_model_and_writes_the_labels_of_a_simulated_capture() {
     use std::time::Duration;
-    use stiction_tests::run;
+    use stiction_tests::run_ok;
 
     let dir = tempfile::tempdir().unwrap();
     let capture = stiction_tests::simulated_capture(dir.path(), 3, 4, 3);
     let labels = dir.path().join("predicted.png");
-    let out = run(
+    let out = run_ok(
         "stiction",
         &[
             "analyze",
@@ -64,11 +64,6 @@ fn analyze_prints_the_model_and_writes_the_labels_of_a_simulated_capture() {
             labels.to_str().unwrap(),
         ],
         Duration::from_secs(60),
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
     );
     let model: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(model["schema"], "stiction.model/1");
