@@ -83,6 +83,19 @@ enum Cmd {
         #[arg(long, default_value_t = 2000, value_name = "MS")]
         timeout_ms: u64,
     },
+    /// Wait until the daemon's model is newer than a version, then print the new version.
+    Wait {
+        /// Wait for a model newer than this version [default: the current one, i.e. the
+        /// next model change].
+        #[arg(long, value_name = "VERSION")]
+        after: Option<u64>,
+        /// Give up after this long (at most 600 s); the exit code is then 1.
+        #[arg(long, default_value_t = 30.0, value_name = "S")]
+        timeout_s: f64,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
     /// Print each change of the daemon's model as it happens (the latest first).
     Watch {
         /// Stop after this many changes [default: run until interrupted].
@@ -407,6 +420,42 @@ fn run(args: Args) -> Result<(), Failure> {
                             "outside"
                         }
                     ))
+                );
+            }
+        }
+        Cmd::Wait {
+            after,
+            timeout_s,
+            json,
+        } => {
+            if !(timeout_s.is_finite() && timeout_s > 0.0 && timeout_s <= 600.0) {
+                return Err(usage(anyhow::anyhow!(
+                    "--timeout-s must be more than 0 and at most 600, got {timeout_s}"
+                )));
+            }
+            let client = QueryClient::connect(&names, ipc_config)?;
+            let after = match after {
+                Some(v) => v,
+                None => {
+                    client
+                        .status(Duration::from_millis(1000))?
+                        .body
+                        .model_version
+                }
+            };
+            let answer = client.wait_for_version(after, Duration::from_secs_f64(timeout_s))?;
+            if json {
+                println!(
+                    "{}",
+                    serde_json::json!({
+                        "model_version": answer.body,
+                        "frame_sequence": answer.header.frame_sequence,
+                    })
+                );
+            } else {
+                println!(
+                    "model {} from frame {}",
+                    answer.body, answer.header.frame_sequence
                 );
             }
         }

@@ -207,4 +207,11 @@ fn bad_arguments_exit_2() {
         Duration::from_secs(10),
     );
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    let out = run(
+        "stiction",
+        &["wait", "--timeout-s", "0"],
+        Duration::from_secs(10),
+    );
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("--timeout-s"), "{}", stderr(&out));
 }

@@ -43,6 +43,24 @@ fn the_daemon_models_a_replayed_pile_and_answers_as_analyze_does() {
         }
         other => panic!("expected StaleModel, got {other:?}"),
     }
+    // The same from the command line: a model newer than 0 is there; none newer than 1
+    // comes, which exits 1 naming the versions.
+    let out = run_ok(
+        "stiction",
+        &["--prefix", &daemon.prefix, "wait", "--after", "0", "--json"],
+        Duration::from_secs(10),
+    );
+    let waited: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(waited["model_version"], 1, "{waited}");
+    assert_eq!(waited["frame_sequence"], 3, "{waited}");
+    let out = stiction_tests::run(
+        "stiction",
+        &["--prefix", &daemon.prefix, "wait", "--timeout-s", "0.3"],
+        Duration::from_secs(10),
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("no model after version 1"), "{err}");
 
     let objects = client.objects(Duration::from_secs(2)).unwrap();
     assert_eq!(objects.header.model_version, 1);
