@@ -9,7 +9,8 @@
 //! * [`perception`]: depth frames to objects with mass and contacts.
 //! * [`mechanics`]: the stiction manifold and every object's extraction effort.
 //! * [`pile`]: perception's objects as the mechanics model.
-//! * [`model`]: the tracked pile model the daemon answers from; [`reuse`]: which
+//! * [`model`]: the tracked pile model the daemon answers from; [`identity`]: which new
+//!   object is which known one; [`reuse`]: which
 //!   assessments a new model takes over; [`change`]: whether a frame shows a change;
 //!   [`store`]: the registry and extraction journal.
 //! * [`daemon`]: services, the WaitSet loop, query answers.
@@ -18,6 +19,7 @@
 pub mod change;
 pub mod config;
 pub mod daemon;
+pub mod identity;
 pub mod intake;
 pub mod latency;
 pub mod mechanics;

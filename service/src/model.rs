@@ -7,9 +7,11 @@
 //! ([`crate::change`]) only confirms the model. Otherwise the worker
 //! gathers `fuse_frames` consecutive frames of one camera and pose, and runs perception and
 //! mechanics on them ([`crate::perception::analyze`], [`crate::pile`]). Each new
-//! object is given the id of the previous snapshot's object whose centre of mass is nearest,
-//! within half its smaller horizontal extent (at least 5 cm), each old id at most once;
-//! every other object gets a new id, and an id is never reused. An object whose mechanical
+//! object is given the id of the previous snapshot's object it overlaps in 3-D, or whose
+//! centre of mass is near ([`crate::identity`]), each old id at most once; every other
+//! object gets a new id, and an id is never reused. A frame from another camera pose is
+//! modelled in the world frame like any other and associated the same way, so ids survive
+//! a camera move. An object whose mechanical
 //! neighbourhood is as it was keeps its previous assessment ([`crate::reuse`]): after one
 //! object is taken out, only its neighbours and what it stood on are solved again.
 //!
@@ -18,8 +20,8 @@
 //! journal are kept in [`crate::store`].
 //!
 //! Not built yet (issue 6): re-segmenting only the changed region (every rebuild runs
-//! perception on the whole frame), identity under camera motion, and the mass and friction
-//! refinement from a measured extraction wrench.
+//! perception on the whole frame), and the mass and friction refinement from a measured
+//! extraction wrench.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -37,6 +39,8 @@ use stiction_shared::{FrameHeader, ModelSummary, PROTOCOL_VERSION, ServiceNames}
 use tracing::{debug, warn};
 
 use crate::change::{ChangeParams, compare};
+use crate::identity;
+pub use crate::identity::{IdentityParams, Known};
 use crate::mechanics::{self, Assessment, Limits, MechanicsParams};
 use crate::perception::contacts::{self, With};
 use crate::perception::deproject::RayTable;
@@ -55,6 +59,8 @@ pub struct ModelParams {
     pub change: ChangeParams,
     /// When an object keeps its previous assessment.
     pub reuse: ReuseParams,
+    /// When a new object is an object known before.
+    pub identity: IdentityParams,
 }
 
 impl Default for ModelParams {
@@ -63,6 +69,7 @@ impl Default for ModelParams {
             fuse_frames: 5,
             change: ChangeParams::default(),
             reuse: ReuseParams::default(),
+            identity: IdentityParams::default(),
         }
     }
 }
@@ -81,7 +88,10 @@ impl ModelParams {
             .map_err(|(key, reason)| (format!("change.{key}"), reason))?;
         self.reuse
             .check()
-            .map_err(|(key, reason)| (format!("reuse.{key}"), reason))
+            .map_err(|(key, reason)| (format!("reuse.{key}"), reason))?;
+        self.identity
+            .check()
+            .map_err(|(key, reason)| (format!("identity.{key}"), reason))
     }
 }
 
@@ -150,6 +160,7 @@ impl Snapshot {
                 id: o.id,
                 centre_of_mass: o.centre_of_mass,
                 extent: o.extent,
+                major_axis: Some([o.major_axis[0], o.major_axis[1]]),
             })
             .collect()
     }
@@ -260,55 +271,6 @@ fn reports(
         .collect()
 }
 
-/// An object known before a model: its id may pass to the new object nearest it.
-#[derive(Debug, Clone, Copy)]
-pub struct Known {
-    /// Its id.
-    pub id: u64,
-    /// Its centre of mass, world frame, m.
-    pub centre_of_mass: [f64; 3],
-    /// Its extent (major, minor, height), m.
-    pub extent: [f64; 3],
-}
-
-/// Ids for the objects of `analysis`: the nearest `known` object's, else new ones from
-/// `next_id`.
-fn associate(analysis: &Analysis, known: &[Known], next_id: &mut u64) -> Vec<(u32, u64)> {
-    let mut taken: Vec<u64> = Vec::new();
-    let mut pairs = Vec::new();
-    // Nearest pairs first, so that a near match is not lost to a far one.
-    let mut candidates: Vec<(f64, u32, u64)> = Vec::new();
-    for o in &analysis.objects {
-        for p in known {
-            let d: f64 = (0..3)
-                .map(|i| (o.centre_of_mass[i] - p.centre_of_mass[i]).powi(2))
-                .sum::<f64>()
-                .sqrt();
-            let reach = (0.5 * o.box_size[0].min(o.box_size[1]))
-                .min(0.5 * p.extent[0].min(p.extent[1]))
-                .max(ASSOCIATE_MIN_M);
-            if d <= reach {
-                candidates.push((d, o.label, p.id));
-            }
-        }
-    }
-    candidates.sort_by(|a, b| a.0.total_cmp(&b.0));
-    for (_, label, id) in candidates {
-        if pairs.iter().any(|&(l, _)| l == label) || taken.contains(&id) {
-            continue;
-        }
-        pairs.push((label, id));
-        taken.push(id);
-    }
-    for o in &analysis.objects {
-        if !pairs.iter().any(|&(l, _)| l == o.label) {
-            pairs.push((o.label, *next_id));
-            *next_id += 1;
-        }
-    }
-    pairs
-}
-
 /// What a new model is built against.
 #[derive(Debug, Clone, Copy)]
 pub struct Next<'a> {
@@ -346,10 +308,10 @@ pub fn build(
     analysis: &Analysis,
     next: &Next,
     mechanics: &MechanicsParams,
-    reuse_params: &ReuseParams,
+    params: &ModelParams,
 ) -> Built {
     let mut next_id = next.first_new_id;
-    let ids = associate(analysis, next.known, &mut next_id);
+    let ids = identity::associate(analysis, next.known, &mut next_id, &params.identity);
     let id_of = |l: u32| ids.iter().find(|&&(x, _)| x == l).map_or(0, |&(_, id)| id);
     let (pile_model, masses, labels) =
         pile::model_of(&analysis.objects, &analysis.contacts, mechanics.friction);
@@ -367,7 +329,7 @@ pub fn build(
                     &p.states,
                     t,
                     mechanics.hops,
-                    reuse_params,
+                    &params.reuse,
                 )
             {
                 return None;
@@ -407,10 +369,6 @@ pub const ANNOUNCER_TIMEOUT: Duration = Duration::from_secs(5);
 /// The model worker's nice value: below the frame and query thread's, so that a rebuild
 /// never delays a frame's intake or an answer.
 pub const WORKER_NICENESS: i32 = 10;
-
-/// A new object's centre of mass within this of an old one's can keep its id, whatever
-/// their size, m.
-pub const ASSOCIATE_MIN_M: f64 = 0.05;
 
 #[derive(Default)]
 struct Shared {
@@ -741,6 +699,7 @@ fn work(
                     id: r.id,
                     centre_of_mass: r.centre_of_mass,
                     extent: r.extent,
+                    major_axis: r.major_axis,
                 })
                 .collect(),
         };
@@ -759,7 +718,7 @@ fn work(
                 known: &known,
                 previous: previous.as_deref(),
             };
-            let b = build(&a, &next, mechanics, &model.reuse);
+            let b = build(&a, &next, mechanics, model);
             Ok((a, b))
         }))
         .unwrap_or_else(|panic| {

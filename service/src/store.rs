@@ -34,6 +34,9 @@ pub struct Registered {
     pub centre_of_mass: [f64; 3],
     /// Its extent, m.
     pub extent: [f64; 3],
+    /// Its major horizontal axis, if recorded (registries from before it was kept have
+    /// none).
+    pub major_axis: Option<[f64; 2]>,
     /// Whether it was reported taken out.
     pub extracted: bool,
 }
@@ -98,6 +101,17 @@ impl Store {
              );",
         )
         .map_err(fail)?;
+        // Added after the first registries were written: the major axis.
+        let has_axis = conn
+            .prepare("SELECT 1 FROM pragma_table_info('objects') WHERE name = 'axx'")
+            .and_then(|mut s| s.exists([]))
+            .map_err(fail)?;
+        if !has_axis {
+            conn.execute_batch(
+                "ALTER TABLE objects ADD COLUMN axx REAL; ALTER TABLE objects ADD COLUMN axy REAL;",
+            )
+            .map_err(fail)?;
+        }
         Ok(Self { conn, path })
     }
 
@@ -112,14 +126,21 @@ impl Store {
     pub fn registry(&self) -> Result<Vec<Registered>, StoreError> {
         let mut statement = self
             .conn
-            .prepare("SELECT id, cx, cy, cz, ex, ey, ez, extracted FROM objects ORDER BY id")
+            .prepare(
+                "SELECT id, cx, cy, cz, ex, ey, ez, extracted, axx, axy FROM objects ORDER BY id",
+            )
             .map_err(|e| self.fail(e))?;
         let rows = statement
             .query_map([], |r| {
+                let axis: (Option<f64>, Option<f64>) = (r.get(8)?, r.get(9)?);
                 Ok(Registered {
                     id: r.get::<_, i64>(0)? as u64,
                     centre_of_mass: [r.get(1)?, r.get(2)?, r.get(3)?],
                     extent: [r.get(4)?, r.get(5)?, r.get(6)?],
+                    major_axis: match axis {
+                        (Some(x), Some(y)) => Some([x, y]),
+                        _ => None,
+                    },
                     extracted: r.get::<_, i64>(7)? != 0,
                 })
             })
@@ -152,10 +173,11 @@ impl Store {
             let [m0, m1, m2] = o.mass_kg;
             tx.execute(
                 "INSERT INTO objects (id, first_model, last_model, cx, cy, cz, ex, ey, ez,
-                                      mass_min, mass, mass_max)
-                 VALUES (?1, ?2, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)
+                                      mass_min, mass, mass_max, axx, axy)
+                 VALUES (?1, ?2, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13)
                  ON CONFLICT(id) DO UPDATE SET last_model = ?2, cx = ?3, cy = ?4, cz = ?5,
-                     ex = ?6, ey = ?7, ez = ?8, mass_min = ?9, mass = ?10, mass_max = ?11",
+                     ex = ?6, ey = ?7, ez = ?8, mass_min = ?9, mass = ?10, mass_max = ?11,
+                     axx = ?12, axy = ?13",
                 params![
                     o.id as i64,
                     version as i64,
@@ -167,7 +189,9 @@ impl Store {
                     ez,
                     m0,
                     m1,
-                    m2
+                    m2,
+                    o.major_axis[0],
+                    o.major_axis[1]
                 ],
             )
             .map_err(|e| StoreError {
@@ -320,5 +344,36 @@ mod tests {
             (2, true, 166.8)
         );
         assert_eq!((j[1].object, j[1].succeeded, j[1].wrench), (3, false, None));
+        assert_eq!(r[0].major_axis, Some([1.0, 0.0]));
+    }
+
+    #[test]
+    fn a_registry_written_before_axes_were_kept_opens_with_none() {
+        let dir = tempfile::tempdir().unwrap();
+        // The objects table as the first releases wrote it.
+        let old = Connection::open(dir.path().join(FILE)).unwrap();
+        old.execute_batch(
+            "CREATE TABLE objects (
+                 id INTEGER PRIMARY KEY,
+                 first_model INTEGER NOT NULL,
+                 last_model INTEGER NOT NULL,
+                 cx REAL NOT NULL, cy REAL NOT NULL, cz REAL NOT NULL,
+                 ex REAL NOT NULL, ey REAL NOT NULL, ez REAL NOT NULL,
+                 mass_min REAL NOT NULL, mass REAL NOT NULL, mass_max REAL NOT NULL,
+                 extracted INTEGER NOT NULL DEFAULT 0
+             );
+             INSERT INTO objects VALUES (7, 1, 3, 0.1, 0.2, 0.05, 0.4, 0.3, 0.1, 1, 2, 3, 0);",
+        )
+        .unwrap();
+        drop(old);
+        let mut s = Store::open(dir.path()).unwrap();
+        let r = s.registry().unwrap();
+        assert_eq!((r[0].id, r[0].major_axis), (7, None));
+        assert_eq!(r[0].centre_of_mass, [0.1, 0.2, 0.05]);
+        // A new model writes the axis; reopening finds it.
+        s.record_model(4, &[object(7)]).unwrap();
+        drop(s);
+        let s = Store::open(dir.path()).unwrap();
+        assert_eq!(s.registry().unwrap()[0].major_axis, Some([1.0, 0.0]));
     }
 }

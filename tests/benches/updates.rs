@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 
 use stiction_service::change::{self, ChangeParams};
 use stiction_service::mechanics::MechanicsParams;
-use stiction_service::model::{self, Next, Snapshot};
+use stiction_service::model::{self, ModelParams, Next, Snapshot};
 use stiction_service::perception::deproject::RayTable;
 use stiction_service::perception::{self, PerceptionParams};
 use stiction_service::pile;
@@ -141,9 +141,12 @@ fn main() {
     );
     // The daemon's models along the whole removal sequence: each rebuilt against the one
     // before, solving every object or only those whose neighbourhood changed.
-    let reuse = ReuseParams::default();
-    let off = ReuseParams {
-        enabled: false,
+    let reuse = ModelParams::default();
+    let off = ModelParams {
+        reuse: ReuseParams {
+            enabled: false,
+            ..reuse.reuse
+        },
         ..reuse
     };
     let analyse = |k: usize| {

@@ -364,12 +364,33 @@ pub fn simulated_sequence(
     frames: usize,
     remove_sequence: bool,
 ) -> Result<stiction_sim::output::Sequence, stiction_sim::output::OutputError> {
+    simulated_view(dir, seed, objects, frames, remove_sequence, None)
+}
+
+/// [`simulated_sequence`] seen from `eye` (m, looking at the default target) instead of the
+/// default camera: the same seed settles the same pile, so two eyes see one pile from two
+/// places.
+pub fn simulated_view(
+    dir: &std::path::Path,
+    seed: u64,
+    objects: usize,
+    frames: usize,
+    remove_sequence: bool,
+    eye: Option<[f64; 3]>,
+) -> Result<stiction_sim::output::Sequence, stiction_sim::output::OutputError> {
     use stiction_sim::output::{self, Options};
+    let mut camera = output::default_camera();
+    if let Some(eye) = eye {
+        camera.world_from_camera =
+            stiction_sim::render::look_at(eye, stiction_sim::render::DEFAULT_TARGET).map_err(
+                |e| stiction_sim::output::OutputError::Camera(format!("eye {eye:?}: {e}")),
+            )?;
+    }
     let options = Options {
         seed,
         objects,
         frames,
-        camera: output::default_camera(),
+        camera,
         noise: stiction_sim::render::Noise::D435,
         pose_known: true,
         remove_sequence,
@@ -381,6 +402,16 @@ pub fn simulated_sequence(
         &options,
         dir,
     )
+}
+
+/// The simulator's default eye orbited by `degrees` about the vertical through its
+/// default target (for [`simulated_view`]).
+pub fn orbit(degrees: f64) -> [f64; 3] {
+    let [ex, ey, ez] = stiction_sim::render::DEFAULT_EYE;
+    let [tx, ty, _] = stiction_sim::render::DEFAULT_TARGET;
+    let (s, c) = degrees.to_radians().sin_cos();
+    let (dx, dy) = (ex - tx, ey - ty);
+    [tx + c * dx - s * dy, ty + s * dx + c * dy, ez]
 }
 
 /// [`simulated_sequence`] of one state; returns the capture's path.

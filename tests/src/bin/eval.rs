@@ -104,6 +104,26 @@ enum Command {
         /// Frames of each state (the daemon fuses them all).
         #[arg(long, default_value_t = 2)]
         frames: usize,
+        /// More of the daemon's config, TOML, e.g. "[model.identity]; overlap = 0.3" (`;`
+        /// for newlines).
+        #[arg(long, default_value = "")]
+        config: String,
+    },
+    /// Camera motion through a real daemon (built binaries needed): one pile seen from the
+    /// default camera, then from eyes orbiting it; do the objects keep their ids.
+    Motion {
+        #[command(flatten)]
+        set: PileSet,
+        /// The views after the first, each an orbit of the default eye by this many degrees
+        /// about the vertical through the target (each view is associated to the one before).
+        #[arg(long, value_delimiter = ',', default_value = "15,30,45,0")]
+        degrees: Vec<f64>,
+        /// Frames of each view (the daemon fuses them all).
+        #[arg(long, default_value_t = 2)]
+        frames: usize,
+        /// As for `removal`.
+        #[arg(long, default_value = "")]
+        config: String,
     },
     /// Segmentation against the simulator's labels, single frames and fused frames.
     Perception {
@@ -179,7 +199,17 @@ fn main() -> ExitCode {
                 verbose,
             )
         }
-        Command::Removal { set, frames } => removal(&set, frames),
+        Command::Removal {
+            set,
+            frames,
+            config,
+        } => removal(&set, frames, &daemon_config(frames, &config)),
+        Command::Motion {
+            set,
+            degrees,
+            frames,
+            config,
+        } => motion(&set, &degrees, frames, &daemon_config(frames, &config)),
         Command::Perception {
             set,
             frames,
@@ -665,7 +695,16 @@ fn nearest_true(truth: &stiction_sim::truth::Truth, com: [f64; 3]) -> Option<usi
         .map(|(_, id)| id)
 }
 
-fn removal(set: &PileSet, frames: usize) -> ExitCode {
+/// The daemon's config for `removal` and `motion`: `frames` fused, then `extra` (`;` for
+/// newlines).
+fn daemon_config(frames: usize, extra: &str) -> String {
+    format!(
+        "[model]\nfuse_frames = {frames}\n{}\n",
+        extra.replace(';', "\n")
+    )
+}
+
+fn removal(set: &PileSet, frames: usize, config: &str) -> ExitCode {
     use std::time::Duration;
     use stiction_client::FramePublisher;
     println!(
@@ -706,10 +745,7 @@ fn removal(set: &PileSet, frames: usize) -> ExitCode {
                     continue;
                 }
             };
-        let daemon = stiction_tests::Daemon::start(
-            "eval-removal",
-            &format!("[model]\nfuse_frames = {frames}\n"),
-        );
+        let daemon = stiction_tests::Daemon::start("eval-removal", config);
         let client = daemon.client();
         let Ok(mut publisher) = FramePublisher::new(&daemon.names, None, recorded[0].depth.len())
         else {
@@ -819,6 +855,125 @@ fn removal(set: &PileSet, frames: usize) -> ExitCode {
          changed); their efforts moved by a median {:.1} %, p90 {:.1} %",
         100.0 * quantile(&shifts, 0.5),
         100.0 * quantile(&shifts, 0.9)
+    );
+    ExitCode::SUCCESS
+}
+
+fn motion(set: &PileSet, degrees: &[f64], frames: usize, config: &str) -> ExitCode {
+    use std::time::Duration;
+    use stiction_client::FramePublisher;
+    println!(
+        "camera motion through stictiond ({} objects, {frames} fused frames per view, the pose \
+         in every frame); model objects are matched to the nearest true object (10 cm)\n",
+        set.objects
+    );
+    println!(
+        "{:>5} {:>8} {:>7} {:>8} {:>10} {:>8} {:>9}",
+        "seed", "from deg", "to deg", "version", "ids kept", "renamed", "new ids"
+    );
+    let (mut kept_all, mut seen_all, mut renamed_all, mut moves) = (0, 0, 0, 0);
+    for seed in set.first_seed..set.first_seed + set.piles {
+        let dir = tempfile::tempdir().expect("a temporary directory");
+        let views: Vec<f64> = std::iter::once(0.0)
+            .chain(degrees.iter().copied())
+            .collect();
+        let mut captures = Vec::new();
+        for (k, &deg) in views.iter().enumerate() {
+            let sub = dir.path().join(format!("view-{k}"));
+            match stiction_tests::simulated_view(
+                &sub,
+                seed,
+                set.objects,
+                frames,
+                false,
+                Some(stiction_tests::orbit(deg)),
+            ) {
+                Ok(seq) => captures.push((
+                    deg,
+                    sub.join(&seq.capture),
+                    seq.steps[0].ground_truth.clone(),
+                )),
+                Err(e) => {
+                    println!("{seed:>5} rejected: {e}");
+                    break;
+                }
+            }
+        }
+        if captures.len() != views.len() {
+            continue;
+        }
+        let daemon = stiction_tests::Daemon::start("eval-motion", config);
+        let client = daemon.client();
+        let mut publisher = None;
+        let mut previous: Option<(f64, Vec<stiction_shared::query::ObjectReport>)> = None;
+        let (mut version, mut sequence) = (0, 0);
+        for (deg, capture, truth) in &captures {
+            let recorded: Vec<_> = match stiction_client::recording::open(capture) {
+                Ok(r) => r.filter_map(Result::ok).collect(),
+                Err(e) => {
+                    println!("{seed:>5} cannot read its capture: {e}");
+                    break;
+                }
+            };
+            let publisher = publisher.get_or_insert_with(|| {
+                FramePublisher::new(&daemon.names, None, recorded[0].depth.len())
+                    .expect("a frame publisher")
+            });
+            for f in &recorded {
+                sequence += 1;
+                let mut header = f.header;
+                header.sequence = sequence;
+                let _ = publisher.publish(header, &f.depth);
+                std::thread::sleep(Duration::from_millis(60));
+            }
+            let Ok(answer) = client.wait_for_version(version, Duration::from_secs(60)) else {
+                println!("{seed:>5} {deg:>8} no new model");
+                break;
+            };
+            version = answer.body;
+            let Ok(objects) = client.objects(Duration::from_secs(2)).map(|a| a.body) else {
+                break;
+            };
+            if let Some((from, before)) = &previous {
+                moves += 1;
+                // Seen in both views: an old object and a new one on the same true object.
+                let (mut kept, mut seen, mut renamed) = (0, 0, 0);
+                for b in before {
+                    let Some(t) = nearest_true(truth, b.centre_of_mass) else {
+                        continue;
+                    };
+                    let now: Vec<_> = objects
+                        .iter()
+                        .filter(|o| nearest_true(truth, o.centre_of_mass) == Some(t))
+                        .collect();
+                    if now.is_empty() {
+                        continue;
+                    }
+                    seen += 1;
+                    if now.iter().any(|o| o.id == b.id) {
+                        kept += 1;
+                    } else {
+                        renamed += 1;
+                    }
+                }
+                let new_ids = objects
+                    .iter()
+                    .filter(|o| !before.iter().any(|b| b.id == o.id))
+                    .count();
+                kept_all += kept;
+                seen_all += seen;
+                renamed_all += renamed;
+                println!(
+                    "{seed:>5} {from:>8} {deg:>7} {version:>8} {:>10} {renamed:>8} {new_ids:>9}",
+                    format!("{kept}/{seen}")
+                );
+            }
+            previous = Some((*deg, objects));
+        }
+    }
+    println!(
+        "\n{moves} camera moves: {kept_all} of {seen_all} objects seen before and after kept \
+         their id, {renamed_all} were renamed"
     );
     ExitCode::SUCCESS
 }

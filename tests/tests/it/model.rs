@@ -378,3 +378,92 @@ fn after_a_removal_an_object_whose_neighbourhood_is_unchanged_keeps_its_effort()
         seq.steps.len()
     );
 }
+
+#[test]
+fn objects_keep_their_ids_when_the_camera_moves() {
+    use stiction_client::FramePublisher;
+
+    // One pile (seed 11), seen from the default camera and then from 20° around it, the
+    // pose in every frame. (Its centres of mass move so far between the views that the
+    // nearest centre alone renames one of the three objects both views place well.)
+    let dir = tempfile::tempdir().unwrap();
+    let mut views = Vec::new();
+    for (k, degrees) in [0.0, 20.0].into_iter().enumerate() {
+        let sub = dir.path().join(format!("view-{k}"));
+        let seq = stiction_tests::simulated_view(
+            &sub,
+            11,
+            10,
+            2,
+            false,
+            Some(stiction_tests::orbit(degrees)),
+        )
+        .unwrap();
+        let frames: Vec<_> = stiction_client::recording::open(&sub.join(&seq.capture))
+            .unwrap()
+            .map(|f| f.unwrap())
+            .collect();
+        views.push((frames, seq.steps[0].ground_truth.clone()));
+    }
+    assert_ne!(
+        views[0].0[0].header.pose(),
+        views[1].0[0].header.pose(),
+        "two camera poses"
+    );
+    let daemon = Daemon::start("motion", "[model]\nfuse_frames = 2\n");
+    let client = daemon.client();
+    let mut publisher =
+        FramePublisher::new(&daemon.names, None, views[0].0[0].depth.len()).unwrap();
+    let (mut version, mut sequence) = (0, 0);
+    let mut models = Vec::new();
+    for (frames, _) in &views {
+        for f in frames {
+            sequence += 1;
+            let mut header = f.header;
+            header.sequence = sequence;
+            publisher.publish(header, &f.depth).unwrap();
+            std::thread::sleep(Duration::from_millis(150));
+        }
+        version = client
+            .wait_for_version(version, Duration::from_secs(60))
+            .unwrap()
+            .body;
+        models.push(client.objects(Duration::from_secs(2)).unwrap().body);
+    }
+    assert_eq!(version, 2, "the moved camera's frames make a new model");
+    // The true object nearest a model object's centre of mass (within 10 cm).
+    let truth = &views[0].1;
+    let nearest = |c: [f64; 3]| {
+        truth
+            .objects
+            .iter()
+            .map(|o| {
+                let d: f64 = (0..3).map(|i| (o.centre_of_mass[i] - c[i]).powi(2)).sum();
+                (d.sqrt(), o.id)
+            })
+            .filter(|(d, _)| *d <= 0.10)
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, id)| id)
+    };
+    let mut both = 0;
+    for before in &models[0] {
+        let Some(t) = nearest(before.centre_of_mass) else {
+            continue;
+        };
+        let now: Vec<u64> = models[1]
+            .iter()
+            .filter(|o| nearest(o.centre_of_mass) == Some(t))
+            .map(|o| o.id)
+            .collect();
+        if now.is_empty() {
+            continue;
+        }
+        both += 1;
+        assert!(
+            now.contains(&before.id),
+            "true object {t} was {} before the move and {now:?} after",
+            before.id
+        );
+    }
+    assert!(both >= 3, "only {both} objects seen from both places");
+}
