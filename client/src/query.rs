@@ -234,12 +234,14 @@ impl QueryClient {
     }
 
     /// Reports that object `id` was (or, `succeeded = false`, was not) taken out, with the
-    /// wrench measured at the wrist while holding it, if known: the daemon journals it.
+    /// wrench measured at the wrist while holding it and the peak force as it came free,
+    /// if known: the daemon journals it and refines its density and friction priors.
     pub fn extracted(
         &self,
         id: u64,
         succeeded: bool,
         wrench: Option<[f64; 6]>,
+        breakaway: Option<[f64; 3]>,
         timeout: Duration,
     ) -> Result<Answer<ExtractionReport>, QueryError> {
         let mut request = QueryRequest::new(QueryKind::Extracted);
@@ -250,6 +252,10 @@ impl QueryClient {
         if let Some(w) = wrench {
             request.flags |= QueryRequest::FLAG_WRENCH;
             request.wrench = w;
+        }
+        if let Some(b) = breakaway {
+            request.flags |= QueryRequest::FLAG_BREAKAWAY;
+            request.breakaway = b;
         }
         self.ask(&request, timeout)
     }

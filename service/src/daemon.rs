@@ -15,7 +15,7 @@ use iceoryx2::port::server::Server;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
-use stiction_shared::query::{ExtractionReport, LastFrame, encode_body};
+use stiction_shared::query::{ExtractionReport, LastFrame, ObjectReport, Refinement, encode_body};
 use stiction_shared::services::{self, Access, FrameService};
 use stiction_shared::{
     ErrorBody, FrameHeader, PROTOCOL_VERSION, QueryKind, QueryRequest, ResponseHeader,
@@ -29,6 +29,7 @@ use crate::latency::LatencyWindow;
 use crate::mechanics::G;
 use crate::mechanics::Limits;
 use crate::model::{Frame, Modeller, Snapshot};
+use crate::refine::{self, Scales};
 use crate::store::{Extraction, Store};
 use crate::systemd::Systemd;
 
@@ -65,6 +66,8 @@ struct State {
     store: Arc<Mutex<Store>>,
     /// Clients waiting for a newer model, with their deadlines.
     waits: Vec<(ActiveQuery, QueryRequest, Instant)>,
+    /// The density and friction scales observed by measured extractions ([`crate::refine`]).
+    observed: [Vec<f64>; 2],
 }
 
 impl State {
@@ -82,6 +85,24 @@ impl State {
             announce,
             Some(Arc::clone(&store)),
         );
+        // The observations journaled before a restart still refine the priors.
+        let journal = store
+            .lock()
+            .map_err(|_| "the store's lock is poisoned".to_string())
+            .and_then(|s| s.journal().map_err(|e| e.to_string()))
+            .unwrap_or_else(|e| {
+                warn!("cannot read the journal's measurements: {e}");
+                Vec::new()
+            });
+        let observed: [Vec<f64>; 2] = [
+            journal.iter().filter_map(|e| e.density_observed).collect(),
+            journal.iter().filter_map(|e| e.friction_observed).collect(),
+        ];
+        let refine = &config.model.refine;
+        modeller.set_scales(Scales {
+            density: refine.posterior(&observed[0]),
+            friction: refine.posterior(&observed[1]),
+        });
         Self {
             config,
             started: Instant::now(),
@@ -97,6 +118,7 @@ impl State {
             modeller,
             store,
             waits: Vec::new(),
+            observed,
         }
     }
 
@@ -159,6 +181,7 @@ impl State {
     }
 
     fn status(&self) -> StatusReport {
+        let scales = self.modeller.scales();
         let last_frame = self.last_frame.map(|(h, at, digest)| LastFrame {
             sequence: h.sequence,
             age_ms: u64::try_from(at.elapsed().as_millis()).unwrap_or(u64::MAX),
@@ -195,6 +218,9 @@ impl State {
             queries_answered: self.queries_answered,
             bad_requests: self.bad_requests,
             model_version: self.modeller.snapshot().map_or(0, |s| s.version),
+            density_scale: scales.density,
+            friction_scale: scales.friction,
+            observations: self.observed.each_ref().map(|o| o.len() as u64),
         }
     }
 
@@ -346,12 +372,29 @@ impl State {
                 format!("the wrench {:?} is not finite", request.wrench),
             );
         }
+        let breakaway =
+            (request.flags & QueryRequest::FLAG_BREAKAWAY != 0).then_some(request.breakaway);
+        if breakaway.is_some_and(|b| b.iter().any(|v| !v.is_finite()) || b == [0.0; 3]) {
+            return self.refuse(
+                ResponseStatus::BadRequest,
+                format!(
+                    "the breakaway force {:?} is not a finite, non-zero force",
+                    request.breakaway
+                ),
+            );
+        }
         let succeeded = request.flags & QueryRequest::FLAG_FAILED == 0;
+        // Held still after the lift, the wrist carries the object's weight.
+        let measured = wrench.map(|w| (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt() / G);
+        let (observed, notes) = self.observe(snapshot, object, succeeded, measured, breakaway);
         let entry = Extraction {
             entry: 0,
             object: object.id,
             succeeded,
             wrench,
+            breakaway,
+            density_observed: observed[0],
+            friction_observed: observed[1],
             model_version: snapshot.version,
             predicted_mass_kg: object.mass_kg,
             recorded_unix_s: std::time::SystemTime::now()
@@ -376,18 +419,31 @@ impl State {
         if succeeded {
             self.modeller.extracted(object.id);
         }
+        // The journaled observations refine the priors of the models to come.
+        let before = self.modeller.scales();
+        for (list, o) in self.observed.iter_mut().zip(observed) {
+            list.extend(o);
+        }
+        let refine = &self.config.model.refine;
+        let after = Scales {
+            density: refine.posterior(&self.observed[0]),
+            friction: refine.posterior(&self.observed[1]),
+        };
+        self.modeller.set_scales(after);
         info!(
-            "journal {number}: object {} {}",
+            "journal {number}: object {} {}; density scale {:.3} → {:.3}, friction scale {:.3} → {:.3}",
             object.id,
             if succeeded {
                 "taken out"
             } else {
                 "not taken out"
-            }
+            },
+            before.density,
+            after.density,
+            before.friction,
+            after.friction
         );
         self.queries_answered += 1;
-        // Held still after the lift, the wrist carries the object's weight.
-        let measured = wrench.map(|w| (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt() / G);
         let report = ExtractionReport {
             entry: number,
             object: object.id,
@@ -396,8 +452,94 @@ impl State {
             predicted_mass_kg: object.mass_kg,
             measured_mass_kg: measured,
             inside_interval: measured.map(|m| (object.mass_kg[0]..=object.mass_kg[2]).contains(&m)),
+            refinement: Refinement {
+                density_observed: observed[0],
+                density_scale: [before.density, after.density],
+                friction_observed: observed[1],
+                friction_scale: [before.friction, after.friction],
+                notes,
+            },
         };
         (ResponseStatus::Ok, encode_body(&report))
+    }
+
+    /// What an extraction's measurements observe of the density and friction scales
+    /// ([`crate::refine`]), with a note for each measurement that observes nothing.
+    fn observe(
+        &self,
+        snapshot: &Snapshot,
+        object: &ObjectReport,
+        succeeded: bool,
+        measured_kg: Option<f64>,
+        breakaway: Option<[f64; 3]>,
+    ) -> ([Option<f64>; 2], Vec<String>) {
+        let refine = &self.config.model.refine;
+        let [lo, hi] = refine.range;
+        let mut notes = Vec::new();
+        if !succeeded && (measured_kg.is_some() || breakaway.is_some()) {
+            notes.push(
+                "the object did not come out: its measurements observe neither its weight nor \
+                 its breakaway"
+                    .to_string(),
+            );
+            return ([None, None], notes);
+        }
+        // The mass the unscaled density prior gives its volume.
+        let prior_kg = object.mass_kg[1] / snapshot.scales.density;
+        let density = measured_kg.and_then(|m| {
+            if !(m > 0.0 && prior_kg > 0.0) {
+                notes.push(format!(
+                    "a measured mass of {m:.3} kg against a prior of {prior_kg:.3} kg observes no density"
+                ));
+                return None;
+            }
+            let s = m / prior_kg;
+            if !(lo..=hi).contains(&s) {
+                notes.push(format!(
+                    "the density observed ({s:.3} of the prior) lies outside {lo}..{hi}: taken as {:.3}",
+                    s.clamp(lo, hi)
+                ));
+            }
+            Some(s.clamp(lo, hi))
+        });
+        let friction = breakaway.and_then(|b| {
+            let (pile, k) = snapshot.body_of(object.id)?;
+            let current = snapshot.scales.friction;
+            let started = Instant::now();
+            let fit = refine::fit_friction(
+                pile,
+                k,
+                b,
+                measured_kg,
+                self.config.mechanics.hops,
+                self.config.mechanics.cap_n,
+                [lo / current, hi / current],
+            );
+            debug!(
+                "friction fit for object {} in {:.1} ms",
+                object.id,
+                started.elapsed().as_secs_f64() * 1e3
+            );
+            match fit {
+                Ok(fit) => {
+                    let s = current * fit.factor;
+                    if fit.at_limit {
+                        notes.push(format!(
+                            "the breakaway lies beyond what friction scales {lo}..{hi} explain: taken as {s:.3}"
+                        ));
+                    }
+                    Some(s)
+                }
+                Err(e) => {
+                    notes.push(format!("the breakaway observes no friction: {e}"));
+                    None
+                }
+            }
+        });
+        if !refine.enabled && (density.is_some() || friction.is_some()) {
+            notes.push("refinement is off ([model.refine] enabled = false): journaled only".into());
+        }
+        ([density, friction], notes)
     }
 
     fn serve(&mut self, server: &QueryServer) -> usize {

@@ -12,7 +12,8 @@
 //! * [`model`]: the tracked pile model the daemon answers from; [`identity`]: which new
 //!   object is which known one; [`reuse`]: which
 //!   assessments a new model takes over; [`change`]: whether a frame shows a change;
-//!   [`store`]: the registry and extraction journal.
+//!   [`store`]: the registry and extraction journal; [`refine`]: the density and friction
+//!   priors refined from measured extractions.
 //! * [`daemon`]: services, the WaitSet loop, query answers.
 //! * [`systemd`]: READY / WATCHDOG / STATUS / STOPPING.
 
@@ -26,6 +27,7 @@ pub mod mechanics;
 pub mod model;
 pub mod perception;
 pub mod pile;
+pub mod refine;
 pub mod reuse;
 pub mod store;
 pub mod systemd;

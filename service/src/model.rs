@@ -17,11 +17,12 @@
 //!
 //! Every new snapshot is announced: a [`ModelSummary`] on the `model_updated` service and
 //! its event, from the worker's own iceoryx2 node. The registry of ids and the extraction
-//! journal are kept in [`crate::store`].
+//! journal are kept in [`crate::store`]. Each model is built with the density and friction
+//! scales measured extractions have refined ([`crate::refine`]); a frame that shows nothing
+//! changed still rebuilds the model when they have changed since.
 //!
 //! Not built yet (issue 6): re-segmenting only the changed region (every rebuild runs
-//! perception on the whole frame), and the mass and friction refinement from a measured
-//! extraction wrench.
+//! perception on the whole frame).
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -46,6 +47,7 @@ use crate::perception::contacts::{self, With};
 use crate::perception::deproject::RayTable;
 use crate::perception::{self, Analysis, PerceptionParams};
 use crate::pile::{self, PileMechanics};
+use crate::refine::{RefineParams, Scales};
 use crate::reuse::{self, BodyState, ReuseParams};
 use crate::store::{Registered, Store};
 
@@ -61,6 +63,8 @@ pub struct ModelParams {
     pub reuse: ReuseParams,
     /// When a new object is an object known before.
     pub identity: IdentityParams,
+    /// How measured extractions refine the priors.
+    pub refine: RefineParams,
 }
 
 impl Default for ModelParams {
@@ -70,6 +74,7 @@ impl Default for ModelParams {
             change: ChangeParams::default(),
             reuse: ReuseParams::default(),
             identity: IdentityParams::default(),
+            refine: RefineParams::default(),
         }
     }
 }
@@ -91,7 +96,10 @@ impl ModelParams {
             .map_err(|(key, reason)| (format!("reuse.{key}"), reason))?;
         self.identity
             .check()
-            .map_err(|(key, reason)| (format!("identity.{key}"), reason))
+            .map_err(|(key, reason)| (format!("identity.{key}"), reason))?;
+        self.refine
+            .check()
+            .map_err(|(key, reason)| (format!("refine.{key}"), reason))
     }
 }
 
@@ -120,6 +128,10 @@ pub struct Snapshot {
     /// What the next model compares to take assessments over ([`crate::reuse`]), per
     /// object.
     states: Vec<BodyState>,
+    /// The mechanics model of the whole pile: body k is object k.
+    pile: mechanics::Model,
+    /// The prior scales it was built with.
+    pub scales: Scales,
     /// Time to build it: perception and mechanics.
     pub build_time: Duration,
     /// The header of the newest frame it was built from.
@@ -146,10 +158,18 @@ impl Snapshot {
             objects: built.objects,
             assessments: built.assessments,
             states: built.states,
+            pile: built.pile,
+            scales: built.scales,
             build_time,
             header,
             depth_m,
         }
+    }
+
+    /// The mechanics model of the whole pile, and the index of object `id`'s body in it.
+    pub fn body_of(&self, id: u64) -> Option<(&mechanics::Model, usize)> {
+        let k = self.objects.iter().position(|o| o.id == id)?;
+        (k < self.pile.bodies.len()).then_some((&self.pile, k))
     }
 
     /// The known objects a model after this one gives ids from.
@@ -211,6 +231,7 @@ impl Snapshot {
 /// Builds the reports of one analysis, with ids from `id_of` (by label).
 fn reports(
     analysis: &Analysis,
+    density: f64,
     mechanics: &PileMechanics,
     limits: &Limits,
     id_of: &dyn Fn(u32) -> u64,
@@ -260,7 +281,7 @@ fn reports(
                 extent: o.box_size,
                 major_axis: [cx, cy, 0.0],
                 volume_m3: o.volume_m3,
-                mass_kg: o.mass_kg,
+                mass_kg: o.mass_kg.map(|m| m * density),
                 effort,
                 effort_error,
                 feasible,
@@ -280,8 +301,11 @@ pub struct Next<'a> {
     pub first_new_id: u64,
     /// The objects known before it, whose ids its objects may take.
     pub known: &'a [Known],
-    /// The model before it, whose assessments it may take over.
+    /// The model before it, whose assessments it may take over (only if it was built with
+    /// the same scales).
     pub previous: Option<&'a Snapshot>,
+    /// The scales on the density prior and the friction coefficient ([`crate::refine`]).
+    pub scales: Scales,
 }
 
 /// A model's objects, from [`build`].
@@ -293,6 +317,10 @@ pub struct Built {
     pub assessments: Vec<Option<Assessment>>,
     /// Each object's state for the next model's reuse test.
     pub states: Vec<BodyState>,
+    /// The mechanics model of the whole pile: body k is object k.
+    pub pile: mechanics::Model,
+    /// The scales it was built with.
+    pub scales: Scales,
     /// How many assessments were taken over from the previous model.
     pub reused: usize,
     /// The first id the next new object may take.
@@ -313,15 +341,26 @@ pub fn build(
     let mut next_id = next.first_new_id;
     let ids = identity::associate(analysis, next.known, &mut next_id, &params.identity);
     let id_of = |l: u32| ids.iter().find(|&&(x, _)| x == l).map_or(0, |&(_, id)| id);
-    let (pile_model, masses, labels) =
+    let scales = next.scales;
+    let mechanics = &MechanicsParams {
+        friction: mechanics.friction * scales.friction,
+        ..*mechanics
+    };
+    let (mut pile_model, mut masses, labels) =
         pile::model_of(&analysis.objects, &analysis.contacts, mechanics.friction);
+    for b in &mut pile_model.bodies {
+        b.mass_kg *= scales.density;
+    }
+    for m in [&mut masses.low, &mut masses.expected, &mut masses.high] {
+        m.iter_mut().for_each(|v| *v *= scales.density);
+    }
     let body_ids: Vec<u64> = labels.iter().map(|&l| id_of(l)).collect();
     let states = reuse::states(&pile_model, &body_ids);
     // An object whose neighbourhood is as it was keeps its assessment (and the version it
     // was made in).
     let carried: Vec<Option<(Assessment, u64)>> = (0..body_ids.len())
         .map(|t| {
-            let p = next.previous?;
+            let p = next.previous.filter(|p| p.scales == scales)?;
             if mechanics.model != mechanics::ModelKind::Pile
                 || !reuse::unchanged(
                     &pile_model,
@@ -339,6 +378,7 @@ pub fn build(
             Some((a, p.objects[k].effort.as_ref()?.assessed_in))
         })
         .collect();
+    let whole = pile_model.clone();
     let assessed = pile::assess_model_reusing(
         pile_model,
         &masses,
@@ -352,9 +392,18 @@ pub fn build(
         .iter()
         .map(|c| c.as_ref().map_or(next.version, |c| c.1))
         .collect();
-    let objects = reports(analysis, &assessed, &mechanics.limits, &id_of, &assessed_in);
+    let objects = reports(
+        analysis,
+        scales.density,
+        &assessed,
+        &mechanics.limits,
+        &id_of,
+        &assessed_in,
+    );
     Built {
         objects,
+        pile: whole,
+        scales,
         reused: assessed.reused.iter().filter(|&&r| r).count(),
         assessments: assessed.assessments.into_iter().map(Result::ok).collect(),
         states,
@@ -385,6 +434,8 @@ struct Shared {
     unchanged: AtomicU64,
     /// Objects reported taken out: their ids are never given again.
     extracted: Mutex<Vec<u64>>,
+    /// The prior scales the next model is built with.
+    scales: Mutex<Scales>,
 }
 
 /// The worker that builds snapshots, and the latest one.
@@ -504,6 +555,18 @@ impl Modeller {
     pub fn extracted(&self, id: u64) {
         if let Ok(mut e) = self.shared.extracted.lock() {
             e.push(id);
+        }
+    }
+
+    /// The prior scales the next model is built with.
+    pub fn scales(&self) -> Scales {
+        self.shared.scales.lock().map(|s| *s).unwrap_or_default()
+    }
+
+    /// Sets the prior scales the next model is built with.
+    pub fn set_scales(&self, scales: Scales) {
+        if let Ok(mut s) = self.shared.scales.lock() {
+            *s = scales;
         }
     }
 
@@ -644,9 +707,10 @@ fn work(
         };
         if let Some(frame) = frame {
             // A frame of the same camera and pose as the model that shows nothing changed
-            // only confirms it.
+            // only confirms it (unless the priors were refined since).
             if window.is_empty()
                 && let Some(current) = shared.current.read().ok().and_then(|c| c.clone())
+                && shared.scales.lock().is_ok_and(|s| *s == current.scales)
                 && same_view(&current.header, &frame.header)
                 && compare(
                     &current.depth_m,
@@ -717,6 +781,7 @@ fn work(
                 first_new_id: next_id,
                 known: &known,
                 previous: previous.as_deref(),
+                scales: shared.scales.lock().map(|s| *s).unwrap_or_default(),
             };
             let b = build(&a, &next, mechanics, model);
             Ok((a, b))

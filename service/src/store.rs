@@ -52,6 +52,12 @@ pub struct Extraction {
     pub succeeded: bool,
     /// The wrench measured at the wrist, if given: N and N·m, world frame.
     pub wrench: Option<[f64; 6]>,
+    /// The breakaway force measured, if given: N, world frame.
+    pub breakaway: Option<[f64; 3]>,
+    /// The density scale it observed ([`crate::refine`]).
+    pub density_observed: Option<f64>,
+    /// The friction scale it observed.
+    pub friction_observed: Option<f64>,
     /// The model it was reported against.
     pub model_version: u64,
     /// The mass the model gave it: lowest, expected, highest, kg.
@@ -98,6 +104,12 @@ impl Store {
                  model INTEGER NOT NULL,
                  mass_min REAL NOT NULL, mass REAL NOT NULL, mass_max REAL NOT NULL,
                  recorded REAL NOT NULL
+             );
+             CREATE TABLE IF NOT EXISTS measurements (
+                 entry INTEGER PRIMARY KEY REFERENCES journal(entry),
+                 bkx REAL, bky REAL, bkz REAL,
+                 density_observed REAL,
+                 friction_observed REAL
              );",
         )
         .map_err(fail)?;
@@ -235,6 +247,22 @@ impl Store {
         )
         .map_err(fail)?;
         let entry = tx.last_insert_rowid() as u64;
+        if e.breakaway.is_some() || e.density_observed.is_some() || e.friction_observed.is_some() {
+            let b = e.breakaway.map(|b| b.map(Some)).unwrap_or([None; 3]);
+            tx.execute(
+                "INSERT INTO measurements (entry, bkx, bky, bkz, density_observed, friction_observed)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+                params![
+                    entry as i64,
+                    b[0],
+                    b[1],
+                    b[2],
+                    e.density_observed,
+                    e.friction_observed
+                ],
+            )
+            .map_err(fail)?;
+        }
         if e.succeeded {
             tx.execute(
                 "UPDATE objects SET extracted = 1 WHERE id = ?1",
@@ -251,8 +279,10 @@ impl Store {
         let mut statement = self
             .conn
             .prepare(
-                "SELECT entry, object, succeeded, fx, fy, fz, tx, ty, tz, model, mass_min, mass,
-                        mass_max, recorded FROM journal ORDER BY entry",
+                "SELECT j.entry, object, succeeded, fx, fy, fz, tx, ty, tz, model, mass_min, mass,
+                        mass_max, recorded, bkx, bky, bkz, density_observed, friction_observed
+                 FROM journal j LEFT JOIN measurements m ON m.entry = j.entry
+                 ORDER BY j.entry",
             )
             .map_err(|e| self.fail(e))?;
         let rows = statement
@@ -276,6 +306,12 @@ impl Store {
                     model_version: r.get::<_, i64>(9)? as u64,
                     predicted_mass_kg: [r.get(10)?, r.get(11)?, r.get(12)?],
                     recorded_unix_s: r.get(13)?,
+                    breakaway: match (r.get(14)?, r.get(15)?, r.get(16)?) {
+                        (Some(x), Some(y), Some(z)) => Some([x, y, z]),
+                        _ => None,
+                    },
+                    density_observed: r.get(17)?,
+                    friction_observed: r.get(18)?,
                 })
             })
             .map_err(|e| self.fail(e))?;
@@ -317,6 +353,9 @@ mod tests {
                 object: 2,
                 succeeded: true,
                 wrench: Some([0.0, 0.0, 166.8, 0.0, 0.1, 0.0]),
+                breakaway: Some([40.0, 0.0, 20.0]),
+                density_observed: Some(1.2),
+                friction_observed: Some(0.8),
                 model_version: 2,
                 predicted_mass_kg: [10.0, 17.0, 58.0],
                 recorded_unix_s: 1.0,
@@ -325,6 +364,9 @@ mod tests {
             let failed = Extraction {
                 succeeded: false,
                 wrench: None,
+                breakaway: None,
+                density_observed: None,
+                friction_observed: None,
                 object: 3,
                 ..e
             };
@@ -344,6 +386,22 @@ mod tests {
             (2, true, 166.8)
         );
         assert_eq!((j[1].object, j[1].succeeded, j[1].wrench), (3, false, None));
+        assert_eq!(
+            (
+                j[0].breakaway,
+                j[0].density_observed,
+                j[0].friction_observed
+            ),
+            (Some([40.0, 0.0, 20.0]), Some(1.2), Some(0.8))
+        );
+        assert_eq!(
+            (
+                j[1].breakaway,
+                j[1].density_observed,
+                j[1].friction_observed
+            ),
+            (None, None, None)
+        );
         assert_eq!(r[0].major_axis, Some([1.0, 0.0]));
     }
 

@@ -70,6 +70,9 @@ pub struct QueryRequest {
     /// Wrench measured at the wrist `[fx, fy, fz, tx, ty, tz]` (N, N·m, world frame), when
     /// [`QueryRequest::FLAG_WRENCH`] is set.
     pub wrench: [f64; 6],
+    /// The peak force the gripper applied as the object came free `[fx, fy, fz]` (N, world
+    /// frame), when [`QueryRequest::FLAG_BREAKAWAY`] is set.
+    pub breakaway: [f64; 3],
 }
 
 impl QueryRequest {
@@ -80,6 +83,8 @@ impl QueryRequest {
     pub const FLAG_FAILED: u32 = 1 << 1;
     /// [`QueryRequest::wrench`] holds a measured wrench.
     pub const FLAG_WRENCH: u32 = 1 << 2;
+    /// [`QueryRequest::breakaway`] holds a measured breakaway force.
+    pub const FLAG_BREAKAWAY: u32 = 1 << 3;
 
     /// A request of this kind with no options.
     pub fn new(kind: QueryKind) -> Self {
@@ -93,6 +98,7 @@ impl QueryRequest {
             max_force_n: 0.0,
             max_torque_nm: 0.0,
             wrench: [0.0; 6],
+            breakaway: [0.0; 3],
         }
     }
 
@@ -261,6 +267,13 @@ pub struct StatusReport {
     pub bad_requests: u64,
     /// The current model version (0: no model yet).
     pub model_version: u64,
+    /// The scale on the density prior the models are built with, from measured masses.
+    pub density_scale: f64,
+    /// The scale on the friction coefficient the models are built with, from measured
+    /// breakaway forces.
+    pub friction_scale: f64,
+    /// Observations behind the two scales: of mass, of breakaway.
+    pub observations: [u64; 2],
 }
 
 impl StatusReport {
@@ -378,6 +391,29 @@ pub struct ExtractionReport {
     pub measured_mass_kg: Option<f64>,
     /// Whether the measured mass lies inside the predicted interval.
     pub inside_interval: Option<bool>,
+    /// What the measurements changed in the priors of the models to come.
+    pub refinement: Refinement,
+}
+
+/// How an extraction's measurements refine the priors: the density prior's scale (from the
+/// measured mass) and the friction coefficient's (from the breakaway force). Each scale is
+/// the posterior of every observation so far, starting from 1 (the config's prior).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Refinement {
+    /// The density scale this extraction observed: measured mass over the mass the
+    /// unscaled density prior gives the perceived volume.
+    pub density_observed: Option<f64>,
+    /// The density scale before and after this extraction.
+    pub density_scale: [f64; 2],
+    /// The friction scale this extraction observed: the factor on the model's friction
+    /// coefficient at which its effort along the breakaway's direction equals the
+    /// breakaway's magnitude (with the measured mass, if given).
+    pub friction_observed: Option<f64>,
+    /// The friction scale before and after this extraction.
+    pub friction_scale: [f64; 2],
+    /// Why a measurement given was not used (the model could not stand, the extraction
+    /// failed, …), or that an observation lay at the end of the allowed range.
+    pub notes: Vec<String>,
 }
 
 /// Published (publish-subscribe on [`crate::ServiceNames::model_updated`], with an event of

@@ -159,6 +159,7 @@ fn main() {
         first_new_id: 1,
         known: &[],
         previous: None,
+        scales: Default::default(),
     };
     let built = model::build(&a0, &first, &mechanics, &reuse);
     let mut next_id = built.next_id;
@@ -184,6 +185,7 @@ fn main() {
             first_new_id: next_id,
             known: &known,
             previous: Some(&current),
+            scales: Default::default(),
         };
         let every = median_ms(repeat.min(3), || {
             std::hint::black_box(model::build(&a, &next, &mechanics, &off));

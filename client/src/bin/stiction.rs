@@ -76,6 +76,10 @@ enum Cmd {
         /// world frame).
         #[arg(long, value_name = "WRENCH", allow_hyphen_values = true)]
         wrench: Option<String>,
+        /// The peak force the gripper applied as the object came free, "fx,fy,fz" (N, world
+        /// frame): refines the friction prior of the models to come.
+        #[arg(long, value_name = "FORCE", allow_hyphen_values = true)]
+        breakaway: Option<String>,
         /// Machine-readable output.
         #[arg(long)]
         json: bool,
@@ -270,6 +274,17 @@ fn parse_along(text: &str) -> anyhow::Result<Vec<[f64; 3]>> {
         .collect()
 }
 
+/// `N` comma-separated numbers, for option `flag` (whose fields are `names`).
+fn numbers<const N: usize>(text: &str, flag: &str, names: &str) -> Result<[f64; N]> {
+    let v: Vec<f64> = text
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| anyhow::anyhow!("{flag} {text:?}: {e}"))?;
+    <[f64; N]>::try_from(v.as_slice())
+        .map_err(|_| anyhow::anyhow!("{flag} {text:?}: {N} numbers {names}"))
+}
+
 /// An error with the exit code it maps to.
 struct Failure(u8, anyhow::Error);
 
@@ -376,25 +391,27 @@ fn run(args: Args) -> Result<(), Failure> {
             id,
             failed,
             wrench,
+            breakaway,
             json,
             timeout_ms,
         } => {
             let wrench = wrench
-                .map(|w| {
-                    let v: Vec<f64> = w
-                        .split(',')
-                        .map(|x| x.trim().parse::<f64>())
-                        .collect::<Result<_, _>>()
-                        .map_err(|e| anyhow::anyhow!("--wrench {w:?}: {e}"))?;
-                    <[f64; 6]>::try_from(v.as_slice()).map_err(|_| {
-                        anyhow::anyhow!("--wrench {w:?}: six numbers fx,fy,fz,tx,ty,tz")
-                    })
-                })
+                .map(|w| numbers::<6>(&w, "--wrench", "fx,fy,fz,tx,ty,tz"))
+                .transpose()
+                .map_err(usage)?;
+            let breakaway = breakaway
+                .map(|b| numbers::<3>(&b, "--breakaway", "fx,fy,fz"))
                 .transpose()
                 .map_err(usage)?;
             let client = QueryClient::connect(&names, ipc_config)?;
             let r = client
-                .extracted(id, !failed, wrench, Duration::from_millis(timeout_ms))?
+                .extracted(
+                    id,
+                    !failed,
+                    wrench,
+                    breakaway,
+                    Duration::from_millis(timeout_ms),
+                )?
                 .body;
             if json {
                 println!("{}", serde_json::to_string_pretty(&r)?);
@@ -421,6 +438,21 @@ fn run(args: Args) -> Result<(), Failure> {
                         }
                     ))
                 );
+                let f = &r.refinement;
+                println!(
+                    "priors: density scale {:.3} → {:.3}{}, friction scale {:.3} → {:.3}{}",
+                    f.density_scale[0],
+                    f.density_scale[1],
+                    f.density_observed
+                        .map_or(String::new(), |o| format!(" (observed {o:.3})")),
+                    f.friction_scale[0],
+                    f.friction_scale[1],
+                    f.friction_observed
+                        .map_or(String::new(), |o| format!(" (observed {o:.3})")),
+                );
+                for note in &f.notes {
+                    println!("note: {note}");
+                }
             }
         }
         Cmd::Wait {
@@ -720,6 +752,10 @@ fn print_status(s: &StatusReport) {
     } else {
         println!("model:      version {}", s.model_version);
     }
+    println!(
+        "priors:     density × {:.3} ({} measured masses), friction × {:.3} ({} breakaways)",
+        s.density_scale, s.observations[0], s.friction_scale, s.observations[1]
+    );
 }
 
 /// Where `stictiond` is: `$STICTIOND`, else beside this executable.
@@ -823,8 +859,6 @@ fn demo(ipc_config: Option<&Path>) -> Result<(), Failure> {
         report.frames
     );
     print_status(&status);
-    drop(client);
-    drop(daemon);
     if status.frames_received < report.frames {
         return Err(Failure(
             EXIT_FAILURE,
@@ -835,11 +869,40 @@ fn demo(ipc_config: Option<&Path>) -> Result<(), Failure> {
             ),
         ));
     }
-    // The daemon does not keep a pile model yet: the same perception and mechanics run
-    // here on the recording show what it will answer.
+    // The controller's cycle: ask, take it out, report it.
+    println!("\n== the controller asks for the cheapest object (stiction query best)");
+    let model = client.wait_for_version(0, Duration::from_secs(30))?.body;
+    let best = client.best(None, Duration::from_secs(2))?.body;
+    let Some(best) = best else {
+        return Err(Failure(
+            EXIT_FAILURE,
+            anyhow::anyhow!("model {model}: no object is extractable within the limits"),
+        ));
+    };
+    let [dx, dy, dz] = best.direction;
+    println!(
+        "model {model}: object {} at {:.1} N along ({dx:.2}, {dy:.2}, {dz:.2}), wrist torque \
+         {:.1} N·m, {:.1} N under the force limit",
+        best.object, best.newtons, best.torque_nm, best.force_margin_n
+    );
+    println!(
+        "== the robot pulls it out and reports it (stiction extracted {}; no wrist sensor in \
+         the demo, so no measurements)",
+        best.object
+    );
+    let r = client
+        .extracted(best.object, true, None, None, Duration::from_secs(2))?
+        .body;
+    println!(
+        "journal entry {}: object {} taken out (model {}); ids of objects taken out are never \
+         given again",
+        r.entry, r.object, r.model_version
+    );
+    drop(client);
+    drop(daemon);
     println!(
         "\n== the objects in the recording, and the best extraction (stiction analyze --frames 6, \
-         the same code the daemon will run)\n"
+         the daemon's perception and mechanics, offline)\n"
     );
     let options = AnalyzeOptions {
         recording: recording.clone(),

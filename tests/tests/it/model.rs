@@ -258,6 +258,7 @@ fn a_daemon_killed_mid_sequence_keeps_its_journal_and_its_ids() {
             taken,
             true,
             Some([0.0, 0.0, weight, 0.0, 0.0, 0.0]),
+            None,
             Duration::from_secs(5),
         )
         .unwrap()
@@ -267,14 +268,14 @@ fn a_daemon_killed_mid_sequence_keeps_its_journal_and_its_ids() {
     assert!((measured - before[0].mass_kg[1]).abs() < 1e-9 * weight.max(1.0));
     assert_eq!(r.inside_interval, Some(true));
     let r = client
-        .extracted(kept, false, None, Duration::from_secs(5))
+        .extracted(kept, false, None, None, Duration::from_secs(5))
         .unwrap()
         .body;
     assert_eq!((r.entry, r.succeeded, r.measured_mass_kg), (2, false, None));
     // An unknown object is named, and not journalled.
     assert!(
         client
-            .extracted(999, true, None, Duration::from_secs(5))
+            .extracted(999, true, None, None, Duration::from_secs(5))
             .is_err()
     );
     drop(client);
@@ -466,4 +467,124 @@ fn objects_keep_their_ids_when_the_camera_moves() {
         );
     }
     assert!(both >= 3, "only {both} objects seen from both places");
+}
+
+#[test]
+fn measured_extractions_refine_the_density_and_friction_of_the_models_to_come() {
+    use stiction_service::refine::RefineParams;
+
+    let dir = tempfile::tempdir().unwrap();
+    let capture = stiction_tests::simulated_capture(dir.path(), 3, 4, 3);
+    let mut daemon = Daemon::start("refine", "[model]\nfuse_frames = 3\n");
+    daemon.replay(&capture);
+    let s = daemon.status_when(Duration::from_secs(60), |s| s.model_version >= 1);
+    assert_eq!(
+        (s.density_scale, s.friction_scale, s.observations),
+        (1.0, 1.0, [0, 0])
+    );
+    let client = daemon.client();
+    let before = client.objects(Duration::from_secs(2)).unwrap().body;
+    let (target, effort) = before
+        .iter()
+        .find_map(|o| {
+            let e = o.effort.as_ref()?;
+            (!e.relaxed).then_some((o, e.clone()))
+        })
+        .expect("an object of a pile that stands");
+    let least = effort.newtons[1].expect("an effort below the cap");
+    // It weighed twice what the model said, and came free at 1.5 times the least effort
+    // (of the model's mass) along the direction the model gave.
+    let weight = 2.0 * 9.81 * target.mass_kg[1];
+    let pull = effort.direction.map(|v| 1.5 * least * v);
+    let r = client
+        .extracted(
+            target.id,
+            true,
+            Some([0.0, weight, 0.0, 0.0, 0.0, 0.0]),
+            Some(pull),
+            Duration::from_secs(5),
+        )
+        .unwrap()
+        .body;
+    let f = &r.refinement;
+    let params = RefineParams::default();
+    let density = f.density_observed.expect("the weight observes the density");
+    assert!((density - 2.0).abs() < 1e-9, "{f:?}");
+    assert_eq!(f.density_scale, [1.0, params.posterior(&[2.0])]);
+    // Twice the mass with 1.5 times the force: less friction than modelled (the effort
+    // grows with both).
+    let friction = f
+        .friction_observed
+        .expect("the breakaway observes the friction");
+    assert!(friction < 1.0 && friction > params.range[0], "{f:?}");
+    assert_eq!(f.friction_scale, [1.0, params.posterior(&[friction])]);
+    assert!(f.notes.is_empty(), "{:?}", f.notes);
+    // A failed extraction's measurements observe nothing, said so.
+    let other = before.iter().find(|o| o.id != target.id).unwrap();
+    let r = client
+        .extracted(
+            other.id,
+            false,
+            Some([0.0, 0.0, 50.0, 0.0, 0.0, 0.0]),
+            None,
+            Duration::from_secs(5),
+        )
+        .unwrap()
+        .body;
+    assert_eq!(r.refinement.density_observed, None);
+    assert!(
+        r.refinement.notes[0].contains("did not come out"),
+        "{:?}",
+        r.refinement
+    );
+    // A breakaway with no direction is refused, named.
+    match client.extracted(other.id, true, None, Some([0.0; 3]), Duration::from_secs(5)) {
+        Err(stiction_client::QueryError::Refused { status, body }) => {
+            assert_eq!(status, ResponseStatus::BadRequest);
+            assert!(body.message.contains("breakaway"), "{}", body.message);
+        }
+        other => panic!("expected BadRequest, got {other:?}"),
+    }
+    let s = daemon.status();
+    assert_eq!(
+        (s.density_scale, s.friction_scale, s.observations),
+        (f.density_scale[1], f.friction_scale[1], [1, 1])
+    );
+    // The same frames again: the pile has not changed, but its priors have, so it is
+    // modelled again, every object heavier by the density scale.
+    daemon.replay(&capture);
+    let s = daemon.status_when(Duration::from_secs(60), |s| s.model_version >= 2);
+    assert_eq!(s.model_version, 2, "{s:?}");
+    let after = client.objects(Duration::from_secs(2)).unwrap().body;
+    let mut compared = 0;
+    for o in &after {
+        let Some(old) = before
+            .iter()
+            .find(|b| (0..3).all(|i| (b.centre_of_mass[i] - o.centre_of_mass[i]).abs() < 1e-6))
+        else {
+            continue;
+        };
+        compared += 1;
+        for k in 0..3 {
+            let ratio = o.mass_kg[k] / old.mass_kg[k];
+            assert!(
+                (ratio - f.density_scale[1]).abs() < 1e-9,
+                "object {}: {ratio}",
+                o.id
+            );
+        }
+    }
+    assert_eq!(
+        compared,
+        before.len(),
+        "the same frames give the same objects"
+    );
+    drop(client);
+    // The observations are journaled: a restarted daemon builds with the same scales.
+    daemon.kill_and_restart();
+    let s = daemon.status();
+    assert_eq!(
+        (s.density_scale, s.friction_scale, s.observations),
+        (f.density_scale[1], f.friction_scale[1], [1, 1])
+    );
 }

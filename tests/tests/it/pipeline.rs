@@ -165,6 +165,9 @@ fn the_demo_runs_end_to_end() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(stdout.contains("6 received"), "{stdout}");
+    // The cycle through the daemon: asked, taken out, journaled.
+    assert!(stdout.contains("model 1: object "), "{stdout}");
+    assert!(stdout.contains("journal entry 1: object "), "{stdout}");
     // The objects of the bundled pile (a block, a log, a lumber with a brick) and the best
     // extraction.
     assert!(stdout.contains("3 object(s)"), "{stdout}");
