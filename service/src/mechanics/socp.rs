@@ -297,6 +297,10 @@ impl Problem {
             verbose: false,
             presolve_enable: false,
             input_sparse_dropzeros: false,
+            // Iterative refinement of every KKT solve doubles the time of these small
+            // problems and changes nothing measured: over the 20-pile mechanics eval every
+            // effort agrees to the digits printed (`stiction-eval mechanics`, both ways).
+            iterative_refinement_enable: false,
             ..DefaultSettings::default()
         };
         let solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings)
