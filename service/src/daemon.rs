@@ -218,6 +218,7 @@ impl State {
             queries_answered: self.queries_answered,
             bad_requests: self.bad_requests,
             model_version: self.modeller.snapshot().map_or(0, |s| s.version),
+            model_frames: self.modeller.snapshot().map_or(0, |s| s.frames as u32),
             density_scale: scales.density,
             friction_scale: scales.friction,
             observations: self.observed.each_ref().map(|o| o.len() as u64),

@@ -4,9 +4,12 @@
 //!
 //! The worker takes a frame whenever it is idle (the newest; the camera never waits). A
 //! frame of the model's camera and pose that shows no changed region
-//! ([`crate::change`]) only confirms the model. Otherwise the worker
-//! gathers `fuse_frames` consecutive frames of one camera and pose, and runs perception and
-//! mechanics on them ([`crate::perception::analyze`], [`crate::pile`]). Each new
+//! ([`crate::change`]) confirms the model. A frame that shows a change is modelled at once
+//! (after `quick_frames` such frames, 1 by default): perception and mechanics on it
+//! ([`crate::perception::analyze`], [`crate::pile`]), so that an extraction shows in the
+//! next model. The frames that then confirm that quick model are gathered, and once
+//! `fuse_frames` of them have come the scene is modelled again from all of them fused (less
+//! noise). A change while refining starts over with a quick model. Each new
 //! object is given the id of the previous snapshot's object it overlaps in 3-D, or whose
 //! centre of mass is near ([`crate::identity`]), each old id at most once; every other
 //! object gets a new id, and an id is never reused. A frame from another camera pose is
@@ -57,6 +60,10 @@ use crate::store::{Registered, Store};
 pub struct ModelParams {
     /// Consecutive frames fused into one model (1..=32).
     pub fuse_frames: usize,
+    /// A frame that shows a change is modelled as soon as this many frames show it
+    /// (1..=fuse_frames), so that an extraction is seen at once; frames of the same scene
+    /// then refine it into a model of `fuse_frames` fused frames.
+    pub quick_frames: usize,
     /// When a frame counts as showing a changed pile.
     pub change: ChangeParams,
     /// When an object keeps its previous assessment.
@@ -71,6 +78,7 @@ impl Default for ModelParams {
     fn default() -> Self {
         Self {
             fuse_frames: 5,
+            quick_frames: 1,
             change: ChangeParams::default(),
             reuse: ReuseParams::default(),
             identity: IdentityParams::default(),
@@ -86,6 +94,15 @@ impl ModelParams {
             return Err((
                 "fuse_frames".into(),
                 format!("must be between 1 and 32, got {}", self.fuse_frames),
+            ));
+        }
+        if !(1..=self.fuse_frames).contains(&self.quick_frames) {
+            return Err((
+                "quick_frames".into(),
+                format!(
+                    "must be between 1 and fuse_frames ({}), got {}",
+                    self.fuse_frames, self.quick_frames
+                ),
             ));
         }
         self.change
@@ -134,6 +151,8 @@ pub struct Snapshot {
     pub scales: Scales,
     /// Time to build it: perception and mechanics.
     pub build_time: Duration,
+    /// Frames fused into it.
+    pub frames: usize,
     /// The header of the newest frame it was built from.
     pub header: FrameHeader,
     /// The depth it was built from (fused and smoothed, camera frame, m; NaN = none), for
@@ -160,6 +179,7 @@ impl Snapshot {
             states: built.states,
             pile: built.pile,
             scales: built.scales,
+            frames: 1,
             build_time,
             header,
             depth_m,
@@ -675,6 +695,9 @@ fn work(
     memory: Memory,
 ) {
     let mut window: Vec<Frame> = Vec::new();
+    // Whether `window` gathers frames of the current model's scene to refine it (else
+    // frames that showed a change).
+    let mut refining = false;
     let mut rays: Option<RayTable> = None;
     let mut version = 0u64;
     let Memory {
@@ -706,31 +729,51 @@ fn work(
             }
         };
         if let Some(frame) = frame {
-            // A frame of the same camera and pose as the model that shows nothing changed
-            // only confirms it (unless the priors were refined since).
-            if window.is_empty()
-                && let Some(current) = shared.current.read().ok().and_then(|c| c.clone())
-                && shared.scales.lock().is_ok_and(|s| *s == current.scales)
-                && same_view(&current.header, &frame.header)
-                && compare(
-                    &current.depth_m,
-                    &frame.depth,
-                    frame.header.depth_scale_m,
-                    frame.header.width as usize,
-                    frame.header.intrinsics.fx as f64,
-                    &perception.noise,
-                    &model.change,
-                )
-                .none()
-            {
+            // Whether it shows the current model's scene: same camera and pose, nothing
+            // changed beyond the noise, and no prior refined since.
+            let current = shared.current.read().ok().and_then(|c| c.clone());
+            let unchanged = current.as_ref().is_some_and(|current| {
+                shared.scales.lock().is_ok_and(|s| *s == current.scales)
+                    && same_view(&current.header, &frame.header)
+                    && compare(
+                        &current.depth_m,
+                        &frame.depth,
+                        frame.header.depth_scale_m,
+                        frame.header.width as usize,
+                        frame.header.intrinsics.fx as f64,
+                        &perception.noise,
+                        &model.change,
+                    )
+                    .none()
+            });
+            if unchanged {
                 shared.unchanged.fetch_add(1, Ordering::Relaxed);
-                continue;
+                if window.is_empty() {
+                    // It confirms the model, and refines one of fewer frames.
+                    if current
+                        .as_ref()
+                        .is_some_and(|c| c.frames >= model.fuse_frames)
+                    {
+                        continue;
+                    }
+                    refining = true;
+                }
+            } else if refining {
+                // A change while refining: model the change at once instead.
+                window.clear();
+                refining = false;
             }
             gather(&mut window, frame);
-            if window.len() < model.fuse_frames {
+            let needed = if refining {
+                model.fuse_frames
+            } else {
+                model.quick_frames
+            };
+            if window.len() < needed {
                 continue;
             }
         }
+        refining = false;
         let started = Instant::now();
         let header = window.last().expect("a gathered frame").header;
         if !rays
@@ -747,6 +790,7 @@ fn work(
             };
         }
         let depth: Vec<&[u16]> = window.iter().map(|f| f.depth.as_slice()).collect();
+        let fused = depth.len();
         let rays_now = rays.as_ref().expect("built");
         let previous = shared.current.read().ok().and_then(|c| c.clone());
         let taken = shared
@@ -805,7 +849,9 @@ fn work(
         next_id = built.next_id;
         let reused = built.reused;
         version += 1;
-        let snapshot = Snapshot::new(version, header, analysis.depth_m, built, started.elapsed());
+        let mut snapshot =
+            Snapshot::new(version, header, analysis.depth_m, built, started.elapsed());
+        snapshot.frames = fused;
         debug!(
             "model {version}: {} objects ({reused} assessments taken over) from frames up to {} in {:.0} ms",
             snapshot.objects.len(),

@@ -267,6 +267,9 @@ pub struct StatusReport {
     pub bad_requests: u64,
     /// The current model version (0: no model yet).
     pub model_version: u64,
+    /// Frames fused into the current model (fewer than `model.fuse_frames` right after a
+    /// change, until frames of the same scene refine it).
+    pub model_frames: u32,
     /// The scale on the density prior the models are built with, from measured masses.
     pub density_scale: f64,
     /// The scale on the friction coefficient the models are built with, from measured

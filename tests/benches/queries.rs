@@ -144,7 +144,7 @@ fn main() {
     // A daemon with a model of a simulated pile.
     let dir = tempfile::tempdir().unwrap();
     let capture = stiction_tests::simulated_capture(dir.path(), 3, 6, 2);
-    let daemon = Daemon::start("bench-q", "[model]\nfuse_frames = 2\n");
+    let daemon = Daemon::start("bench-q", "[model]\nfuse_frames = 2\nquick_frames = 2\n");
     daemon.replay(&capture);
     let status = daemon.status_when(Duration::from_secs(120), |s| s.model_version >= 1);
     assert!(status.model_version >= 1, "the daemon built no model");

@@ -750,7 +750,10 @@ fn print_status(s: &StatusReport) {
     if s.model_version == 0 {
         println!("model:      none yet");
     } else {
-        println!("model:      version {}", s.model_version);
+        println!(
+            "model:      version {} ({} frame(s) fused)",
+            s.model_version, s.model_frames
+        );
     }
     println!(
         "priors:     density × {:.3} ({} measured masses), friction × {:.3} ({} breakaways)",

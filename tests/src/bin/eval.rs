@@ -695,11 +695,11 @@ fn nearest_true(truth: &stiction_sim::truth::Truth, com: [f64; 3]) -> Option<usi
         .map(|(_, id)| id)
 }
 
-/// The daemon's config for `removal` and `motion`: `frames` fused, then `extra` (`;` for
-/// newlines).
+/// The daemon's config for `removal` and `motion`: every model from `frames` fused frames
+/// (no quick model of the first), then `extra` (`;` for newlines).
 fn daemon_config(frames: usize, extra: &str) -> String {
     format!(
-        "[model]\nfuse_frames = {frames}\n{}\n",
+        "[model]\nfuse_frames = {frames}\nquick_frames = {frames}\n{}\n",
         extra.replace(';', "\n")
     )
 }
@@ -713,7 +713,7 @@ fn removal(set: &PileSet, frames: usize, config: &str) -> ExitCode {
         set.objects
     );
     println!(
-        "{:>5} {:>4} {:>8} {:>7} {:>7} {:>10} {:>8} {:>12} {:>13}",
+        "{:>5} {:>4} {:>8} {:>7} {:>8} {:>10} {:>8} {:>12} {:>13}",
         "seed",
         "step",
         "removed",
@@ -725,7 +725,7 @@ fn removal(set: &PileSet, frames: usize, config: &str) -> ExitCode {
         "frames to see"
     );
     let (mut kept_all, mut total_all, mut gone_all, mut steps_all) = (0, 0, 0, 0);
-    let mut carried_all = 0;
+    let (mut carried_all, mut placed_all) = (0, 0);
     let mut shifts = Vec::new();
     for seed in set.first_seed..set.first_seed + set.piles {
         let dir = tempfile::tempdir().expect("a temporary directory");
@@ -800,8 +800,11 @@ fn removal(set: &PileSet, frames: usize, config: &str) -> ExitCode {
                     })
                     .map(|b| b.id)
                     .collect::<Vec<_>>();
-                let gone = !objects.iter().any(|o| removed_at.contains(&o.id));
+                // Only a removal the model had placed (an object within 10 cm) is judged.
+                let placed = !removed_at.is_empty();
+                let gone = placed && !objects.iter().any(|o| removed_at.contains(&o.id));
                 gone_all += usize::from(gone);
+                placed_all += usize::from(placed);
                 // Kept: objects of the old model on untouched true objects keep their ids.
                 let (mut kept, mut total, mut carried) = (0, 0, 0);
                 let mut moved = Vec::new();
@@ -835,9 +838,13 @@ fn removal(set: &PileSet, frames: usize, config: &str) -> ExitCode {
                 total_all += total;
                 carried_all += carried;
                 println!(
-                    "{seed:>5} {:>4} {removed:>8} {version:>7} {:>7} {:>10} {:>8} {:>12.1} {:>13}",
+                    "{seed:>5} {:>4} {removed:>8} {version:>7} {:>8} {:>10} {:>8} {:>12.1} {:>13}",
                     step.step,
-                    if gone { "yes" } else { "no" },
+                    match (placed, gone) {
+                        (false, _) => "unplaced",
+                        (true, true) => "yes",
+                        (true, false) => "no",
+                    },
                     format!("{kept}/{total}"),
                     format!("{carried}/{kept}"),
                     100.0 * quantile(&moved, 0.5),
@@ -850,7 +857,8 @@ fn removal(set: &PileSet, frames: usize, config: &str) -> ExitCode {
     }
     shifts.sort_by(f64::total_cmp);
     println!(
-        "\n{steps_all} removals: the removed object gone in {gone_all}; {kept_all} of {total_all} \
+        "\n{steps_all} removals, {placed_all} of them of an object the model had within 10 cm: \
+         gone in {gone_all} of those; {kept_all} of {total_all} \
          other objects kept their id, {carried_all} of those their effort (nothing near them \
          changed); their efforts moved by a median {:.1} %, p90 {:.1} %",
         100.0 * quantile(&shifts, 0.5),

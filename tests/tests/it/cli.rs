@@ -73,6 +73,15 @@ fn the_daemon_refuses_a_bad_config_naming_the_key() {
             "[camera]\nworld_from_camera = \"0 0 1 2 0 0 0\"\n",
             "camera.world_from_camera",
         ),
+        (
+            "[model]\nfuse_frames = 3\nquick_frames = 4\n",
+            "model.quick_frames: must be between 1 and fuse_frames (3), got 4",
+        ),
+        ("[model.refine]\nrange = [2.0, 4.0]\n", "model.refine.range"),
+        (
+            "[model.identity]\noverlap = 0.0\n",
+            "model.identity.overlap",
+        ),
     ] {
         std::fs::write(&config, text).unwrap();
         let out = run(

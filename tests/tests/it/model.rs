@@ -12,7 +12,7 @@ fn the_daemon_models_a_replayed_pile_and_answers_as_analyze_does() {
     let dir = tempfile::tempdir().unwrap();
     let capture = stiction_tests::simulated_capture(dir.path(), 3, 4, 3);
 
-    let daemon = Daemon::start("model", "[model]\nfuse_frames = 3\n");
+    let daemon = Daemon::start("model", "[model]\nfuse_frames = 3\nquick_frames = 3\n");
     let client = daemon.client();
     let watcher = stiction_client::ModelWatcher::connect(&daemon.names, None).unwrap();
     // Before any frame: no model, said so.
@@ -198,7 +198,7 @@ fn frames_that_cannot_be_modelled_are_counted_and_named_and_the_daemon_carries_o
     use stiction_shared::{FrameHeader, Intrinsics, Pose};
 
     let (w, h) = (64u32, 48u32);
-    let daemon = Daemon::start("model-bad", "[model]\nfuse_frames = 2\n");
+    let daemon = Daemon::start("model-bad", "[model]\nfuse_frames = 2\nquick_frames = 2\n");
     let mut publisher = FramePublisher::new(&daemon.names, None, (w * h) as usize).unwrap();
     // Valid frames of nothing: every pixel without depth, so there is no ground to find.
     let empty = vec![0u16; (w * h) as usize];
@@ -240,7 +240,7 @@ fn a_daemon_killed_mid_sequence_keeps_its_journal_and_its_ids() {
 
     let dir = tempfile::tempdir().unwrap();
     let capture = stiction_tests::simulated_capture(dir.path(), 3, 4, 3);
-    let mut daemon = Daemon::start("crash", "[model]\nfuse_frames = 3\n");
+    let mut daemon = Daemon::start("crash", "[model]\nfuse_frames = 3\nquick_frames = 3\n");
     let replay = |daemon: &Daemon| {
         daemon.replay(&capture);
         let s = daemon.status_when(Duration::from_secs(60), |s| s.model_version >= 1);
@@ -331,7 +331,7 @@ fn after_a_removal_an_object_whose_neighbourhood_is_unchanged_keeps_its_effort()
         .unwrap()
         .map(|f| f.unwrap())
         .collect();
-    let daemon = Daemon::start("reuse", "[model]\nfuse_frames = 2\n");
+    let daemon = Daemon::start("reuse", "[model]\nfuse_frames = 2\nquick_frames = 2\n");
     let client = daemon.client();
     let mut publisher = FramePublisher::new(&daemon.names, None, frames[0].depth.len()).unwrap();
     let (mut version, mut sequence) = (0, 0);
@@ -411,7 +411,7 @@ fn objects_keep_their_ids_when_the_camera_moves() {
         views[1].0[0].header.pose(),
         "two camera poses"
     );
-    let daemon = Daemon::start("motion", "[model]\nfuse_frames = 2\n");
+    let daemon = Daemon::start("motion", "[model]\nfuse_frames = 2\nquick_frames = 2\n");
     let client = daemon.client();
     let mut publisher =
         FramePublisher::new(&daemon.names, None, views[0].0[0].depth.len()).unwrap();
@@ -475,7 +475,7 @@ fn measured_extractions_refine_the_density_and_friction_of_the_models_to_come() 
 
     let dir = tempfile::tempdir().unwrap();
     let capture = stiction_tests::simulated_capture(dir.path(), 3, 4, 3);
-    let mut daemon = Daemon::start("refine", "[model]\nfuse_frames = 3\n");
+    let mut daemon = Daemon::start("refine", "[model]\nfuse_frames = 3\nquick_frames = 3\n");
     daemon.replay(&capture);
     let s = daemon.status_when(Duration::from_secs(60), |s| s.model_version >= 1);
     assert_eq!(
@@ -587,4 +587,99 @@ fn measured_extractions_refine_the_density_and_friction_of_the_models_to_come() 
         (s.density_scale, s.friction_scale, s.observations),
         (f.density_scale[1], f.friction_scale[1], [1, 1])
     );
+}
+
+#[test]
+fn a_removal_is_modelled_from_its_first_frame_then_refined_by_the_next() {
+    use stiction_client::FramePublisher;
+
+    // The default model: 5 frames fused, a quick model of the first frame that shows a
+    // change. (Pile 5: perception places the object taken out first within 10 cm.)
+    let dir = tempfile::tempdir().unwrap();
+    let seq = stiction_tests::simulated_sequence(dir.path(), 5, 6, 6, true).unwrap();
+    let frames: Vec<_> = stiction_client::recording::open(&dir.path().join(&seq.capture))
+        .unwrap()
+        .map(|f| f.unwrap())
+        .collect();
+    let of_step = |k: usize| -> Vec<_> {
+        frames
+            .iter()
+            .filter(|f| seq.steps[k].frames.contains(&f.header.sequence))
+            .collect()
+    };
+    let daemon = Daemon::start("quick", "");
+    let client = daemon.client();
+    let mut publisher = FramePublisher::new(&daemon.names, None, frames[0].depth.len()).unwrap();
+    let mut sequence = 0;
+    let mut publish = |f: &stiction_client::recording::RecordedFrame| {
+        sequence += 1;
+        let mut header = f.header;
+        header.sequence = sequence;
+        publisher.publish(header, &f.depth).unwrap();
+        std::thread::sleep(Duration::from_millis(150));
+    };
+    // The whole pile: a quick model of its first frame, refined by the next five (the
+    // frames come round again until five of them found the worker idle).
+    let step0 = of_step(0);
+    let started = std::time::Instant::now();
+    for f in step0.iter().cycle() {
+        publish(f);
+        if daemon.status().model_frames == 5 || started.elapsed() > Duration::from_secs(60) {
+            break;
+        }
+    }
+    let s = daemon.status();
+    assert_eq!(s.model_frames, 5, "{s:?}");
+    let v0 = s.model_version;
+    assert!(v0 >= 2, "a quick model, then the refined one: {s:?}");
+    let before = client.objects(Duration::from_secs(2)).unwrap().body;
+    // Where the first object taken out was, which ids sat there.
+    let removed = seq.steps[1].removed.unwrap();
+    let truth = &seq.steps[0].ground_truth;
+    let at = truth
+        .objects
+        .iter()
+        .find(|o| o.id == removed)
+        .unwrap()
+        .centre_of_mass;
+    let there: Vec<u64> = before
+        .iter()
+        .filter(|o| {
+            (0..3)
+                .map(|i| (o.centre_of_mass[i] - at[i]).powi(2))
+                .sum::<f64>()
+                <= 0.01
+        })
+        .map(|o| o.id)
+        .collect();
+    assert!(
+        !there.is_empty(),
+        "the model had the object taken out: {before:?}"
+    );
+    // One frame after the removal: modelled from it alone, the object is gone.
+    let step1 = of_step(1);
+    publish(step1[0]);
+    let quick = client
+        .wait_for_version(v0, Duration::from_secs(60))
+        .unwrap()
+        .body;
+    let s = daemon.status();
+    assert_eq!((s.model_version, s.model_frames), (quick, 1), "{s:?}");
+    let after = client.objects(Duration::from_secs(2)).unwrap().body;
+    assert!(
+        !after.iter().any(|o| there.contains(&o.id)),
+        "object {there:?} still there a frame after its removal"
+    );
+    // Frames of the same scene refine it, and it stays gone.
+    let started = std::time::Instant::now();
+    for f in step1[1..].iter().cycle() {
+        publish(f);
+        if daemon.status().model_frames == 5 || started.elapsed() > Duration::from_secs(60) {
+            break;
+        }
+    }
+    let s = daemon.status();
+    assert!(s.model_version > quick && s.model_frames == 5, "{s:?}");
+    let refined = client.objects(Duration::from_secs(2)).unwrap().body;
+    assert!(!refined.iter().any(|o| there.contains(&o.id)));
 }
