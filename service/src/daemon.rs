@@ -44,6 +44,10 @@ pub const DEAD_NODE_SCAN: Duration = Duration::from_secs(5);
 
 type FrameSubscriber = Subscriber<ipc::Service, [u16], FrameHeader>;
 type QueryServer = Server<ipc::Service, QueryRequest, (), [u8], ResponseHeader>;
+/// A friction fit to run off the query thread: the friction scale observed, or why none.
+type FrictionFit = Box<dyn FnOnce() -> Result<f64, String> + Send>;
+/// A friction fit running: its journal entry, its object, and the thread.
+type RunningFit = (u64, u64, std::thread::JoinHandle<Result<f64, String>>);
 
 /// Everything the daemon knows, apart from its IPC ports.
 #[derive(Debug)]
@@ -68,6 +72,8 @@ struct State {
     waits: Vec<(ActiveQuery, QueryRequest, Instant)>,
     /// The density and friction scales observed by measured extractions ([`crate::refine`]).
     observed: [Vec<f64>; 2],
+    /// Friction fits running off the query thread.
+    fits: Vec<RunningFit>,
 }
 
 impl State {
@@ -119,6 +125,7 @@ impl State {
             store,
             waits: Vec::new(),
             observed,
+            fits: Vec::new(),
         }
     }
 
@@ -387,7 +394,8 @@ impl State {
         let succeeded = request.flags & QueryRequest::FLAG_FAILED == 0;
         // Held still after the lift, the wrist carries the object's weight.
         let measured = wrench.map(|w| (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt() / G);
-        let (observed, notes) = self.observe(snapshot, object, succeeded, measured, breakaway);
+        let (observed, fit, mut notes) =
+            self.observe(snapshot, object, succeeded, measured, breakaway);
         let entry = Extraction {
             entry: 0,
             object: object.id,
@@ -419,6 +427,24 @@ impl State {
         };
         if succeeded {
             self.modeller.extracted(object.id);
+        }
+        // The friction fit solves the pile's mechanics a dozen times: off the query thread.
+        let friction_pending = fit.is_some();
+        if let Some(fit) = fit {
+            let spawned = std::thread::Builder::new()
+                .name("stiction-fit".into())
+                .spawn(fit);
+            match spawned {
+                Ok(handle) => {
+                    self.fits.push((number, object.id, handle));
+                    notes.push(
+                        "the friction fit runs in the background: `stiction status` shows the \
+                         friction scale once it is done"
+                            .into(),
+                    );
+                }
+                Err(e) => notes.push(format!("the friction fit could not start: {e}")),
+            }
         }
         // The journaled observations refine the priors of the models to come.
         let before = self.modeller.scales();
@@ -458,14 +484,16 @@ impl State {
                 density_scale: [before.density, after.density],
                 friction_observed: observed[1],
                 friction_scale: [before.friction, after.friction],
+                friction_pending,
                 notes,
             },
         };
         (ResponseStatus::Ok, encode_body(&report))
     }
 
-    /// What an extraction's measurements observe of the density and friction scales
-    /// ([`crate::refine`]), with a note for each measurement that observes nothing.
+    /// What an extraction's measurements observe of the density scale, the friction fit
+    /// its breakaway asks for (to run off the query thread), and a note for each
+    /// measurement that observes nothing ([`crate::refine`]).
     fn observe(
         &self,
         snapshot: &Snapshot,
@@ -473,8 +501,8 @@ impl State {
         succeeded: bool,
         measured_kg: Option<f64>,
         breakaway: Option<[f64; 3]>,
-    ) -> ([Option<f64>; 2], Vec<String>) {
-        let refine = &self.config.model.refine;
+    ) -> ([Option<f64>; 2], Option<FrictionFit>, Vec<String>) {
+        let refine = self.config.model.refine;
         let [lo, hi] = refine.range;
         let mut notes = Vec::new();
         if !succeeded && (measured_kg.is_some() || breakaway.is_some()) {
@@ -483,7 +511,7 @@ impl State {
                  its breakaway"
                     .to_string(),
             );
-            return ([None, None], notes);
+            return ([None, None], None, notes);
         }
         // The mass the unscaled density prior gives its volume.
         let prior_kg = object.mass_kg[1] / snapshot.scales.density;
@@ -503,44 +531,87 @@ impl State {
             }
             Some(s.clamp(lo, hi))
         });
-        let friction = breakaway.and_then(|b| {
+        let fit = breakaway.and_then(|b| {
             let (pile, k) = snapshot.body_of(object.id)?;
+            let pile = pile.clone();
             let current = snapshot.scales.friction;
-            let started = Instant::now();
-            let fit = refine::fit_friction(
-                pile,
-                k,
-                b,
-                measured_kg,
-                self.config.mechanics.hops,
-                self.config.mechanics.cap_n,
-                [lo / current, hi / current],
-            );
-            debug!(
-                "friction fit for object {} in {:.1} ms",
-                object.id,
-                started.elapsed().as_secs_f64() * 1e3
-            );
-            match fit {
-                Ok(fit) => {
-                    let s = current * fit.factor;
-                    if fit.at_limit {
-                        notes.push(format!(
-                            "the breakaway lies beyond what friction scales {lo}..{hi} explain: taken as {s:.3}"
-                        ));
-                    }
-                    Some(s)
+            let (hops, cap_n) = (self.config.mechanics.hops, self.config.mechanics.cap_n);
+            let fit: FrictionFit = Box::new(move || {
+                let fit = refine::fit_friction(
+                    &pile,
+                    k,
+                    b,
+                    measured_kg,
+                    hops,
+                    cap_n,
+                    [lo / current, hi / current],
+                )
+                .map_err(|e| format!("the breakaway observes no friction: {e}"))?;
+                let s = current * fit.factor;
+                if fit.at_limit {
+                    warn!(
+                        "the breakaway lies beyond what friction scales {lo}..{hi} explain: taken as {s:.3}"
+                    );
                 }
-                Err(e) => {
-                    notes.push(format!("the breakaway observes no friction: {e}"));
-                    None
-                }
-            }
+                Ok(s)
+            });
+            Some(fit)
         });
-        if !refine.enabled && (density.is_some() || friction.is_some()) {
+        if !refine.enabled && (density.is_some() || fit.is_some()) {
             notes.push("refinement is off ([model.refine] enabled = false): journaled only".into());
         }
-        ([density, friction], notes)
+        ([density, None], fit, notes)
+    }
+
+    /// Takes in the friction fits that have finished: journals each observation and refines
+    /// the friction scale of the models to come.
+    fn collect_fits(&mut self) {
+        if self.fits.iter().all(|f| !f.2.is_finished()) {
+            return;
+        }
+        let (done, running): (Vec<_>, Vec<_>) = std::mem::take(&mut self.fits)
+            .into_iter()
+            .partition(|f| f.2.is_finished());
+        self.fits = running;
+        for (entry, object, handle) in done {
+            let observed = match handle.join() {
+                Ok(Ok(s)) => s,
+                Ok(Err(e)) => {
+                    warn!("journal {entry} (object {object}): {e}");
+                    continue;
+                }
+                Err(_) => {
+                    warn!(
+                        "journal {entry} (object {object}): the friction fit failed (please report it)"
+                    );
+                    continue;
+                }
+            };
+            let recorded = self
+                .store
+                .lock()
+                .map_err(|_| "the store's lock is poisoned".to_string())
+                .and_then(|mut s| {
+                    s.record_friction(entry, observed)
+                        .map_err(|e| e.to_string())
+                });
+            if let Err(e) = recorded {
+                warn!("journal {entry}: cannot record the friction observed: {e}");
+                continue;
+            }
+            let before = self.modeller.scales();
+            self.observed[1].push(observed);
+            let after = Scales {
+                friction: self.config.model.refine.posterior(&self.observed[1]),
+                ..before
+            };
+            self.modeller.set_scales(after);
+            info!(
+                "journal {entry}: object {object}'s breakaway observes friction × {observed:.3}; \
+                 friction scale {:.3} → {:.3}",
+                before.friction, after.friction
+            );
+        }
     }
 
     fn serve(&mut self, server: &QueryServer) -> usize {
@@ -623,6 +694,7 @@ impl State {
     }
 
     fn housekeeping(&mut self, node: &Node<ipc::Service>, frames: &FrameService) {
+        self.collect_fits();
         if self
             .dead_node_scan
             .is_none_or(|at| at.elapsed() >= DEAD_NODE_SCAN)

@@ -10,7 +10,9 @@
 //! * **Friction**, from the breakaway force (the peak the gripper applied as the object came
 //!   free): the factor on the friction coefficient at which the model's effort along the
 //!   breakaway's direction equals its magnitude (the effort grows with friction, so a
-//!   bisection finds it), with the measured mass when there is one.
+//!   bisection finds it), with the measured mass when there is one. It solves the target's
+//!   neighbourhood 14 times (1.3 ms for a lone box, 84 ms in the middle of the bench's
+//!   30-object wall), so the daemon runs it off its query thread.
 //!
 //! Each scale is the posterior of its observations in log space: a prior at 1 whose one-σ
 //! factor is `prior_factor`, and observations whose one-σ factor is `observation_factor`

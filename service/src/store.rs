@@ -274,6 +274,19 @@ impl Store {
         Ok(entry)
     }
 
+    /// Records the friction scale journal entry `entry`'s breakaway observed (found after
+    /// the entry was written).
+    pub fn record_friction(&mut self, entry: u64, observed: f64) -> Result<(), StoreError> {
+        self.conn
+            .execute(
+                "INSERT INTO measurements (entry, friction_observed) VALUES (?1, ?2)
+                 ON CONFLICT(entry) DO UPDATE SET friction_observed = ?2",
+                params![entry as i64, observed],
+            )
+            .map_err(|e| self.fail(e))?;
+        Ok(())
+    }
+
     /// The whole journal, oldest first.
     pub fn journal(&self) -> Result<Vec<Extraction>, StoreError> {
         let mut statement = self
@@ -403,6 +416,19 @@ mod tests {
             (None, None, None)
         );
         assert_eq!(r[0].major_axis, Some([1.0, 0.0]));
+        // A friction fit found later: it replaces entry 1's, and adds entry 2's.
+        let mut s = s;
+        s.record_friction(1, 0.7).unwrap();
+        s.record_friction(2, 1.1).unwrap();
+        let j = s.journal().unwrap();
+        assert_eq!(
+            (
+                j[0].friction_observed,
+                j[0].breakaway,
+                j[1].friction_observed
+            ),
+            (Some(0.7), Some([40.0, 0.0, 20.0]), Some(1.1))
+        );
     }
 
     #[test]

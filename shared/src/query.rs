@@ -414,6 +414,10 @@ pub struct Refinement {
     pub friction_observed: Option<f64>,
     /// The friction scale before and after this extraction.
     pub friction_scale: [f64; 2],
+    /// The breakaway's friction fit runs in the background (it solves the pile's mechanics
+    /// a dozen times); its observation refines the friction scale when it is done
+    /// (`StatusReport::friction_scale`).
+    pub friction_pending: bool,
     /// Why a measurement given was not used (the model could not stand, the extraction
     /// failed, …), or that an observation lay at the end of the allowed range.
     pub notes: Vec<String>,

@@ -14,7 +14,7 @@
 //! Then the search's trade-off: on the same pile, the least effort found with fewer
 //! sampled directions, against a dense search (512 directions, 6 refinements of 16 steps),
 //! as the excess over it (median and worst over the 30 objects) next to the time per
-//! object.
+//! object. Last, the friction fit a reported breakaway costs (`stiction_service::refine`).
 
 use std::time::Instant;
 
@@ -141,6 +141,56 @@ fn main() {
             "{samples:>8} {starts:>7} {steps:>6} | {:>12.2} {:>11.2} | {ms:>11.2}",
             excess[excess.len() / 2],
             excess[excess.len() - 1]
+        );
+    }
+    // What a reported breakaway costs the daemon: the friction fit of `refine`, for a
+    // breakaway 1.5 times the least effort along its direction.
+    println!();
+    println!(
+        "friction fit from a breakaway (1.5 × the least effort), {repeat} runs; ms on the query thread"
+    );
+    println!(
+        "{:>28} | {:>8} {:>8} {:>8} | {:>6} {:>7}",
+        "case", "median", "min", "max", "solves", "factor"
+    );
+    let mut cases: Vec<(String, mechanics::Model, usize)> = bench_models()
+        .into_iter()
+        .map(|(c, m)| (format!("one object, {c} contacts"), m, 0))
+        .collect();
+    cases.push(("30-object pile, middle".into(), pile.clone(), 15));
+    for (label, model, target) in cases {
+        let masses = MassIntervals::exact(&model);
+        let a = mechanics::assess(&model, target, &masses, None, &[], &params).expect("it stands");
+        let least = a.newtons[1].expect("below the cap");
+        let breakaway = a.direction.map(|v| 1.5 * least * v);
+        let fit = || {
+            stiction_service::refine::fit_friction(
+                &model,
+                target,
+                breakaway,
+                None,
+                params.hops,
+                params.cap_n,
+                [0.25, 4.0],
+            )
+            .expect("a fit")
+        };
+        let f = fit();
+        let mut ms: Vec<f64> = (0..repeat)
+            .map(|_| {
+                let t0 = Instant::now();
+                std::hint::black_box(fit());
+                t0.elapsed().as_secs_f64() * 1e3
+            })
+            .collect();
+        ms.sort_by(f64::total_cmp);
+        println!(
+            "{label:>28} | {:>8.3} {:>8.3} {:>8.3} | {:>6} {:>7.3}",
+            ms[ms.len() / 2],
+            ms[0],
+            ms[ms.len() - 1],
+            f.solves,
+            f.factor
         );
     }
 }

@@ -511,14 +511,23 @@ fn measured_extractions_refine_the_density_and_friction_of_the_models_to_come() 
     let density = f.density_observed.expect("the weight observes the density");
     assert!((density - 2.0).abs() < 1e-9, "{f:?}");
     assert_eq!(f.density_scale, [1.0, params.posterior(&[2.0])]);
+    // The friction fit runs off the query thread; the report says so.
+    assert_eq!(f.friction_observed, None);
+    assert!(f.friction_pending, "{f:?}");
+    assert_eq!(f.friction_scale, [1.0, 1.0]);
+    assert!(f.notes[0].contains("background"), "{:?}", f.notes);
     // Twice the mass with 1.5 times the force: less friction than modelled (the effort
     // grows with both).
-    let friction = f
-        .friction_observed
-        .expect("the breakaway observes the friction");
-    assert!(friction < 1.0 && friction > params.range[0], "{f:?}");
-    assert_eq!(f.friction_scale, [1.0, params.posterior(&[friction])]);
-    assert!(f.notes.is_empty(), "{:?}", f.notes);
+    let s = daemon.status_when(Duration::from_secs(30), |s| s.observations[1] == 1);
+    assert_eq!(s.observations, [1, 1], "{s:?}");
+    let journal = stiction_service::store::Store::open(&daemon.state_dir())
+        .unwrap()
+        .journal()
+        .unwrap();
+    let friction = journal[0].friction_observed.expect("the fit is journaled");
+    assert!(friction < 1.0 && friction > params.range[0], "{journal:?}");
+    assert_eq!(s.friction_scale, params.posterior(&[friction]));
+    assert_eq!(journal[0].breakaway, Some(pull));
     // A failed extraction's measurements observe nothing, said so.
     let other = before.iter().find(|o| o.id != target.id).unwrap();
     let r = client
@@ -548,7 +557,7 @@ fn measured_extractions_refine_the_density_and_friction_of_the_models_to_come() 
     let s = daemon.status();
     assert_eq!(
         (s.density_scale, s.friction_scale, s.observations),
-        (f.density_scale[1], f.friction_scale[1], [1, 1])
+        (f.density_scale[1], params.posterior(&[friction]), [1, 1])
     );
     // The same frames again: the pile has not changed, but its priors have, so it is
     // modelled again, every object heavier by the density scale.
@@ -585,7 +594,7 @@ fn measured_extractions_refine_the_density_and_friction_of_the_models_to_come() 
     let s = daemon.status();
     assert_eq!(
         (s.density_scale, s.friction_scale, s.observations),
-        (f.density_scale[1], f.friction_scale[1], [1, 1])
+        (f.density_scale[1], params.posterior(&[friction]), [1, 1])
     );
 }
 
