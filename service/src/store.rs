@@ -25,6 +25,18 @@ pub struct StoreError {
     pub reason: String,
 }
 
+/// The object registry as the first releases wrote it; [`Store::open`] adds the major
+/// axis (`axx`, `axy`) to it.
+const OBJECTS_TABLE: &str = "CREATE TABLE IF NOT EXISTS objects (
+    id INTEGER PRIMARY KEY,
+    first_model INTEGER NOT NULL,
+    last_model INTEGER NOT NULL,
+    cx REAL NOT NULL, cy REAL NOT NULL, cz REAL NOT NULL,
+    ex REAL NOT NULL, ey REAL NOT NULL, ez REAL NOT NULL,
+    mass_min REAL NOT NULL, mass REAL NOT NULL, mass_max REAL NOT NULL,
+    extracted INTEGER NOT NULL DEFAULT 0
+);";
+
 /// A registered object.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Registered {
@@ -86,17 +98,9 @@ impl Store {
             .map_err(fail)?;
         conn.pragma_update(None, "synchronous", "FULL")
             .map_err(fail)?;
+        conn.execute_batch(OBJECTS_TABLE).map_err(fail)?;
         conn.execute_batch(
-            "CREATE TABLE IF NOT EXISTS objects (
-                 id INTEGER PRIMARY KEY,
-                 first_model INTEGER NOT NULL,
-                 last_model INTEGER NOT NULL,
-                 cx REAL NOT NULL, cy REAL NOT NULL, cz REAL NOT NULL,
-                 ex REAL NOT NULL, ey REAL NOT NULL, ez REAL NOT NULL,
-                 mass_min REAL NOT NULL, mass REAL NOT NULL, mass_max REAL NOT NULL,
-                 extracted INTEGER NOT NULL DEFAULT 0
-             );
-             CREATE TABLE IF NOT EXISTS journal (
+            "CREATE TABLE IF NOT EXISTS journal (
                  entry INTEGER PRIMARY KEY AUTOINCREMENT,
                  object INTEGER NOT NULL,
                  succeeded INTEGER NOT NULL,
@@ -436,17 +440,9 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         // The objects table as the first releases wrote it.
         let old = Connection::open(dir.path().join(FILE)).unwrap();
+        old.execute_batch(OBJECTS_TABLE).unwrap();
         old.execute_batch(
-            "CREATE TABLE objects (
-                 id INTEGER PRIMARY KEY,
-                 first_model INTEGER NOT NULL,
-                 last_model INTEGER NOT NULL,
-                 cx REAL NOT NULL, cy REAL NOT NULL, cz REAL NOT NULL,
-                 ex REAL NOT NULL, ey REAL NOT NULL, ez REAL NOT NULL,
-                 mass_min REAL NOT NULL, mass REAL NOT NULL, mass_max REAL NOT NULL,
-                 extracted INTEGER NOT NULL DEFAULT 0
-             );
-             INSERT INTO objects VALUES (7, 1, 3, 0.1, 0.2, 0.05, 0.4, 0.3, 0.1, 1, 2, 3, 0);",
+            "INSERT INTO objects VALUES (7, 1, 3, 0.1, 0.2, 0.05, 0.4, 0.3, 0.1, 1, 2, 3, 0);",
         )
         .unwrap();
         drop(old);

@@ -414,6 +414,69 @@ pub fn orbit(degrees: f64) -> [f64; 3] {
     [tx + c * dx - s * dy, ty + s * dx + c * dy, ez]
 }
 
+/// The nearest true object (its id) to centre of mass `com`, within 10 cm.
+pub fn nearest_true(truth: &stiction_sim::truth::Truth, com: [f64; 3]) -> Option<usize> {
+    truth
+        .objects
+        .iter()
+        .map(|o| {
+            let d: f64 = (0..3).map(|i| (o.centre_of_mass[i] - com[i]).powi(2)).sum();
+            (d.sqrt(), o.id)
+        })
+        .filter(|(d, _)| *d <= 0.10)
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, id)| id)
+}
+
+/// Every frame of the capture of `seq`, written into `dir`.
+pub fn sequence_frames(
+    dir: &std::path::Path,
+    seq: &stiction_sim::output::Sequence,
+) -> Vec<stiction_client::recording::RecordedFrame> {
+    stiction_client::recording::open(&dir.join(&seq.capture))
+        .expect("the simulator's capture opens")
+        .map(|f| f.expect("the simulator's frames read"))
+        .collect()
+}
+
+/// Shows recorded frames to a daemon as its camera would: numbered afresh from 1, and 150
+/// ms apart, slowly enough that the model's low-priority worker takes each one on a busy
+/// machine.
+pub struct Camera {
+    publisher: stiction_client::FramePublisher,
+    sequence: u64,
+}
+
+impl std::fmt::Debug for Camera {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Camera")
+            .field("sequence", &self.sequence)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Camera {
+    /// A camera of `pixels`-pixel frames for `daemon`.
+    pub fn new(daemon: &Daemon, pixels: usize) -> Self {
+        Self {
+            publisher: stiction_client::FramePublisher::new(&daemon.names, None, pixels)
+                .expect("a frame publisher"),
+            sequence: 0,
+        }
+    }
+
+    /// Publishes `frame` as the next one, then waits 150 ms.
+    pub fn show(&mut self, frame: &stiction_client::recording::RecordedFrame) {
+        self.sequence += 1;
+        let mut header = frame.header;
+        header.sequence = self.sequence;
+        self.publisher
+            .publish(header, &frame.depth)
+            .expect("the frame is published");
+        std::thread::sleep(Duration::from_millis(150));
+    }
+}
+
 /// [`simulated_sequence`] of one state; returns the capture's path.
 pub fn simulated_capture(
     dir: &std::path::Path,

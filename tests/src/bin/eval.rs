@@ -681,20 +681,6 @@ fn end_to_end(
     ExitCode::SUCCESS
 }
 
-/// The nearest true object (its id) to `com`, within 10 cm.
-fn nearest_true(truth: &stiction_sim::truth::Truth, com: [f64; 3]) -> Option<usize> {
-    truth
-        .objects
-        .iter()
-        .map(|o| {
-            let d: f64 = (0..3).map(|i| (o.centre_of_mass[i] - com[i]).powi(2)).sum();
-            (d.sqrt(), o.id)
-        })
-        .filter(|(d, _)| *d <= 0.10)
-        .min_by(|a, b| a.0.total_cmp(&b.0))
-        .map(|(_, id)| id)
-}
-
 /// The daemon's config for `removal` and `motion`: every model from `frames` fused frames
 /// (no quick model of the first), then `extra` (`;` for newlines).
 fn daemon_config(frames: usize, extra: &str) -> String {
@@ -809,9 +795,10 @@ fn removal(set: &PileSet, frames: usize, config: &str) -> ExitCode {
                 let (mut kept, mut total, mut carried) = (0, 0, 0);
                 let mut moved = Vec::new();
                 for b in before.iter().filter(|b| !removed_at.contains(&b.id)) {
-                    let Some(t) =
-                        nearest_true(&seq.steps[step.step - 1].ground_truth, b.centre_of_mass)
-                    else {
+                    let Some(t) = stiction_tests::nearest_true(
+                        &seq.steps[step.step - 1].ground_truth,
+                        b.centre_of_mass,
+                    ) else {
                         continue;
                     };
                     if t == removed {
@@ -947,12 +934,14 @@ fn motion(set: &PileSet, degrees: &[f64], frames: usize, config: &str) -> ExitCo
                 // Seen in both views: an old object and a new one on the same true object.
                 let (mut kept, mut seen, mut renamed) = (0, 0, 0);
                 for b in before {
-                    let Some(t) = nearest_true(truth, b.centre_of_mass) else {
+                    let Some(t) = stiction_tests::nearest_true(truth, b.centre_of_mass) else {
                         continue;
                     };
                     let now: Vec<_> = objects
                         .iter()
-                        .filter(|o| nearest_true(truth, o.centre_of_mass) == Some(t))
+                        .filter(|o| {
+                            stiction_tests::nearest_true(truth, o.centre_of_mass) == Some(t)
+                        })
                         .collect();
                     if now.is_empty() {
                         continue;

@@ -323,18 +323,13 @@ fn a_daemon_killed_mid_sequence_keeps_its_journal_and_its_ids() {
 
 #[test]
 fn after_a_removal_an_object_whose_neighbourhood_is_unchanged_keeps_its_effort() {
-    use stiction_client::FramePublisher;
-
     let dir = tempfile::tempdir().unwrap();
     let seq = stiction_tests::simulated_sequence(dir.path(), 4, 6, 2, true).unwrap();
-    let frames: Vec<_> = stiction_client::recording::open(&dir.path().join(&seq.capture))
-        .unwrap()
-        .map(|f| f.unwrap())
-        .collect();
+    let frames = stiction_tests::sequence_frames(dir.path(), &seq);
     let daemon = Daemon::start("reuse", "[model]\nfuse_frames = 2\nquick_frames = 2\n");
     let client = daemon.client();
-    let mut publisher = FramePublisher::new(&daemon.names, None, frames[0].depth.len()).unwrap();
-    let (mut version, mut sequence) = (0, 0);
+    let mut camera = stiction_tests::Camera::new(&daemon, frames[0].depth.len());
+    let mut version = 0;
     let mut previous: Option<Vec<stiction_shared::query::ObjectReport>> = None;
     let (mut carried, mut solved) = (0, 0);
     // Each state of the pile (all of it, then with its objects taken out one by one) in
@@ -344,12 +339,7 @@ fn after_a_removal_an_object_whose_neighbourhood_is_unchanged_keeps_its_effort()
             .iter()
             .filter(|f| step.frames.contains(&f.header.sequence))
         {
-            sequence += 1;
-            let mut header = f.header;
-            header.sequence = sequence;
-            publisher.publish(header, &f.depth).unwrap();
-            // Slowly enough that the model's worker takes both on a busy machine.
-            std::thread::sleep(Duration::from_millis(150));
+            camera.show(f);
         }
         version = client
             .wait_for_version(version, Duration::from_secs(60))
@@ -382,8 +372,6 @@ fn after_a_removal_an_object_whose_neighbourhood_is_unchanged_keeps_its_effort()
 
 #[test]
 fn objects_keep_their_ids_when_the_camera_moves() {
-    use stiction_client::FramePublisher;
-
     // One pile (seed 11), seen from the default camera and then from 20° around it, the
     // pose in every frame. (Its centres of mass move so far between the views that the
     // nearest centre alone renames one of the three objects both views place well.)
@@ -400,10 +388,7 @@ fn objects_keep_their_ids_when_the_camera_moves() {
             Some(stiction_tests::orbit(degrees)),
         )
         .unwrap();
-        let frames: Vec<_> = stiction_client::recording::open(&sub.join(&seq.capture))
-            .unwrap()
-            .map(|f| f.unwrap())
-            .collect();
+        let frames = stiction_tests::sequence_frames(&sub, &seq);
         views.push((frames, seq.steps[0].ground_truth.clone()));
     }
     assert_ne!(
@@ -413,17 +398,12 @@ fn objects_keep_their_ids_when_the_camera_moves() {
     );
     let daemon = Daemon::start("motion", "[model]\nfuse_frames = 2\nquick_frames = 2\n");
     let client = daemon.client();
-    let mut publisher =
-        FramePublisher::new(&daemon.names, None, views[0].0[0].depth.len()).unwrap();
-    let (mut version, mut sequence) = (0, 0);
+    let mut camera = stiction_tests::Camera::new(&daemon, views[0].0[0].depth.len());
+    let mut version = 0;
     let mut models = Vec::new();
     for (frames, _) in &views {
         for f in frames {
-            sequence += 1;
-            let mut header = f.header;
-            header.sequence = sequence;
-            publisher.publish(header, &f.depth).unwrap();
-            std::thread::sleep(Duration::from_millis(150));
+            camera.show(f);
         }
         version = client
             .wait_for_version(version, Duration::from_secs(60))
@@ -432,20 +412,7 @@ fn objects_keep_their_ids_when_the_camera_moves() {
         models.push(client.objects(Duration::from_secs(2)).unwrap().body);
     }
     assert_eq!(version, 2, "the moved camera's frames make a new model");
-    // The true object nearest a model object's centre of mass (within 10 cm).
-    let truth = &views[0].1;
-    let nearest = |c: [f64; 3]| {
-        truth
-            .objects
-            .iter()
-            .map(|o| {
-                let d: f64 = (0..3).map(|i| (o.centre_of_mass[i] - c[i]).powi(2)).sum();
-                (d.sqrt(), o.id)
-            })
-            .filter(|(d, _)| *d <= 0.10)
-            .min_by(|a, b| a.0.total_cmp(&b.0))
-            .map(|(_, id)| id)
-    };
+    let nearest = |c: [f64; 3]| stiction_tests::nearest_true(&views[0].1, c);
     let mut both = 0;
     for before in &models[0] {
         let Some(t) = nearest(before.centre_of_mass) else {
@@ -600,16 +567,11 @@ fn measured_extractions_refine_the_density_and_friction_of_the_models_to_come() 
 
 #[test]
 fn a_removal_is_modelled_from_its_first_frame_then_refined_by_the_next() {
-    use stiction_client::FramePublisher;
-
     // The default model: 5 frames fused, a quick model of the first frame that shows a
     // change. (Pile 5: perception places the object taken out first within 10 cm.)
     let dir = tempfile::tempdir().unwrap();
     let seq = stiction_tests::simulated_sequence(dir.path(), 5, 6, 6, true).unwrap();
-    let frames: Vec<_> = stiction_client::recording::open(&dir.path().join(&seq.capture))
-        .unwrap()
-        .map(|f| f.unwrap())
-        .collect();
+    let frames = stiction_tests::sequence_frames(dir.path(), &seq);
     let of_step = |k: usize| -> Vec<_> {
         frames
             .iter()
@@ -618,15 +580,8 @@ fn a_removal_is_modelled_from_its_first_frame_then_refined_by_the_next() {
     };
     let daemon = Daemon::start("quick", "");
     let client = daemon.client();
-    let mut publisher = FramePublisher::new(&daemon.names, None, frames[0].depth.len()).unwrap();
-    let mut sequence = 0;
-    let mut publish = |f: &stiction_client::recording::RecordedFrame| {
-        sequence += 1;
-        let mut header = f.header;
-        header.sequence = sequence;
-        publisher.publish(header, &f.depth).unwrap();
-        std::thread::sleep(Duration::from_millis(150));
-    };
+    let mut camera = stiction_tests::Camera::new(&daemon, frames[0].depth.len());
+    let mut publish = |f: &stiction_client::recording::RecordedFrame| camera.show(f);
     // The whole pile: a quick model of its first frame, refined by the next five (the
     // frames come round again until five of them found the worker idle).
     let step0 = of_step(0);
