@@ -2,7 +2,9 @@
 //! model, checking a frame after one object was taken out (which finds the change), and the
 //! rebuild that follows a change: perception of 5 fused frames, then the mechanics of every
 //! object, or (as the daemon does) only of those whose neighbourhood changed, the others
-//! keeping their assessment ([`stiction_service::reuse`]).
+//! keeping their assessment ([`stiction_service::reuse`]). Then the quick model the daemon
+//! builds from the first frame after the removal (`[model] quick_frames = 1`): perception of
+//! that frame, ids against the model before, and mechanics where the neighbourhood changed.
 //!
 //!     cargo bench -p stiction-tests --bench updates
 //!     (options after `--`: --repeat R timed runs per case, default 7; --seed S, default 4;
@@ -138,6 +140,48 @@ fn main() {
         "{:>40} | {:>9.3}",
         "  of which perception (last run)",
         perception_ms.as_secs_f64() * 1e3
+    );
+    // What the daemon does on the removal's first frame (`[model] quick_frames = 1`):
+    // perception of that frame, ids, and mechanics only where the neighbourhood changed.
+    let defaults = ModelParams::default();
+    let before_model = {
+        let first = Next {
+            version: 1,
+            first_new_id: 1,
+            known: &[],
+            previous: None,
+            scales: Default::default(),
+        };
+        let built = model::build(&analysis, &first, &mechanics, &defaults);
+        Snapshot::new(1, header, analysis.depth_m.clone(), built, Duration::ZERO)
+    };
+    let known = before_model.known();
+    let next = Next {
+        version: 2,
+        first_new_id: 100,
+        known: &known,
+        previous: Some(&before_model),
+        scales: Default::default(),
+    };
+    let mut quick_perception = Duration::ZERO;
+    let mut taken_over = (0, 0);
+    row(
+        "object removed: quick model of 1 frame",
+        median_ms(repeat.min(5), || {
+            let t0 = Instant::now();
+            let a = perception::analyze(&[removed.as_slice()], &header, &rays, &params).unwrap();
+            quick_perception = t0.elapsed();
+            let built = model::build(&a, &next, &mechanics, &defaults);
+            taken_over = (built.reused, built.objects.len());
+            std::hint::black_box(built);
+        }),
+    );
+    println!(
+        "{:>40} | {:>9.3}   ({} of {} efforts taken over)",
+        "  of which perception (last run)",
+        quick_perception.as_secs_f64() * 1e3,
+        taken_over.0,
+        taken_over.1
     );
     // The daemon's models along the whole removal sequence: each rebuilt against the one
     // before, solving every object or only those whose neighbourhood changed.
