@@ -251,7 +251,7 @@ impl Snapshot {
 /// Builds the reports of one analysis, with ids from `id_of` (by label).
 fn reports(
     analysis: &Analysis,
-    density: f64,
+    mass_factors: [f64; 3],
     mechanics: &PileMechanics,
     limits: &Limits,
     id_of: &dyn Fn(u32) -> u64,
@@ -301,7 +301,7 @@ fn reports(
                 extent: o.box_size,
                 major_axis: [cx, cy, 0.0],
                 volume_m3: o.volume_m3,
-                mass_kg: o.mass_kg.map(|m| m * density),
+                mass_kg: [0, 1, 2].map(|k| o.mass_kg[k] * mass_factors[k]),
                 effort,
                 effort_error,
                 feasible,
@@ -371,8 +371,12 @@ pub fn build(
     for b in &mut pile_model.bodies {
         b.mass_kg *= scales.density;
     }
-    for m in [&mut masses.low, &mut masses.expected, &mut masses.high] {
-        m.iter_mut().for_each(|v| *v *= scales.density);
+    let factors = scales.mass_factors();
+    for (m, f) in [&mut masses.low, &mut masses.expected, &mut masses.high]
+        .into_iter()
+        .zip(factors)
+    {
+        m.iter_mut().for_each(|v| *v *= f);
     }
     let body_ids: Vec<u64> = labels.iter().map(|&l| id_of(l)).collect();
     let states = reuse::states(&pile_model, &body_ids);
@@ -414,7 +418,7 @@ pub fn build(
         .collect();
     let objects = reports(
         analysis,
-        scales.density,
+        factors,
         &assessed,
         &mechanics.limits,
         &id_of,

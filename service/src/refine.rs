@@ -100,6 +100,17 @@ pub struct Scales {
     pub friction: f64,
 }
 
+impl Scales {
+    /// The factors on the prior's [lowest, expected, highest] mass: the expected mass takes
+    /// the density scale; the ends move only to widen the interval, never to narrow it, so
+    /// that weighing hollow debris never makes a solid block look light to the feasibility
+    /// test (which uses the highest mass).
+    pub fn mass_factors(&self) -> [f64; 3] {
+        let s = self.density;
+        [s.min(1.0), s, s.max(1.0)]
+    }
+}
+
 impl Default for Scales {
     fn default() -> Self {
         Self {
@@ -268,6 +279,20 @@ mod tests {
             .check()
             .is_err()
         );
+    }
+
+    #[test]
+    fn the_mass_interval_only_widens() {
+        let lighter = Scales {
+            density: 0.5,
+            friction: 1.0,
+        };
+        assert_eq!(lighter.mass_factors(), [0.5, 0.5, 1.0]);
+        let heavier = Scales {
+            density: 2.0,
+            ..lighter
+        };
+        assert_eq!(heavier.mass_factors(), [1.0, 2.0, 2.0]);
     }
 
     #[test]

@@ -125,6 +125,19 @@ enum Command {
         #[arg(long, default_value = "")]
         config: String,
     },
+    /// The density refinement ([model.refine]) against the simulator's masses: objects are
+    /// weighed as they are taken out (topmost first); how far are the others' masses off
+    /// with the refined density scale, against the config's prior alone.
+    Refine {
+        #[command(flatten)]
+        set: PileSet,
+        /// Frames fused.
+        #[arg(long, default_value_t = 5)]
+        frames: usize,
+        /// Objects weighed per pile.
+        #[arg(long, default_value_t = 3)]
+        weighed: usize,
+    },
     /// Segmentation against the simulator's labels, single frames and fused frames.
     Perception {
         #[command(flatten)]
@@ -204,6 +217,11 @@ fn main() -> ExitCode {
             frames,
             config,
         } => removal(&set, frames, &daemon_config(frames, &config)),
+        Command::Refine {
+            set,
+            frames,
+            weighed,
+        } => refine(&set, frames, weighed),
         Command::Motion {
             set,
             degrees,
@@ -971,6 +989,101 @@ fn motion(set: &PileSet, degrees: &[f64], frames: usize, config: &str) -> ExitCo
     println!(
         "\n{moves} camera moves: {kept_all} of {seen_all} objects seen before and after kept \
          their id, {renamed_all} were renamed"
+    );
+    ExitCode::SUCCESS
+}
+
+fn refine(set: &PileSet, frames: usize, weighed: usize) -> ExitCode {
+    let catalogue = Catalogue::builtin();
+    let params = PerceptionParams::default();
+    let refine = stiction_service::refine::RefineParams::default();
+    println!(
+        "density refinement: matched objects ({frames} fused frames) weighed topmost first; \
+         median |mass error| of the objects not yet weighed, with the config's density prior \
+         ({:?} kg/m³) times the scale the weighed ones give\n",
+        params.objects.density_kg_m3
+    );
+    let header: Vec<String> = (0..=weighed).map(|k| format!("{k} weighed")).collect();
+    println!("{:>5} {:>7} | {}", "seed", "objects", header.join(" | "));
+    // Per number weighed: every error, within a pile (the scale starts at 1 per pile) and
+    // over a session (observations carried from pile to pile).
+    let mut pile_errors: Vec<Vec<f64>> = vec![Vec::new(); weighed + 1];
+    let mut session_errors: Vec<f64> = Vec::new();
+    let mut session: Vec<f64> = Vec::new();
+    // Per number weighed: objects whose highest mass lies below their true mass.
+    let mut light = vec![0usize; weighed + 1];
+    for seed in set.first_seed..set.first_seed + set.piles {
+        let e = match eval::pile(&catalogue, seed, set.objects, frames, &params) {
+            Ok(e) => e,
+            Err(err) => {
+                println!("{seed:>5} rejected: {err}");
+                continue;
+            }
+        };
+        // (height, true kg, predicted kg at the prior's expected and highest density)
+        let mut objects: Vec<(f64, f64, f64, f64)> = e
+            .score
+            .fused
+            .matches
+            .iter()
+            .filter_map(|&(id, label, _)| {
+                let o = e.fused.objects.iter().find(|o| o.label == label)?;
+                Some((
+                    o.centre_of_mass[2],
+                    e.masses[&id].0,
+                    o.mass_kg[1],
+                    o.mass_kg[2],
+                ))
+            })
+            .collect();
+        objects.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let mut cells = Vec::new();
+        for k in 0..=weighed.min(objects.len()) {
+            let observed: Vec<f64> = objects[..k].iter().map(|o| o.1 / o.2).collect();
+            let scale = refine.posterior(&observed);
+            let top = stiction_service::refine::Scales {
+                density: scale,
+                friction: 1.0,
+            }
+            .mass_factors()[2];
+            light[k] += objects[k..].iter().filter(|o| top * o.3 < o.1).count();
+            let mut errors: Vec<f64> = objects[k..]
+                .iter()
+                .map(|o| (scale * o.2 - o.1).abs() / o.1)
+                .collect();
+            errors.sort_by(f64::total_cmp);
+            cells.push(format!(
+                "{:>5.1} % ×{scale:.2}",
+                100.0 * quantile(&errors, 0.5)
+            ));
+            pile_errors[k].extend(errors);
+        }
+        // The session: this pile's objects judged with every earlier pile's observations.
+        let scale = refine.posterior(&session);
+        session_errors.extend(objects.iter().map(|o| (scale * o.2 - o.1).abs() / o.1));
+        session.extend(objects.iter().take(weighed).map(|o| o.1 / o.2));
+        println!("{seed:>5} {:>7} | {}", objects.len(), cells.join(" | "));
+    }
+    println!();
+    for (k, errors) in pile_errors.iter_mut().enumerate() {
+        errors.sort_by(f64::total_cmp);
+        println!(
+            "{k} weighed in the pile: median |mass error| of the rest {:.1} % (p90 {:.1} %, {} objects); \
+             true mass above the interval for {}",
+            100.0 * quantile(errors, 0.5),
+            100.0 * quantile(errors, 0.9),
+            errors.len(),
+            light[k]
+        );
+    }
+    session_errors.sort_by(f64::total_cmp);
+    println!(
+        "a session ({weighed} weighed per pile, carried to the next piles): median |mass error| \
+         {:.1} % (p90 {:.1} %), final scale ×{:.2} from {} weighings",
+        100.0 * quantile(&session_errors, 0.5),
+        100.0 * quantile(&session_errors, 0.9),
+        refine.posterior(&session),
+        session.len()
     );
     ExitCode::SUCCESS
 }

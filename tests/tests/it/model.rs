@@ -541,11 +541,14 @@ fn measured_extractions_refine_the_density_and_friction_of_the_models_to_come() 
             continue;
         };
         compared += 1;
-        for k in 0..3 {
+        // Heavier than the prior said: the expected and highest masses take the scale, the
+        // lowest stays (the interval only widens).
+        let scale = f.density_scale[1];
+        for (k, expected) in [1.0, scale, scale].into_iter().enumerate() {
             let ratio = o.mass_kg[k] / old.mass_kg[k];
             assert!(
-                (ratio - f.density_scale[1]).abs() < 1e-9,
-                "object {}: {ratio}",
+                (ratio - expected).abs() < 1e-9,
+                "object {} mass {k}: {ratio}",
                 o.id
             );
         }
