@@ -649,4 +649,21 @@ fn a_removal_is_modelled_from_its_first_frame_then_refined_by_the_next() {
     assert!(s.model_version > quick && s.model_frames == 5, "{s:?}");
     let refined = client.objects(Duration::from_secs(2)).unwrap().body;
     assert!(!refined.iter().any(|o| there.contains(&o.id)));
+    // Every other object the model placed on a true object keeps its id, in the quick
+    // model and in the refined one.
+    let mut others = 0;
+    for b in before.iter().filter(|b| !there.contains(&b.id)) {
+        let Some(t) = stiction_tests::nearest_true(truth, b.centre_of_mass) else {
+            continue;
+        };
+        others += 1;
+        for (name, model) in [("quick", &after), ("refined", &refined)] {
+            assert!(
+                model.iter().any(|o| o.id == b.id),
+                "object {} (true {t}) lost its id in the {name} model",
+                b.id
+            );
+        }
+    }
+    assert!(others >= 1, "no other object placed");
 }
