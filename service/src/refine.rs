@@ -182,7 +182,17 @@ pub fn fit_friction(
     };
     let above = |e: Option<f64>| e.is_none_or(|n| n >= magnitude);
     let [lo, hi] = factors;
-    if above(effort(lo)?) {
+    let lowest = effort(lo)?;
+    if lowest.is_none() {
+        // Held beyond the cap even with the least friction: no friction explains a pull
+        // this way (a force pressing the object into what holds it; a sensor's reaction
+        // force reported with its sign flipped).
+        return Err(MechanicsError::Invalid(format!(
+            "the pile holds the object along {direction:.2?} beyond {cap_n} N whatever the \
+             friction: is the breakaway's sign right (the force the gripper applied to it)?"
+        )));
+    }
+    if above(lowest) {
         return Ok(FrictionFit {
             factor: lo,
             at_limit: true,
@@ -330,6 +340,11 @@ mod tests {
         // factor's effort (m g), so the fit is the bottom of the range, said so.
         let fit = fit_friction(&model, 0, [0.0, 0.0, 50.0], None, 2, 1000.0, [0.25, 4.0]).unwrap();
         assert!(fit.at_limit && fit.factor == 0.25, "{fit:?}");
+        // Pressed into the ground (a reaction force with its sign flipped): refused, named.
+        let e = fit_friction(&model, 0, [0.0, 0.0, -50.0], None, 2, 1000.0, [0.25, 4.0])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("sign"), "{e}");
         assert!(fit_friction(&model, 0, [0.0; 3], None, 2, 1000.0, [0.25, 4.0]).is_err());
     }
 }
