@@ -29,7 +29,7 @@ use crate::latency::LatencyWindow;
 use crate::mechanics::G;
 use crate::mechanics::Limits;
 use crate::model::{Frame, Modeller, Snapshot};
-use crate::refine::{self, Scales};
+use crate::refine;
 use crate::store::{Extraction, Store};
 use crate::systemd::Systemd;
 
@@ -104,11 +104,7 @@ impl State {
             journal.iter().filter_map(|e| e.density_observed).collect(),
             journal.iter().filter_map(|e| e.friction_observed).collect(),
         ];
-        let refine = &config.model.refine;
-        modeller.set_scales(Scales {
-            density: refine.posterior(&observed[0]),
-            friction: refine.posterior(&observed[1]),
-        });
+        modeller.set_scales(config.model.refine.scales(&observed));
         Self {
             config,
             started: Instant::now(),
@@ -189,6 +185,7 @@ impl State {
 
     fn status(&self) -> StatusReport {
         let scales = self.modeller.scales();
+        let snapshot = self.modeller.snapshot();
         let last_frame = self.last_frame.map(|(h, at, digest)| LastFrame {
             sequence: h.sequence,
             age_ms: u64::try_from(at.elapsed().as_millis()).unwrap_or(u64::MAX),
@@ -224,8 +221,8 @@ impl State {
             ],
             queries_answered: self.queries_answered,
             bad_requests: self.bad_requests,
-            model_version: self.modeller.snapshot().map_or(0, |s| s.version),
-            model_frames: self.modeller.snapshot().map_or(0, |s| s.frames as u32),
+            model_version: snapshot.as_ref().map_or(0, |s| s.version),
+            model_frames: snapshot.as_ref().map_or(0, |s| s.frames as u32),
             density_scale: scales.density,
             friction_scale: scales.friction,
             observations: self.observed.each_ref().map(|o| o.len() as u64),
@@ -394,7 +391,7 @@ impl State {
         let succeeded = request.flags & QueryRequest::FLAG_FAILED == 0;
         // Held still after the lift, the wrist carries the object's weight.
         let measured = wrench.map(|w| (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt() / G);
-        let (observed, fit, mut notes) =
+        let (density_observed, fit, mut notes) =
             self.observe(snapshot, object, succeeded, measured, breakaway);
         let entry = Extraction {
             entry: 0,
@@ -402,8 +399,8 @@ impl State {
             succeeded,
             wrench,
             breakaway,
-            density_observed: observed[0],
-            friction_observed: observed[1],
+            density_observed,
+            friction_observed: None,
             model_version: snapshot.version,
             predicted_mass_kg: object.mass_kg,
             recorded_unix_s: std::time::SystemTime::now()
@@ -448,14 +445,8 @@ impl State {
         }
         // The journaled observations refine the priors of the models to come.
         let before = self.modeller.scales();
-        for (list, o) in self.observed.iter_mut().zip(observed) {
-            list.extend(o);
-        }
-        let refine = &self.config.model.refine;
-        let after = Scales {
-            density: refine.posterior(&self.observed[0]),
-            friction: refine.posterior(&self.observed[1]),
-        };
+        self.observed[0].extend(density_observed);
+        let after = self.config.model.refine.scales(&self.observed);
         self.modeller.set_scales(after);
         info!(
             "journal {number}: object {} {}; density scale {:.3} → {:.3}, friction scale {:.3} → {:.3}",
@@ -480,10 +471,9 @@ impl State {
             measured_mass_kg: measured,
             inside_interval: measured.map(|m| (object.mass_kg[0]..=object.mass_kg[2]).contains(&m)),
             refinement: Refinement {
-                density_observed: observed[0],
+                density_observed,
                 density_scale: [before.density, after.density],
-                friction_observed: observed[1],
-                friction_scale: [before.friction, after.friction],
+                friction_scale: after.friction,
                 friction_pending,
                 notes,
             },
@@ -501,7 +491,7 @@ impl State {
         succeeded: bool,
         measured_kg: Option<f64>,
         breakaway: Option<[f64; 3]>,
-    ) -> ([Option<f64>; 2], Option<FrictionFit>, Vec<String>) {
+    ) -> (Option<f64>, Option<FrictionFit>, Vec<String>) {
         let refine = self.config.model.refine;
         let [lo, hi] = refine.range;
         let mut notes = Vec::new();
@@ -511,7 +501,7 @@ impl State {
                  its breakaway"
                     .to_string(),
             );
-            return ([None, None], None, notes);
+            return (None, None, notes);
         }
         // The mass the unscaled density prior gives its volume.
         let prior_kg = object.mass_kg[1] / snapshot.scales.density;
@@ -560,7 +550,7 @@ impl State {
         if !refine.enabled && (density.is_some() || fit.is_some()) {
             notes.push("refinement is off ([model.refine] enabled = false): journaled only".into());
         }
-        ([density, None], fit, notes)
+        (density, fit, notes)
     }
 
     /// Takes in the friction fits that have finished: journals each observation and refines
@@ -601,10 +591,7 @@ impl State {
             }
             let before = self.modeller.scales();
             self.observed[1].push(observed);
-            let after = Scales {
-                friction: self.config.model.refine.posterior(&self.observed[1]),
-                ..before
-            };
+            let after = self.config.model.refine.scales(&self.observed);
             self.modeller.set_scales(after);
             info!(
                 "journal {entry}: object {object}'s breakaway observes friction × {observed:.3}; \

@@ -161,11 +161,12 @@ pub struct Snapshot {
 }
 
 impl Snapshot {
-    /// The snapshot of `built`, from frames up to `header`'s, whose fused and smoothed
-    /// depth was `depth_m`.
+    /// The snapshot of `built`, from `frames` frames up to `header`'s, whose fused and
+    /// smoothed depth was `depth_m`.
     pub fn new(
         version: u64,
         header: FrameHeader,
+        frames: usize,
         depth_m: Vec<f32>,
         built: Built,
         build_time: Duration,
@@ -179,7 +180,7 @@ impl Snapshot {
             states: built.states,
             pile: built.pile,
             scales: built.scales,
-            frames: 1,
+            frames,
             build_time,
             header,
             depth_m,
@@ -326,6 +327,20 @@ pub struct Next<'a> {
     pub previous: Option<&'a Snapshot>,
     /// The scales on the density prior and the friction coefficient ([`crate::refine`]).
     pub scales: Scales,
+}
+
+impl Next<'_> {
+    /// The first model: version 1, ids from 1, nothing known before it, the prior's
+    /// scales.
+    pub fn first() -> Self {
+        Next {
+            version: 1,
+            first_new_id: 1,
+            known: &[],
+            previous: None,
+            scales: Scales::default(),
+        }
+    }
 }
 
 /// A model's objects, from [`build`].
@@ -853,9 +868,14 @@ fn work(
         next_id = built.next_id;
         let reused = built.reused;
         version += 1;
-        let mut snapshot =
-            Snapshot::new(version, header, analysis.depth_m, built, started.elapsed());
-        snapshot.frames = fused;
+        let snapshot = Snapshot::new(
+            version,
+            header,
+            fused,
+            analysis.depth_m,
+            built,
+            started.elapsed(),
+        );
         debug!(
             "model {version}: {} objects ({reused} assessments taken over) from frames up to {} in {:.0} ms",
             snapshot.objects.len(),

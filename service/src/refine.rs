@@ -76,6 +76,14 @@ impl RefineParams {
         Ok(())
     }
 
+    /// The scales the density and the friction observations so far give.
+    pub fn scales(&self, observed: &[Vec<f64>; 2]) -> Scales {
+        Scales {
+            density: self.posterior(&observed[0]),
+            friction: self.posterior(&observed[1]),
+        }
+    }
+
     /// The posterior scale of `observations` (each a scale, > 0).
     pub fn posterior(&self, observations: &[f64]) -> f64 {
         if !self.enabled {

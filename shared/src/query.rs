@@ -408,18 +408,15 @@ pub struct Refinement {
     pub density_observed: Option<f64>,
     /// The density scale before and after this extraction.
     pub density_scale: [f64; 2],
-    /// The friction scale this extraction observed: the factor on the model's friction
-    /// coefficient at which its effort along the breakaway's direction equals the
-    /// breakaway's magnitude (with the measured mass, if given).
-    pub friction_observed: Option<f64>,
-    /// The friction scale before and after this extraction.
-    pub friction_scale: [f64; 2],
+    /// The friction scale the models are built with now.
+    pub friction_scale: f64,
     /// The breakaway's friction fit runs in the background (it solves the pile's mechanics
-    /// a dozen times); its observation refines the friction scale when it is done
+    /// a dozen times): the factor on the friction coefficient at which the model's effort
+    /// along the breakaway equals it refines the friction scale when it is done
     /// (`StatusReport::friction_scale`).
     pub friction_pending: bool,
-    /// Why a measurement given was not used (the model could not stand, the extraction
-    /// failed, …), or that an observation lay at the end of the allowed range.
+    /// Why a measurement given was not used (the extraction failed, …), that an observation
+    /// lay outside the allowed range, or that the friction fit is pending.
     pub notes: Vec<String>,
 }
 

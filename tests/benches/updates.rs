@@ -145,15 +145,16 @@ fn main() {
     // perception of that frame, ids, and mechanics only where the neighbourhood changed.
     let defaults = ModelParams::default();
     let before_model = {
-        let first = Next {
-            version: 1,
-            first_new_id: 1,
-            known: &[],
-            previous: None,
-            scales: Default::default(),
-        };
-        let built = model::build(&analysis, &first, &mechanics, &defaults);
-        Snapshot::new(1, header, analysis.depth_m.clone(), built, Duration::ZERO)
+        let built = model::build(&analysis, &Next::first(), &mechanics, &defaults);
+        let frames = before.len();
+        Snapshot::new(
+            1,
+            header,
+            frames,
+            analysis.depth_m.clone(),
+            built,
+            Duration::ZERO,
+        )
     };
     let known = before_model.known();
     let next = Next {
@@ -185,7 +186,7 @@ fn main() {
     );
     // The daemon's models along the whole removal sequence: each rebuilt against the one
     // before, solving every object or only those whose neighbourhood changed.
-    let reuse = ModelParams::default();
+    let reuse = defaults;
     let off = ModelParams {
         reuse: ReuseParams {
             enabled: false,
@@ -198,16 +199,10 @@ fn main() {
         perception::analyze(&depth, &header, &rays, &params).unwrap()
     };
     let a0 = analyse(0);
-    let first = Next {
-        version: 1,
-        first_new_id: 1,
-        known: &[],
-        previous: None,
-        scales: Default::default(),
-    };
-    let built = model::build(&a0, &first, &mechanics, &reuse);
+    let built = model::build(&a0, &Next::first(), &mechanics, &reuse);
     let mut next_id = built.next_id;
-    let mut current = Snapshot::new(1, header, a0.depth_m.clone(), built, Duration::ZERO);
+    let frames = of_step(0).len();
+    let mut current = Snapshot::new(1, header, frames, a0.depth_m.clone(), built, Duration::ZERO);
     println!();
     println!(
         "rebuild's mechanics along the removal sequence, ms (median of {} runs)",
@@ -253,6 +248,7 @@ fn main() {
         current = Snapshot::new(
             k as u64 + 1,
             header,
+            of_step(k).len(),
             a.depth_m.clone(),
             built,
             Duration::ZERO,

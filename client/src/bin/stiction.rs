@@ -257,14 +257,7 @@ fn parse_along(text: &str) -> anyhow::Result<Vec<[f64; 3]>> {
     text.split(';')
         .filter(|s| !s.trim().is_empty())
         .map(|item| {
-            let v: Vec<f64> = item
-                .split(',')
-                .map(|x| x.trim().parse::<f64>())
-                .collect::<Result<_, _>>()
-                .map_err(|e| anyhow::anyhow!("--along: {item:?}: {e}"))?;
-            let [x, y, z] = v[..] else {
-                anyhow::bail!("--along: {item:?}: a direction is three numbers x,y,z");
-            };
+            let [x, y, z] = numbers::<3>(item, "--along", "x,y,z")?;
             let n = (x * x + y * y + z * z).sqrt();
             if !(n.is_finite() && n > 1e-9) {
                 anyhow::bail!("--along: {item:?}: not a direction");
@@ -440,15 +433,17 @@ fn run(args: Args) -> Result<(), Failure> {
                 );
                 let f = &r.refinement;
                 println!(
-                    "priors: density scale {:.3} → {:.3}{}, friction scale {:.3} → {:.3}{}",
+                    "priors: density scale {:.3} → {:.3}{}, friction scale {:.3}{}",
                     f.density_scale[0],
                     f.density_scale[1],
                     f.density_observed
                         .map_or(String::new(), |o| format!(" (observed {o:.3})")),
-                    f.friction_scale[0],
-                    f.friction_scale[1],
-                    f.friction_observed
-                        .map_or(String::new(), |o| format!(" (observed {o:.3})")),
+                    f.friction_scale,
+                    if f.friction_pending {
+                        " (the breakaway's fit is running)"
+                    } else {
+                        ""
+                    },
                 );
                 for note in &f.notes {
                     println!("note: {note}");

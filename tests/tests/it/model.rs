@@ -479,9 +479,8 @@ fn measured_extractions_refine_the_density_and_friction_of_the_models_to_come() 
     assert!((density - 2.0).abs() < 1e-9, "{f:?}");
     assert_eq!(f.density_scale, [1.0, params.posterior(&[2.0])]);
     // The friction fit runs off the query thread; the report says so.
-    assert_eq!(f.friction_observed, None);
     assert!(f.friction_pending, "{f:?}");
-    assert_eq!(f.friction_scale, [1.0, 1.0]);
+    assert_eq!(f.friction_scale, 1.0);
     assert!(f.notes[0].contains("background"), "{:?}", f.notes);
     // Twice the mass with 1.5 times the force: less friction than modelled (the effort
     // grows with both).
