@@ -230,6 +230,8 @@ impl Report {
             "shape": shape_json(o),
             "volume_m3": o.volume_m3,
             "mass_kg": {"min": o.mass_kg[0], "expected": o.mass_kg[1], "max": o.mass_kg[2]},
+            "hidden": o.hidden,
+            "seen_m2": o.seen_m2,
             "contacts": contacts,
         });
         let cap_n = self.cap_n;
@@ -244,6 +246,7 @@ impl Report {
                     "model": e.model.name(),
                     "torque_nm": e.torque_nm,
                     "relaxed": e.relaxed,
+                    "partly_seen": e.partly_seen,
                     "unbalanced": e.unbalanced.map(label),
                     "solves": e.manifold.solves,
                 });
@@ -254,6 +257,13 @@ impl Report {
                         "the pile as perceived cannot stand (most imbalance on object {}): \
                          relaxed, an estimate only",
                         e.unbalanced.map(label).unwrap_or(o.label)
+                    ));
+                } else if e.partly_seen {
+                    out["effort_reason"] = json!(format!(
+                        "only partly seen ({:.0} % of its outline out of view, {:.3} m² of its \
+                         top seen): its size and what rests on it are unknown, an estimate only",
+                        100.0 * o.hidden,
+                        o.seen_m2
                     ));
                 }
                 out["along"] = json!(
@@ -357,7 +367,13 @@ impl Report {
                             n(e.newtons[0]),
                             n(e.newtons[1]),
                             n(e.newtons[2]),
-                            if e.relaxed { "!" } else { "" }
+                            if e.relaxed {
+                                "!"
+                            } else if e.partly_seen {
+                                "?"
+                            } else {
+                                ""
+                            }
                         ),
                         format!("{:.2} {:.2} {:.2}", d[0], d[1], d[2]),
                         if e.feasible(&m.limits) { "yes" } else { "no" },
@@ -394,7 +410,7 @@ impl Report {
             .unwrap_or("-");
         out += &format!(
             "efforts: least over all directions at the min/expected/max mass ({model} model; \
-             ! = the pile as perceived cannot stand, relaxed); limits {:.0} N, {:.1} N·m\n",
+             ! = the pile as perceived cannot stand, relaxed; ? = only partly seen); limits {:.0} N, {:.1} N·m\n",
             m.limits.max_force_n, m.limits.max_torque_nm
         );
         for (k, e) in m.assessments.iter().enumerate() {

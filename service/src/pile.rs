@@ -60,6 +60,34 @@ pub fn model_of(
     (model, masses, labels)
 }
 
+/// How much of an object the camera saw ([`Object::hidden`], [`Object::seen_m2`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Seen {
+    /// The share of its outline out of view.
+    pub hidden: f64,
+    /// The area of its top seen, m².
+    pub area_m2: f64,
+}
+
+impl Seen {
+    /// Of each of `objects`, in order.
+    pub fn of(objects: &[Object]) -> Vec<Seen> {
+        objects
+            .iter()
+            .map(|o| Seen {
+                hidden: o.hidden,
+                area_m2: o.seen_m2,
+            })
+            .collect()
+    }
+
+    /// Whether too little was seen for `params` to trust its size and load
+    /// ([`Assessment::partly_seen`]).
+    pub fn partly(&self, params: &MechanicsParams) -> bool {
+        self.hidden > params.max_hidden || self.area_m2 < params.min_seen_m2
+    }
+}
+
 /// Every object's extraction.
 #[derive(Debug)]
 pub struct PileMechanics {
@@ -100,30 +128,37 @@ pub fn assess(
 ) -> PileMechanics {
     let started = Instant::now();
     let (model, masses, labels) = model_of(&analysis.objects, &analysis.contacts, params.friction);
-    let mut out = assess_model(model, &masses, labels, params, limits, along);
+    let seen = Seen::of(&analysis.objects);
+    let mut out = assess_model(model, &masses, labels, &seen, params, limits, along);
     out.elapsed = started.elapsed();
     out
 }
 
-/// Assesses every body of `model` (labelled `labels`, with `masses`).
+/// Assesses every body of `model` (labelled `labels`, with `masses`, seen as `seen` says;
+/// a body it has nothing for counts as seen whole).
 pub fn assess_model(
     model: Model,
     masses: &MassIntervals,
     labels: Vec<u32>,
+    seen: &[Seen],
     params: &MechanicsParams,
     limits: &Limits,
     along: &[[f64; 3]],
 ) -> PileMechanics {
-    assess_model_reusing(model, masses, labels, params, limits, along, &|_| None)
+    assess_model_reusing(model, masses, labels, seen, params, limits, along, &|_| {
+        None
+    })
 }
 
 /// [`assess_model`], taking body `i`'s assessment from `reuse(i)` where it gives one (the
 /// daemon's model keeps those of objects whose neighbourhood did not change,
 /// [`crate::reuse`]).
+#[allow(clippy::too_many_arguments)]
 pub fn assess_model_reusing(
     model: Model,
     masses: &MassIntervals,
     labels: Vec<u32>,
+    seen: &[Seen],
     params: &MechanicsParams,
     limits: &Limits,
     along: &[[f64; 3]],
@@ -138,6 +173,13 @@ pub fn assess_model_reusing(
                 Ok(a)
             }
             None => mechanics::assess(&model, t, masses, None, along, params),
+        })
+        .enumerate()
+        .map(|(t, a)| {
+            a.map(|mut a| {
+                a.partly_seen = seen.get(t).is_some_and(|s| s.partly(params));
+                a
+            })
         })
         .collect();
     let ranking = mechanics::rank(

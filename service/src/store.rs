@@ -349,6 +349,8 @@ mod tests {
             major_axis: [1.0, 0.0, 0.0],
             volume_m3: 0.024,
             mass_kg: [10.0, 17.0, 58.0],
+            hidden: 0.0,
+            seen_m2: 0.12,
             effort: None,
             effort_error: None,
             feasible: false,

@@ -321,6 +321,9 @@ pub struct EffortReport {
     pub torque_nm: f64,
     /// The pile as perceived cannot stand: an estimate only.
     pub relaxed: bool,
+    /// Too little of the object is seen to trust its size and what rests on it (see
+    /// [`ObjectReport::hidden`], [`ObjectReport::seen_m2`]): an estimate only, never feasible.
+    pub partly_seen: bool,
     /// The model version whose mechanics these are: the snapshot's own, or an earlier
     /// one's, taken over because nothing near the object has changed since.
     pub assessed_in: u64,
@@ -343,6 +346,11 @@ pub struct ObjectReport {
     pub volume_m3: f64,
     /// Mass: lowest, expected, highest, kg.
     pub mass_kg: [f64; 3],
+    /// The share of its outline where it goes out of view (under something nearer the
+    /// camera that is not known to rest on it, or off the image), 0 to 1.
+    pub hidden: f64,
+    /// The area of its top seen from above, m².
+    pub seen_m2: f64,
     /// Its extraction effort (`None`: could not be computed, see `effort_error`).
     pub effort: Option<EffortReport>,
     /// Why there is no effort.

@@ -264,6 +264,27 @@ pub fn wall(layers: usize, per_layer: usize) -> Model {
     model
 }
 
+/// One of the first few of an end-to-end ranking.
+#[derive(Debug, Clone)]
+pub struct Ranked {
+    /// The true object it matches.
+    pub truth: Option<u16>,
+    /// Its expected mass, kg.
+    pub kg: f64,
+    /// Its least expected effort, N.
+    pub newtons: Option<f64>,
+    /// The share of its outline hidden ([`stiction_service::perception::objects::Object::hidden`]).
+    pub hidden: f64,
+    /// The area of its top seen, m².
+    pub seen_m2: f64,
+    /// Its pixels and box size, m.
+    pub size: (usize, [f64; 3]),
+    /// Whether it was relaxed...
+    pub relaxed: bool,
+    /// ...and feasible.
+    pub feasible: bool,
+}
+
 /// Perception and mechanics together against the hold tests, on one pile.
 #[derive(Debug, Clone, Default)]
 pub struct EndToEnd {
@@ -274,11 +295,23 @@ pub struct EndToEnd {
     pub what: Vec<(u16, f64, [f64; 3])>,
     /// True objects with a hold test that perception did not match.
     pub unmatched: usize,
-    /// The object ranked best (its true id) and its true least effort over the test
-    /// directions; `None` when nothing was ranked or it matches no true object.
+    /// The best extraction (the first ranked, if feasible), as the true object most of its
+    /// pixels show (what a gripper sent there would take), and that object's true least
+    /// effort over the test directions; `None` when nothing is feasible or it shows no
+    /// hold-tested object.
     pub chosen: Option<(u16, f64)>,
+    /// The least effort the model claims for the object ranked best, N.
+    pub claimed: Option<f64>,
     /// The truly cheapest object and its least effort over the test directions.
     pub cheapest: Option<(u16, f64)>,
+    /// The first few of the ranking, best first: the true object it matches (if any),
+    /// its expected mass (kg), least expected effort (N), and whether it was relaxed and
+    /// feasible.
+    pub top: Vec<Ranked>,
+    /// Every hold-tested object's least true effort over its test directions, N.
+    pub least: std::collections::BTreeMap<u16, f64>,
+    /// The hidden share of the perceived object each matched true object has.
+    pub hidden: std::collections::BTreeMap<u16, f64>,
 }
 
 impl EndToEnd {
@@ -342,6 +375,9 @@ pub fn end_to_end(
             out.unmatched += 1;
             continue;
         };
+        if let Some(o) = objects.iter().find(|o| o.label == labels[k]) {
+            out.hidden.insert(id, o.hidden);
+        }
         let mut built = problem(&model, k, params, truth.cap_n);
         for b in truth.breakaway.iter().filter(|b| b.object as u16 == id) {
             let got = match &mut built {
@@ -357,11 +393,56 @@ pub fn end_to_end(
             }
         }
     }
-    let assessed = pile::assess_model(model, &masses, labels, params, &params.limits, &[]);
-    out.chosen = assessed
+    let seen = pile::Seen::of(&objects);
+    let assessed = pile::assess_model(model, &masses, labels, &seen, params, &params.limits, &[]);
+    out.top = assessed
         .ranking
-        .first()
-        .and_then(|&k| true_of(assessed.labels[k]))
+        .iter()
+        .take(3)
+        .map(|&k| {
+            let a = assessed.assessments[k].as_ref().ok();
+            Ranked {
+                truth: true_of(assessed.labels[k]),
+                kg: masses.expected[k],
+                newtons: a.and_then(|a| a.newtons[1]),
+                hidden: objects
+                    .iter()
+                    .find(|o| o.label == assessed.labels[k])
+                    .map_or(f64::NAN, |o| o.hidden),
+                seen_m2: objects
+                    .iter()
+                    .find(|o| o.label == assessed.labels[k])
+                    .map_or(f64::NAN, |o| o.seen_m2),
+                size: objects
+                    .iter()
+                    .find(|o| o.label == assessed.labels[k])
+                    .map_or((0, [0.0; 3]), |o| (o.pixels, o.box_size)),
+                relaxed: a.is_some_and(|a| a.relaxed),
+                feasible: a.is_some_and(|a| a.feasible(&params.limits)),
+            }
+        })
+        .collect();
+    // The object a gripper sent to the best-ranked segment would take: the true object
+    // most of its pixels show (a fragment's parent as well as a matched object).
+    let gripped = |label: u32| {
+        let mut votes: std::collections::BTreeMap<u16, usize> = Default::default();
+        for (&l, &t) in analysis.segmentation.labels.iter().zip(&e.labels) {
+            if l == label && t != 0 {
+                *votes.entry(t).or_default() += 1;
+            }
+        }
+        votes.into_iter().max_by_key(|&(_, n)| n).map(|(t, _)| t)
+    };
+    // What the daemon answers `best` with: the first ranked, if it is feasible.
+    let first = assessed.ranking.first().copied().filter(|&k| {
+        assessed.assessments[k]
+            .as_ref()
+            .is_ok_and(|a| a.feasible(&params.limits))
+    });
+    out.claimed = first.and_then(|k| assessed.assessments[k].as_ref().ok()?.newtons[1]);
+    out.chosen = first
+        .and_then(|k| gripped(assessed.labels[k]))
         .and_then(|t| least.get(&t).map(|&n| (t, n)));
+    out.least = least;
     out
 }

@@ -221,6 +221,7 @@ fn report_json(o: &stiction_shared::query::ObjectReport) -> serde_json::Value {
             "model": e.model,
             "torque_nm": e.torque_nm,
             "relaxed": e.relaxed,
+            "partly_seen": e.partly_seen,
             "assessed_in": e.assessed_in,
         })
     });
@@ -245,6 +246,8 @@ fn report_json(o: &stiction_shared::query::ObjectReport) -> serde_json::Value {
         "extent": o.extent,
         "volume_m3": o.volume_m3,
         "mass_kg": {"min": o.mass_kg[0], "expected": o.mass_kg[1], "max": o.mass_kg[2]},
+        "hidden": o.hidden,
+        "seen_m2": o.seen_m2,
         "effort": effort,
         "effort_reason": o.effort_error,
         "contacts": contacts,

@@ -77,6 +77,13 @@ pub struct MechanicsParams {
     pub hops: usize,
     /// The friction coefficient of every perceived contact (the camera cannot see it).
     pub friction: f64,
+    /// An object with more than this share of its outline out of view (under nearer
+    /// objects or off the image) is only partly seen: its size and what rests on it are
+    /// unknown, so it is never feasible, and it ranks after every object seen whole.
+    pub max_hidden: f64,
+    /// So is one whose top is seen over less than this area, m²: a sliver of something
+    /// larger, or too little to grasp.
+    pub min_seen_m2: f64,
 }
 
 impl Default for MechanicsParams {
@@ -88,6 +95,8 @@ impl Default for MechanicsParams {
             search: SearchParams::default(),
             hops: 2,
             friction: 0.5,
+            max_hidden: 0.35,
+            min_seen_m2: 0.015,
         }
     }
 }
@@ -121,6 +130,21 @@ impl MechanicsParams {
             return Err((
                 "friction".into(),
                 format!("must be between 0 and 2, got {}", self.friction),
+            ));
+        }
+        if !(self.max_hidden.is_finite() && (0.0..=1.0).contains(&self.max_hidden)) {
+            return Err((
+                "max_hidden".into(),
+                format!("must be a share between 0 and 1, got {}", self.max_hidden),
+            ));
+        }
+        if !(self.min_seen_m2.is_finite() && (0.0..=1.0).contains(&self.min_seen_m2)) {
+            return Err((
+                "min_seen_m2".into(),
+                format!(
+                    "must be an area between 0 and 1 m², got {}",
+                    self.min_seen_m2
+                ),
             ));
         }
         if self.hops > 64 {
@@ -181,15 +205,21 @@ pub struct Assessment {
     pub relaxed: bool,
     /// Then, the body that needed the most slack.
     pub unbalanced: Option<usize>,
+    /// Too little of the object is in view to trust its size and what rests on it
+    /// ([`MechanicsParams::max_hidden`], [`MechanicsParams::min_seen_m2`]); set by whoever
+    /// knows what was seen ([`crate::pile`]), false otherwise.
+    pub partly_seen: bool,
 }
 
 impl Assessment {
     /// Whether an end effector with `limits` can pull it out along its direction: the
-    /// high-mass effort and its torque within the limits (an unstable model never is).
+    /// high-mass effort and its torque within the limits (an unstable model, or an object
+    /// only partly seen, never is).
     pub fn feasible(&self, limits: &Limits) -> bool {
         match self.newtons[2] {
             Some(high) => {
                 !self.relaxed
+                    && !self.partly_seen
                     && high <= limits.max_force_n
                     && self.torque_nm <= limits.max_torque_nm
             }
@@ -312,6 +342,7 @@ pub fn assess(
         along: along_samples,
         relaxed: effort.relaxed,
         unbalanced: effort.unbalanced.map(|i| kept[i]),
+        partly_seen: false,
         manifold,
     })
 }
@@ -330,23 +361,28 @@ fn common_factor(m: &[f64], expected: &[f64]) -> Option<f64> {
 }
 
 /// The `candidates` (each with its index) ranked for extraction, as their indices: feasible
-/// ones first, then those not relaxed, each by least expected effort; objects held beyond
-/// the cap last. Equal ones keep their order.
+/// ones first, then those not relaxed, then those seen whole, each by least expected
+/// effort; objects held beyond the cap last. Equal ones keep their order.
 pub fn rank<'a>(
     candidates: impl IntoIterator<Item = (usize, &'a Assessment)>,
     limits: &Limits,
 ) -> Vec<usize> {
-    let mut keyed: Vec<(usize, (bool, bool, f64))> = candidates
+    let mut keyed: Vec<(usize, (bool, bool, bool, f64))> = candidates
         .into_iter()
         .map(|(i, a)| {
             let key = (
                 !a.feasible(limits),
                 a.relaxed,
+                a.partly_seen,
                 a.newtons[1].unwrap_or(f64::INFINITY),
             );
             (i, key)
         })
         .collect();
-    keyed.sort_by(|(_, a), (_, b)| a.0.cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.total_cmp(&b.2)));
+    keyed.sort_by(|(_, a), (_, b)| {
+        (a.0, a.1, a.2)
+            .cmp(&(b.0, b.1, b.2))
+            .then(a.3.total_cmp(&b.3))
+    });
     keyed.into_iter().map(|(i, _)| i).collect()
 }

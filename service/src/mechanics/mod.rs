@@ -478,10 +478,22 @@ mod tests {
             ..roomy
         };
         assert!(all[1].feasible(&mid) && !all[0].feasible(&mid));
+        // An object only partly seen is never feasible, and ranks after one seen whole
+        // even when it looks cheaper.
+        let mut hidden_top = all.clone();
+        hidden_top[1].partly_seen = true;
+        assert!(!hidden_top[1].feasible(&roomy));
+        assert_eq!(rank(hidden_top.iter().enumerate(), &roomy), vec![0, 1]);
         // Bad limits are named.
         let mut bad = params();
         bad.limits.max_force_n = 2000.0;
         assert_eq!(bad.check().unwrap_err().0, "cap_n");
+        let mut bad = params();
+        bad.max_hidden = 1.5;
+        assert_eq!(bad.check().unwrap_err().0, "max_hidden");
+        let mut bad = params();
+        bad.min_seen_m2 = -0.1;
+        assert_eq!(bad.check().unwrap_err().0, "min_seen_m2");
     }
 
     #[test]

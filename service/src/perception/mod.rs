@@ -354,7 +354,8 @@ pub fn analyze(
     lap("normals", &mut timings);
     let segmentation = segment::segment(&depth_m, &points, &normals, &object, &inside, &view, seg);
     lap("segment", &mut timings);
-    let (objects, columns) = objects::describe(&segmentation, &points, &ground, &params.objects);
+    let (mut objects, columns) =
+        objects::describe(&segmentation, &points, &ground, &params.objects);
     lap("objects", &mut timings);
     let contacts = contacts::find(
         &segmentation.labels,
@@ -366,6 +367,24 @@ pub fn analyze(
         &ground,
         &params.contacts,
     );
+    let touching: std::collections::HashSet<(u32, u32)> = contacts
+        .iter()
+        .filter_map(|c| match c.with {
+            contacts::With::Object(m) => Some((c.object.min(m), c.object.max(m))),
+            contacts::With::Ground => None,
+        })
+        .collect();
+    let hidden = objects::hidden_shares(
+        &segmentation.labels,
+        &depth_m,
+        view.width,
+        segmentation.count,
+        params.objects.occluder_step_m,
+        &|a, b| touching.contains(&(a.min(b), a.max(b))),
+    );
+    for o in &mut objects {
+        o.hidden = hidden.get(o.label as usize).copied().unwrap_or(0.0);
+    }
     lap("contacts", &mut timings);
     Ok(Analysis {
         world_from_camera,

@@ -35,6 +35,9 @@ pub struct ObjectParams {
     /// (a camera looking straight down sees no sides; one looking obliquely sees a plank's
     /// edge and nothing under it).
     pub hidden_widths: f64,
+    /// A neighbour nearer the camera than an object's edge by more than this, m, hides
+    /// the object's continuation there ([`Object::hidden`]).
+    pub occluder_step_m: f64,
 }
 
 impl Default for ObjectParams {
@@ -45,6 +48,7 @@ impl Default for ObjectParams {
             volume_band: [0.6, 1.3],
             hidden_widths: 1.0,
             cylinder_roundness: 0.25,
+            occluder_step_m: 0.03,
         }
     }
 }
@@ -84,6 +88,12 @@ pub struct Object {
     pub centre_of_mass: [f64; 3],
     /// Mass: [lowest, expected, highest], kg.
     pub mass_kg: [f64; 3],
+    /// The share of its outline where it disappears from view: under a neighbour nearer
+    /// the camera, or off the image's edge (0 to 1; see [`hidden_shares`]). What lies
+    /// beyond is unseen: more of the object, and whatever rests on it.
+    pub hidden: f64,
+    /// The area of its top seen from above, m²: the grid cells it was seen in.
+    pub seen_m2: f64,
 }
 
 /// The primitive an object is fitted with (the CHIMP report: debris is mostly one or the
@@ -339,6 +349,10 @@ pub fn describe(
             .partial_cmp(&(b.label, b.xy[0], b.xy[1]))
             .unwrap_or(std::cmp::Ordering::Equal)
     });
+    let mut seen = vec![0usize; n];
+    for &(l, _, _) in cells.keys() {
+        seen[l as usize] += 1;
+    }
     let objects = (1..n)
         .filter(|&l| count[l] > 0)
         .map(|l| {
@@ -387,10 +401,60 @@ pub fn describe(
                     [c.x, c.y, c.z]
                 },
                 mass_kg: [v * b0 * d0, v * d1, v * b1 * d2],
+                hidden: 0.0,
+                seen_m2: seen[l] as f64 * cell * cell,
             }
         })
         .collect();
     (objects, columns)
+}
+
+/// Per label (index = label, `count + 1` of them): the share of its outline pixels where it
+/// disappears from view. An outline pixel is one with a 4-neighbour of another label, or
+/// on the image's edge. It is hidden when that neighbour's depth is nearer the camera by
+/// more than `step_m` (the object goes on under it), or when it lies on the edge (it goes
+/// on out of view); a neighbour without depth decides nothing, and neither does one of an
+/// object `touching` it (`touching(a, b)`, any order): what rests on an object is in the
+/// model, and so is the column the object hides under it ([`describe`]). `depth_m` is the
+/// camera's depth (NaN = none).
+pub fn hidden_shares(
+    labels: &[u32],
+    depth_m: &[f32],
+    width: usize,
+    count: u32,
+    step_m: f64,
+    touching: &dyn Fn(u32, u32) -> bool,
+) -> Vec<f64> {
+    let n = count as usize + 1;
+    let (mut outline, mut hidden) = (vec![0usize; n], vec![0usize; n]);
+    if width == 0 {
+        return vec![0.0; n];
+    }
+    let height = labels.len() / width;
+    for (i, &l) in labels.iter().enumerate() {
+        if l == NONE || l == GROUND || l as usize >= n {
+            continue;
+        }
+        let (x, y) = (i % width, i / width);
+        let on_edge = x == 0 || y == 0 || x + 1 == width || y + 1 >= height;
+        let (mut edge, mut behind) = (on_edge, on_edge);
+        if !on_edge {
+            let d = depth_m[i] as f64;
+            for j in [i - 1, i + 1, i - width, i + width] {
+                let dj = depth_m[j] as f64;
+                if labels[j] == l || dj.is_nan() || d.is_nan() {
+                    continue;
+                }
+                edge = true;
+                behind |= dj < d - step_m && !touching(l, labels[j]);
+            }
+        }
+        outline[l as usize] += usize::from(edge);
+        hidden[l as usize] += usize::from(behind);
+    }
+    (0..n)
+        .map(|l| hidden[l] as f64 / outline[l].max(1) as f64)
+        .collect()
 }
 
 /// The least-squares plane h = a x + b y + c through `cells` (x, y, h), as (a, b, c); `None`
@@ -415,4 +479,58 @@ fn top_plane(cells: &[(f64, f64, f64)]) -> Option<Vector3<f64>> {
     s.iter()
         .all(|v| v.is_finite())
         .then(|| Vector3::new(s.x, s.y, s.z - s.x * mx - s.y * my))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 6 × 6 image: object 1 a 2 × 2 square at rows 2–3, columns 2–3, at 1.5 m; the rest
+    /// ground at 1.6 m, except object 2 at 1.3 m in column 4, rows 2–3 (right of object 1).
+    fn scene() -> (Vec<u32>, Vec<f32>) {
+        let w = 6;
+        let mut labels = vec![GROUND; w * w];
+        let mut depth = vec![1.6f32; w * w];
+        for y in 2..4 {
+            for x in 2..4 {
+                labels[y * w + x] = 1;
+                depth[y * w + x] = 1.5;
+            }
+            labels[y * w + 4] = 2;
+            depth[y * w + 4] = 1.3;
+        }
+        (labels, depth)
+    }
+
+    #[test]
+    fn an_object_is_hidden_where_it_goes_under_something_nearer_or_off_the_image() {
+        let (labels, depth) = scene();
+        let apart = |_: u32, _: u32| false;
+        let h = hidden_shares(&labels, &depth, 6, 2, 0.03, &apart);
+        // All four of object 1's pixels are on its outline; the two next to object 2 (nearer
+        // by 0.2 m) are hidden.
+        assert_eq!(h[1], 0.5);
+        // Object 2 borders object 1 and the ground, both farther: nothing hidden.
+        assert_eq!(h[2], 0.0);
+        // Nearer by less than the step hides nothing.
+        assert_eq!(hidden_shares(&labels, &depth, 6, 2, 0.25, &apart)[1], 0.0);
+        // An object known to rest on it hides nothing either: it is in the model.
+        let touching = |a: u32, b: u32| (a.min(b), a.max(b)) == (1, 2);
+        assert_eq!(
+            hidden_shares(&labels, &depth, 6, 2, 0.03, &touching)[1],
+            0.0
+        );
+        // A neighbour without depth decides nothing: without object 2's depth, object 1
+        // only borders the farther ground.
+        let mut holes = depth.clone();
+        for y in 2..4 {
+            holes[y * 6 + 4] = f32::NAN;
+        }
+        assert_eq!(hidden_shares(&labels, &holes, 6, 2, 0.03, &apart)[1], 0.0);
+        // On the image's edge, an object goes on out of view.
+        let mut edge = labels.clone();
+        edge[2 * 6] = 1;
+        let h = hidden_shares(&edge, &depth, 6, 2, 0.03, &apart);
+        assert!(h[1] > 0.5, "{h:?}");
+    }
 }

@@ -94,6 +94,12 @@ enum Command {
         /// Print every comparison.
         #[arg(long)]
         verbose: bool,
+        /// An object more hidden than this is only partly seen ([mechanics] max_hidden).
+        #[arg(long, default_value_t = stiction_service::mechanics::MechanicsParams::default().max_hidden)]
+        max_hidden: f64,
+        /// So is one seen over less than this area, m² ([mechanics] min_seen_m2).
+        #[arg(long, default_value_t = stiction_service::mechanics::MechanicsParams::default().min_seen_m2)]
+        min_seen_m2: f64,
     },
     /// A removal sequence through a real daemon (built binaries needed): after each object
     /// is taken out, is it gone, do the others keep their ids, and how much do their
@@ -197,10 +203,14 @@ fn main() -> ExitCode {
             true_density,
             truth_cache,
             verbose,
+            max_hidden,
+            min_seen_m2,
         } => {
             let params = stiction_service::mechanics::MechanicsParams {
                 hops,
                 cap_n,
+                max_hidden,
+                min_seen_m2,
                 ..Default::default()
             };
             end_to_end(
@@ -599,18 +609,22 @@ fn end_to_end(
         }
     );
     println!(
-        "{:>5} {:>9} {:>6} {:>7} {:>7} {:>8} {:>16} {:>16} {:>6}",
+        "{:>5} {:>9} {:>6} {:>7} {:>7} {:>8} {:>9} {:>16} {:>16} {:>6}",
         "seed",
         "unmatched",
         "pairs",
         "med %",
         "p90 %",
         "relaxed",
+        "claimed N",
         "chosen id/N",
         "cheapest id/N",
         "ok"
     );
     let (mut all, mut good, mut piles) = (Vec::new(), 0, 0);
+    // The chosen object's true least effort over what the model claimed for it.
+    let mut surprise = Vec::new();
+    let mut unanswered = 0;
     for seed in set.first_seed..set.first_seed + set.piles {
         let truth = match cached_truth(&catalogue, seed, set.objects, params.cap_n, cache) {
             Ok(t) => t,
@@ -650,6 +664,37 @@ fn end_to_end(
                     if c.2 { " relaxed" } else { "" }
                 );
             }
+            for (id, n) in &r.least {
+                println!(
+                    "        true {id}: least {n:.1} N, {}",
+                    r.hidden
+                        .get(id)
+                        .map_or("unmatched".to_string(), |h| format!(
+                            "{:.0} % hidden",
+                            100.0 * h
+                        ))
+                );
+            }
+            for (rank, top) in r.top.iter().enumerate() {
+                let t = top.truth;
+                let kind = t
+                    .and_then(|t| truth.objects.iter().find(|o| o.id == t as usize))
+                    .map_or("unmatched", |o| o.kind.as_str());
+                println!(
+                    "        ranked {}: true {t:?} {kind}, perceived {:.1} kg, {} px {:.2?} m, {:.0} % hidden, seen {:.4} m², \
+                     effort {:?} N, true least {:?} N{}{}",
+                    rank + 1,
+                    top.kg,
+                    top.size.0,
+                    top.size.1,
+                    100.0 * top.hidden,
+                    top.seen_m2,
+                    top.newtons.map(|v| (v * 10.0).round() / 10.0),
+                    t.and_then(|t| r.least.get(&t)),
+                    if top.relaxed { ", relaxed" } else { "" },
+                    if top.feasible { ", feasible" } else { "" },
+                );
+            }
             for line in e.edge_errors(&e.score.fused, &e.fused) {
                 println!("        contact: {line}");
             }
@@ -671,13 +716,18 @@ fn end_to_end(
         let ok = r.chose_well(0.10);
         good += usize::from(ok);
         piles += 1;
+        unanswered += usize::from(r.claimed.is_none());
+        if let (Some((_, truth)), Some(claimed)) = (r.chosen, r.claimed) {
+            surprise.push(truth / claimed.max(0.1));
+        }
         println!(
-            "{seed:>5} {:>9} {:>6} {:>7.1} {:>7.1} {:>8} {:>16} {:>16} {:>6}",
+            "{seed:>5} {:>9} {:>6} {:>7.1} {:>7.1} {:>8} {:>9} {:>16} {:>16} {:>6}",
             r.unmatched,
             errors.len(),
             100.0 * at(&errors, 0.5),
             100.0 * at(&errors, 0.9),
             r.compared.iter().filter(|c| c.2).count(),
+            r.claimed.map_or("-".to_string(), |n| format!("{n:.1}")),
             show(r.chosen),
             show(r.cheapest),
             if ok { "yes" } else { "no" }
@@ -695,6 +745,16 @@ fn end_to_end(
         100.0 * at(0.5),
         100.0 * at(0.9),
         100.0 * good as f64 / piles.max(1) as f64
+    );
+    surprise.sort_by(f64::total_cmp);
+    println!(
+        "nothing feasible (no best) in {unanswered} piles; the chosen object's true least \
+         effort over the model's claim, in the {} piles where it shows a hold-tested object: \
+         median {:.2}, more than twice the claim in {}, more than ten times in {}",
+        surprise.len(),
+        quantile(&surprise, 0.5),
+        surprise.iter().filter(|&&x| x > 2.0).count(),
+        surprise.iter().filter(|&&x| x > 10.0).count(),
     );
     ExitCode::SUCCESS
 }
