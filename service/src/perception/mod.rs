@@ -367,7 +367,8 @@ pub fn analyze(
         &ground,
         &params.contacts,
     );
-    let touching: std::collections::HashSet<(u32, u32)> = contacts
+    lap("contacts", &mut timings);
+    let touching: rustc_hash::FxHashSet<(u32, u32)> = contacts
         .iter()
         .filter_map(|c| match c.with {
             contacts::With::Object(m) => Some((c.object.min(m), c.object.max(m))),
@@ -385,7 +386,7 @@ pub fn analyze(
     for o in &mut objects {
         o.hidden = hidden.get(o.label as usize).copied().unwrap_or(0.0);
     }
-    lap("contacts", &mut timings);
+    lap("hidden", &mut timings);
     Ok(Analysis {
         world_from_camera,
         ground,

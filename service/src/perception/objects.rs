@@ -431,26 +431,29 @@ pub fn hidden_shares(
         return vec![0.0; n];
     }
     let height = labels.len() / width;
-    for (i, &l) in labels.iter().enumerate() {
-        if l == NONE || l == GROUND || l as usize >= n {
-            continue;
-        }
-        let (x, y) = (i % width, i / width);
-        let on_edge = x == 0 || y == 0 || x + 1 == width || y + 1 >= height;
-        let (mut edge, mut behind) = (on_edge, on_edge);
-        if !on_edge {
-            let d = depth_m[i] as f64;
-            for j in [i - 1, i + 1, i - width, i + width] {
-                let dj = depth_m[j] as f64;
-                if labels[j] == l || dj.is_nan() || d.is_nan() {
-                    continue;
-                }
-                edge = true;
-                behind |= dj < d - step_m && !touching(l, labels[j]);
+    for y in 0..height {
+        for x in 0..width {
+            let i = y * width + x;
+            let l = labels[i];
+            if l == NONE || l == GROUND || l as usize >= n {
+                continue;
             }
+            let on_edge = x == 0 || y == 0 || x + 1 == width || y + 1 == height;
+            let (mut edge, mut behind) = (on_edge, on_edge);
+            let d = depth_m[i] as f64;
+            if !on_edge && !d.is_nan() {
+                for j in [i - 1, i + 1, i - width, i + width] {
+                    let dj = depth_m[j] as f64;
+                    if labels[j] == l || dj.is_nan() {
+                        continue;
+                    }
+                    edge = true;
+                    behind |= dj < d - step_m && !touching(l, labels[j]);
+                }
+            }
+            outline[l as usize] += usize::from(edge);
+            hidden[l as usize] += usize::from(behind);
         }
-        outline[l as usize] += usize::from(edge);
-        hidden[l as usize] += usize::from(behind);
     }
     (0..n)
         .map(|l| hidden[l] as f64 / outline[l].max(1) as f64)
