@@ -325,6 +325,27 @@ impl EndToEnd {
     }
 }
 
+/// The true object a gripper sent to segment `label` of `e`'s fused analysis would take:
+/// the one most of its pixels show (a fragment's parent as well as a matched object).
+pub fn gripped(e: &crate::eval::Evaluated, label: u32) -> Option<u16> {
+    let mut votes: std::collections::BTreeMap<u16, usize> = Default::default();
+    for (&l, &t) in e.fused.segmentation.labels.iter().zip(&e.labels) {
+        if l == label && t != 0 {
+            *votes.entry(t).or_default() += 1;
+        }
+    }
+    votes.into_iter().max_by_key(|&(_, n)| n).map(|(t, _)| t)
+}
+
+/// What the daemon answers `best` with from `assessed`: the first ranked, if it is
+/// feasible, as its label and least expected effort, N.
+pub fn best_of(assessed: &stiction_service::pile::PileMechanics) -> Option<(u32, f64)> {
+    let k = *assessed.ranking.first()?;
+    let a = assessed.assessments[k].as_ref().ok()?;
+    a.feasible(&assessed.limits)
+        .then_some((assessed.labels[k], a.newtons[1]?))
+}
+
 /// Compares the mechanics of `e`'s fused analysis with `truth`'s hold tests. With
 /// `true_density`, each matched object's mass is its perceived volume times its true
 /// material's density (the geometry alone is then tested); else the config's prior.
@@ -422,26 +443,10 @@ pub fn end_to_end(
             }
         })
         .collect();
-    // The object a gripper sent to the best-ranked segment would take: the true object
-    // most of its pixels show (a fragment's parent as well as a matched object).
-    let gripped = |label: u32| {
-        let mut votes: std::collections::BTreeMap<u16, usize> = Default::default();
-        for (&l, &t) in analysis.segmentation.labels.iter().zip(&e.labels) {
-            if l == label && t != 0 {
-                *votes.entry(t).or_default() += 1;
-            }
-        }
-        votes.into_iter().max_by_key(|&(_, n)| n).map(|(t, _)| t)
-    };
-    // What the daemon answers `best` with: the first ranked, if it is feasible.
-    let first = assessed.ranking.first().copied().filter(|&k| {
-        assessed.assessments[k]
-            .as_ref()
-            .is_ok_and(|a| a.feasible(&params.limits))
-    });
-    out.claimed = first.and_then(|k| assessed.assessments[k].as_ref().ok()?.newtons[1]);
-    out.chosen = first
-        .and_then(|k| gripped(assessed.labels[k]))
+    let best = best_of(&assessed);
+    out.claimed = best.map(|b| b.1);
+    out.chosen = best
+        .and_then(|b| gripped(e, b.0))
         .and_then(|t| least.get(&t).map(|&n| (t, n)));
     out.least = least;
     out

@@ -230,3 +230,57 @@ fn on_a_stack_and_a_log_perception_finds_every_contact_and_the_mechanics_the_eff
         r.cheapest
     );
 }
+
+#[test]
+fn the_best_extraction_is_never_a_sliver_whose_true_effort_dwarfs_the_claim() {
+    use stiction_service::mechanics::MechanicsParams;
+    use stiction_service::pile;
+    use stiction_sim::catalogue::Catalogue;
+    use stiction_tests::mechanics_eval::{best_of, gripped};
+
+    // In simulated piles 3 and 4 the object the model found cheapest, before objects only
+    // partly seen were kept from the best, was a sliver (a 0.1 kg segment claimed at
+    // 0.1 N) of an object the hold tests find far harder to pull.
+    let catalogue = Catalogue::builtin();
+    let guarded = MechanicsParams {
+        cap_n: 500.0,
+        ..Default::default()
+    };
+    let unguarded = MechanicsParams {
+        max_hidden: 1.0,
+        min_seen_m2: 0.0,
+        ..guarded
+    };
+    for seed in [3, 4] {
+        let generated = stiction_sim::pile::generate(&catalogue, seed, 10).unwrap();
+        let e = eval::scene(&generated.scene, seed, 5, &PerceptionParams::default()).unwrap();
+        // The true least effort over the test directions of the object a gripper sent to
+        // the best segment would take, and what the model claimed for it.
+        let best = |params: &MechanicsParams| {
+            let assessed = pile::assess(&e.fused, params, &params.limits, &[]);
+            let (label, claimed) = best_of(&assessed).expect("a feasible object");
+            let id = gripped(&e, label).expect("the best shows a true object");
+            let s = &generated.scene;
+            let body = s.bodies.iter().position(|b| b.id as u16 == id).unwrap();
+            let truth = stiction_sim::pile::test_directions()
+                .into_iter()
+                .filter_map(|d| s.breakaway(body, d, params.cap_n, 0.5))
+                .fold(f64::INFINITY, f64::min);
+            (claimed, truth)
+        };
+        let (claimed, truth) = best(&unguarded);
+        println!("pile {seed} unguarded: claimed {claimed:.1} N, true {truth:.1} N");
+        assert!(
+            truth > 10.0 * claimed,
+            "pile {seed} unguarded: claimed {claimed:.1} N, true {truth:.1} N (the case this \
+             test is about is gone)"
+        );
+        // The same threshold as `stiction-eval end-to-end`'s "more than ten times".
+        let (claimed, truth) = best(&guarded);
+        println!("pile {seed}: claimed {claimed:.1} N, true {truth:.1} N");
+        assert!(
+            truth <= 10.0 * claimed,
+            "pile {seed}: the best was claimed at {claimed:.1} N and takes {truth:.1} N"
+        );
+    }
+}
