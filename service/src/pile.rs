@@ -165,14 +165,15 @@ pub fn assess_model_reusing(
     reuse: &dyn Fn(usize) -> Option<Assessment>,
 ) -> PileMechanics {
     let started = Instant::now();
-    let mut reused = vec![false; labels.len()];
-    let assessments: Vec<Result<Assessment, MechanicsError>> = (0..labels.len())
-        .map(|t| match reuse(t) {
-            Some(a) => {
-                reused[t] = true;
-                Ok(a)
-            }
-            None => mechanics::assess(&model, t, masses, None, along, params),
+    let taken: Vec<Option<Assessment>> = (0..labels.len()).map(reuse).collect();
+    let reused: Vec<bool> = taken.iter().map(Option::is_some).collect();
+    let todo: Vec<usize> = (0..labels.len()).filter(|&t| !reused[t]).collect();
+    let mut solved = solve(&model, &todo, masses, along, params).into_iter();
+    let assessments: Vec<Result<Assessment, MechanicsError>> = taken
+        .into_iter()
+        .map(|a| match a {
+            Some(a) => Ok(a),
+            None => solved.next().expect("a solve per object not taken over"),
         })
         .enumerate()
         .map(|(t, a)| {
@@ -198,4 +199,46 @@ pub fn assess_model_reusing(
         limits: *limits,
         elapsed: started.elapsed(),
     }
+}
+
+/// Assesses each body of `targets` (in that order) on [`MechanicsParams::threads`] threads,
+/// each taking the next target when it is done with one (their solve times differ a lot).
+fn solve(
+    model: &Model,
+    targets: &[usize],
+    masses: &MassIntervals,
+    along: &[[f64; 3]],
+    params: &MechanicsParams,
+) -> Vec<Result<Assessment, MechanicsError>> {
+    let threads = match params.threads {
+        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        n => n,
+    }
+    .min(targets.len());
+    let one = |t: usize| mechanics::assess(model, t, masses, None, along, params);
+    if threads <= 1 {
+        return targets.iter().map(|&t| one(t)).collect();
+    }
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let mut done: Vec<(usize, Result<Assessment, MechanicsError>)> = std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..threads)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut mine = Vec::new();
+                    loop {
+                        let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some(&t) = targets.get(k) else { break };
+                        mine.push((k, one(t)));
+                    }
+                    mine
+                })
+            })
+            .collect();
+        workers
+            .into_iter()
+            .flat_map(|w| w.join().expect("an assessment thread"))
+            .collect()
+    });
+    done.sort_by_key(|d| d.0);
+    done.into_iter().map(|d| d.1).collect()
 }

@@ -14,11 +14,13 @@
 //! Then the search's trade-off: on the same pile, the least effort found with fewer
 //! sampled directions, against a dense search (512 directions, 6 refinements of 16 steps),
 //! as the excess over it (median and worst over the 30 objects) next to the time per
-//! object. Last, the friction fit a reported breakaway costs (`stiction_service::refine`).
+//! object. Then the whole pile as the daemon assesses it, on one thread and on every core.
+//! Last, the friction fit a reported breakaway costs (`stiction_service::refine`).
 
 use std::time::Instant;
 
 use stiction_service::mechanics::{self, MassIntervals, MechanicsParams, SearchParams};
+use stiction_service::pile;
 use stiction_tests::mechanics_eval::{bench_models, wall};
 
 fn main() {
@@ -100,6 +102,54 @@ fn main() {
         );
     }
     let masses = MassIntervals::exact(&pile);
+    // The daemon assesses a pile's objects on several threads ([mechanics] threads): the
+    // whole pile through `pile::assess_model`, on 1 thread and on every core, same run.
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    println!();
+    println!("30-object pile, hops 2, through pile::assess_model, {repeat} runs; ms");
+    println!(
+        "{:>8} | {:>9} {:>9} {:>9} | {:>7}",
+        "threads", "median", "min", "max", "speedup"
+    );
+    let mut one_thread = f64::NAN;
+    for threads in [1, cores] {
+        let p = MechanicsParams { threads, ..params };
+        let labels: Vec<u32> = (0..pile.bodies.len() as u32).collect();
+        let run = || {
+            let a = pile::assess_model(
+                pile.clone(),
+                &masses,
+                labels.clone(),
+                &[],
+                &p,
+                &p.limits,
+                &[],
+            );
+            std::hint::black_box(a.ranking.len())
+        };
+        run();
+        let mut ms: Vec<f64> = (0..repeat)
+            .map(|_| {
+                let t0 = Instant::now();
+                run();
+                t0.elapsed().as_secs_f64() * 1e3
+            })
+            .collect();
+        ms.sort_by(f64::total_cmp);
+        let median = ms[ms.len() / 2];
+        if threads == 1 {
+            one_thread = median;
+        }
+        println!(
+            "{threads:>8} | {median:>9.1} {:>9.1} {:>9.1} | {:>7.2}",
+            ms[0],
+            ms[ms.len() - 1],
+            one_thread / median
+        );
+        if cores == 1 {
+            break;
+        }
+    }
     let least = |search: SearchParams| -> (Vec<f64>, f64) {
         let p = MechanicsParams { search, ..params };
         let t0 = Instant::now();

@@ -77,7 +77,11 @@ fn main() {
     let header = before[0].header;
     let rays = RayTable::new(&header.intrinsics, header.width, header.height).unwrap();
     let params = PerceptionParams::default();
-    let mechanics = MechanicsParams::default();
+    // On one core, like every figure of this bench ([mechanics] threads).
+    let mechanics = MechanicsParams {
+        threads: 1,
+        ..Default::default()
+    };
     let depth: Vec<&[u16]> = before.iter().map(|f| f.depth.as_slice()).collect();
     let analysis = perception::analyze(&depth, &header, &rays, &params).unwrap();
     let fx = header.intrinsics.fx as f64;

@@ -84,6 +84,9 @@ pub struct MechanicsParams {
     /// So is one whose top is seen over less than this area, m²: a sliver of something
     /// larger, or too little to grasp.
     pub min_seen_m2: f64,
+    /// Threads a pile's objects are assessed on (0: one per core). Each object's solve is
+    /// independent; the answers do not depend on it.
+    pub threads: usize,
 }
 
 impl Default for MechanicsParams {
@@ -97,6 +100,7 @@ impl Default for MechanicsParams {
             friction: 0.5,
             max_hidden: 0.35,
             min_seen_m2: 0.015,
+            threads: 0,
         }
     }
 }
@@ -144,6 +148,15 @@ impl MechanicsParams {
                 format!(
                     "must be an area between 0 and 1 m², got {}",
                     self.min_seen_m2
+                ),
+            ));
+        }
+        if self.threads > 256 {
+            return Err((
+                "threads".into(),
+                format!(
+                    "must be at most 256 (0: one per core), got {}",
+                    self.threads
                 ),
             ));
         }

@@ -26,3 +26,34 @@ fn on_two_stacked_boxes_the_model_matches_every_hold_test_within_two_percent() {
         );
     }
 }
+
+#[test]
+fn a_pile_assessed_on_several_threads_gets_the_same_answers_as_on_one() {
+    use stiction_service::mechanics::{MassIntervals, MechanicsParams};
+    use stiction_service::pile;
+
+    let wall = mechanics_eval::wall(2, 4);
+    let masses = MassIntervals::exact(&wall);
+    let labels: Vec<u32> = (0..wall.bodies.len() as u32).collect();
+    let on = |threads: usize| {
+        let p = MechanicsParams {
+            threads,
+            ..Default::default()
+        };
+        pile::assess_model(
+            wall.clone(),
+            &masses,
+            labels.clone(),
+            &[],
+            &p,
+            &p.limits,
+            &[],
+        )
+    };
+    let one = on(1);
+    for threads in [2, 3, 0] {
+        let many = on(threads);
+        assert_eq!(many.ranking, one.ranking, "{threads} threads");
+        assert_eq!(many.assessments, one.assessments, "{threads} threads");
+    }
+}
