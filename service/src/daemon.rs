@@ -226,6 +226,7 @@ impl State {
             density_scale: scales.density,
             friction_scale: scales.friction,
             observations: self.observed.each_ref().map(|o| o.len() as u64),
+            removals_modelled: self.modeller.removals_modelled(),
         }
     }
 

@@ -17,7 +17,7 @@
 
 use serde::Deserialize;
 
-use crate::perception::Analysis;
+use crate::perception::objects::Object;
 
 /// `[model.identity]`.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -165,16 +165,15 @@ fn box_of(centre: [f64; 3], extent: [f64; 3], axis: [f64; 2]) -> Box3 {
     }
 }
 
-/// Ids for the objects of `analysis` (label, id): a known object's, else new ones from
-/// `next_id`.
+/// Ids for `objects` (label, id): a known object's, else new ones from `next_id`.
 pub fn associate(
-    analysis: &Analysis,
+    objects: &[Object],
     known: &[Known],
     next_id: &mut u64,
     params: &IdentityParams,
 ) -> Vec<(u32, u64)> {
     let mut candidates: Vec<(f64, f64, u32, u64)> = Vec::new();
-    for o in &analysis.objects {
+    for o in objects {
         let new = box_of(o.centre_of_mass, o.box_size, o.box_axes[0]);
         for p in known {
             let d: f64 = (0..3)
@@ -206,7 +205,7 @@ pub fn associate(
         pairs.push((label, id));
         taken.push(id);
     }
-    for o in &analysis.objects {
+    for o in objects {
         if !pairs.iter().any(|&(l, _)| l == o.label) {
             pairs.push((o.label, *next_id));
             *next_id += 1;

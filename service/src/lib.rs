@@ -28,6 +28,7 @@ pub mod model;
 pub mod perception;
 pub mod pile;
 pub mod refine;
+pub mod removal;
 pub mod reuse;
 pub mod store;
 pub mod systemd;

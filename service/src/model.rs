@@ -24,8 +24,11 @@
 //! scales measured extractions have refined ([`crate::refine`]); a frame that shows nothing
 //! changed still rebuilds the model when they have changed since.
 //!
-//! Not built yet (issue 6): re-segmenting only the changed region (every rebuild runs
-//! perception on the whole frame).
+//! A frame that shows objects of the model taken out and nothing else ([`crate::removal`])
+//! is modelled without perception: the model's objects minus those, with the mechanics of
+//! the objects whose neighbourhood changed solved again; the frames that follow refine it
+//! as they refine any quick model. Not built yet (issue 6): re-segmenting only a changed
+//! region (any other change runs perception on the whole frame).
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -46,11 +49,14 @@ use crate::change::{ChangeParams, compare};
 use crate::identity;
 pub use crate::identity::{IdentityParams, Known};
 use crate::mechanics::{self, Assessment, Limits, MechanicsParams};
-use crate::perception::contacts::{self, With};
+use crate::perception::contacts::{self, ObjectContact, With};
 use crate::perception::deproject::RayTable;
+use crate::perception::objects::Object;
+use crate::perception::segment;
 use crate::perception::{self, Analysis, PerceptionParams};
 use crate::pile::{self, PileMechanics};
 use crate::refine::{RefineParams, Scales};
+use crate::removal::{self, RemovalParams};
 use crate::reuse::{self, BodyState, ReuseParams};
 use crate::store::{Registered, Store};
 
@@ -72,6 +78,8 @@ pub struct ModelParams {
     pub identity: IdentityParams,
     /// How measured extractions refine the priors.
     pub refine: RefineParams,
+    /// When a change is an object taken out, modelled without perception.
+    pub removal: RemovalParams,
 }
 
 impl Default for ModelParams {
@@ -83,6 +91,7 @@ impl Default for ModelParams {
             reuse: ReuseParams::default(),
             identity: IdentityParams::default(),
             refine: RefineParams::default(),
+            removal: RemovalParams::default(),
         }
     }
 }
@@ -116,7 +125,10 @@ impl ModelParams {
             .map_err(|(key, reason)| (format!("identity.{key}"), reason))?;
         self.refine
             .check()
-            .map_err(|(key, reason)| (format!("refine.{key}"), reason))
+            .map_err(|(key, reason)| (format!("refine.{key}"), reason))?;
+        self.removal
+            .check()
+            .map_err(|(key, reason)| (format!("removal.{key}"), reason))
     }
 }
 
@@ -158,16 +170,20 @@ pub struct Snapshot {
     /// The depth it was built from (fused and smoothed, camera frame, m; NaN = none), for
     /// change detection.
     pub depth_m: Vec<f32>,
+    /// What it was built from, for a model that only takes an object out of it
+    /// ([`crate::removal`]).
+    pub perceived: Perceived,
 }
 
 impl Snapshot {
-    /// The snapshot of `built`, from `frames` frames up to `header`'s, whose fused and
-    /// smoothed depth was `depth_m`.
+    /// The snapshot of `built` from `perceived`, from `frames` frames up to `header`'s,
+    /// whose fused and smoothed depth was `depth_m`.
     pub fn new(
         version: u64,
         header: FrameHeader,
         frames: usize,
         depth_m: Vec<f32>,
+        perceived: Perceived,
         built: Built,
         build_time: Duration,
     ) -> Self {
@@ -184,6 +200,7 @@ impl Snapshot {
             build_time,
             header,
             depth_m,
+            perceived,
         }
     }
 
@@ -249,21 +266,21 @@ impl Snapshot {
     }
 }
 
-/// Builds the reports of one analysis, with ids from `id_of` (by label).
+/// Builds the reports of `perceived`'s objects, with ids from `id_of` (by label).
 fn reports(
-    analysis: &Analysis,
+    perceived: &Perceived,
     mass_factors: [f64; 3],
     mechanics: &PileMechanics,
     limits: &Limits,
     id_of: &dyn Fn(u32) -> u64,
     assessed_in: &[u64],
 ) -> Vec<ObjectReport> {
-    analysis
+    perceived
         .objects
         .iter()
         .enumerate()
         .map(|(k, o)| {
-            let contacts = contacts::seen_from(&analysis.contacts, o.label)
+            let contacts = contacts::seen_from(&perceived.contacts, o.label)
                 .map(|seen| ContactReport {
                     with: match seen.with {
                         With::Ground => None,
@@ -367,17 +384,71 @@ pub struct Built {
     pub mechanics_time: Duration,
 }
 
-/// Gives the objects of `analysis` their ids (from `next.known`, else new), and assesses
+/// What a model is built from: perception's objects and their contacts, and the labels of
+/// the pixels they were found in.
+#[derive(Debug, Clone, Default)]
+pub struct Perceived {
+    /// The objects.
+    pub objects: Vec<Object>,
+    /// Their contacts, each touching pair once.
+    pub contacts: Vec<ObjectContact>,
+    /// Per pixel of the frame, the object seen there (its label) or
+    /// [`crate::perception::segment::NONE`] / [`crate::perception::segment::GROUND`].
+    pub labels: Vec<u32>,
+}
+
+impl Perceived {
+    /// What `analysis` found.
+    pub fn of(analysis: &Analysis) -> Self {
+        Self {
+            objects: analysis.objects.clone(),
+            contacts: analysis.contacts.clone(),
+            labels: analysis.segmentation.labels.clone(),
+        }
+    }
+
+    /// The same without the objects `gone` (labels) and their contacts, their pixels
+    /// unlabelled.
+    pub fn without(&self, gone: &[u32]) -> Self {
+        let kept = |l: u32| !gone.contains(&l);
+        Self {
+            objects: self
+                .objects
+                .iter()
+                .filter(|o| kept(o.label))
+                .cloned()
+                .collect(),
+            contacts: self
+                .contacts
+                .iter()
+                .filter(|c| kept(c.object) && !matches!(c.with, With::Object(m) if !kept(m)))
+                .cloned()
+                .collect(),
+            labels: self
+                .labels
+                .iter()
+                .map(|&l| if kept(l) { l } else { segment::NONE })
+                .collect(),
+        }
+    }
+}
+
+/// Gives the objects of `perceived` their ids (from `next.known`, else new), and assesses
 /// each with `mechanics`, taking over the previous model's assessment where `reuse`
 /// allows.
 pub fn build(
-    analysis: &Analysis,
+    perceived: &Perceived,
     next: &Next,
     mechanics: &MechanicsParams,
     params: &ModelParams,
 ) -> Built {
     let mut next_id = next.first_new_id;
-    let ids = identity::associate(analysis, next.known, &mut next_id, &params.identity);
+    let ids = identity::associate(
+        &perceived.objects,
+        next.known,
+        &mut next_id,
+        &params.identity,
+    );
     let id_of = |l: u32| ids.iter().find(|&&(x, _)| x == l).map_or(0, |&(_, id)| id);
     let scales = next.scales;
     let mechanics = &MechanicsParams {
@@ -385,7 +456,7 @@ pub fn build(
         ..*mechanics
     };
     let (mut pile_model, mut masses, labels) =
-        pile::model_of(&analysis.objects, &analysis.contacts, mechanics.friction);
+        pile::model_of(&perceived.objects, &perceived.contacts, mechanics.friction);
     for b in &mut pile_model.bodies {
         b.mass_kg *= scales.density;
     }
@@ -425,7 +496,7 @@ pub fn build(
         pile_model,
         &masses,
         labels,
-        &pile::Seen::of(&analysis.objects),
+        &pile::Seen::of(&perceived.objects),
         mechanics,
         &mechanics.limits,
         &[],
@@ -436,7 +507,7 @@ pub fn build(
         .map(|c| c.as_ref().map_or(next.version, |c| c.1))
         .collect();
     let objects = reports(
-        analysis,
+        perceived,
         factors,
         &assessed,
         &mechanics.limits,
@@ -475,6 +546,8 @@ struct Shared {
     last_failure: Mutex<Option<String>>,
     /// Frames that showed the pile unchanged (the model stands).
     unchanged: AtomicU64,
+    /// Models built without perception: a removal and nothing else.
+    removals_modelled: AtomicU64,
     /// Objects reported taken out: their ids are never given again.
     extracted: Mutex<Vec<u64>>,
     /// The prior scales the next model is built with.
@@ -616,6 +689,12 @@ impl Modeller {
     /// Frames taken that showed the pile unchanged.
     pub fn unchanged(&self) -> u64 {
         self.shared.unchanged.load(Ordering::Relaxed)
+    }
+
+    /// Models built without perception, from frames that showed objects taken out and
+    /// nothing else.
+    pub fn removals_modelled(&self) -> u64 {
+        self.shared.removals_modelled.load(Ordering::Relaxed)
     }
 
     /// Frame sets that could not be modelled, and the last reason.
@@ -769,6 +848,76 @@ fn work(
                     )
                     .none()
             });
+            // An object taken out and nothing else: the model without it, at once and
+            // without perception; the frames that follow refine it.
+            let taken_out = match &current {
+                Some(c) if !unchanged && same_view(&c.header, &frame.header) => removal::removed(
+                    &c.depth_m,
+                    &c.perceived.labels,
+                    &c.perceived.objects,
+                    &frame.depth,
+                    frame.header.depth_scale_m,
+                    frame.header.width as usize,
+                    frame.header.intrinsics.fx as f64,
+                    &perception.noise,
+                    &model.change,
+                    &model.removal,
+                )
+                .map(|gone| (c, gone)),
+                _ => None,
+            };
+            if let Some((c, gone)) = taken_out {
+                let started = Instant::now();
+                window.clear();
+                refining = false;
+                let edited = c.perceived.without(&gone);
+                let known = known_now(Some(c), &registry, shared);
+                let next = Next {
+                    version: version + 1,
+                    first_new_id: next_id,
+                    known: &known,
+                    previous: Some(c),
+                    scales: shared.scales.lock().map(|s| *s).unwrap_or_default(),
+                };
+                match guarded(|| Ok(build(&edited, &next, mechanics, model))) {
+                    Ok(built) => {
+                        next_id = built.next_id;
+                        version += 1;
+                        let h = &frame.header;
+                        let depth_m = removal::depth_after(
+                            &c.depth_m,
+                            &frame.depth,
+                            h.depth_scale_m,
+                            h.intrinsics.fx as f64,
+                            &perception.noise,
+                            &model.change,
+                        );
+                        // Counted as a model of one frame, so that the frames that follow
+                        // refine it with perception.
+                        let snapshot = Snapshot::new(
+                            version,
+                            frame.header,
+                            1,
+                            depth_m,
+                            edited,
+                            built,
+                            started.elapsed(),
+                        );
+                        debug!(
+                            "model {version}: objects {gone:?} of the model taken out (frame {}), no \
+                             perception, in {:.1} ms",
+                            h.sequence,
+                            snapshot.build_time.as_secs_f64() * 1e3
+                        );
+                        shared.removals_modelled.fetch_add(1, Ordering::Relaxed);
+                        if !publish(shared, store.as_deref(), announcer, mechanics, snapshot) {
+                            return;
+                        }
+                    }
+                    Err(e) => fail(shared, format!("frame {}: {e}", frame.header.sequence)),
+                }
+                continue;
+            }
             if unchanged {
                 shared.unchanged.fetch_add(1, Ordering::Relaxed);
                 if window.is_empty() {
@@ -816,33 +965,15 @@ fn work(
         let fused = depth.len();
         let rays_now = rays.as_ref().expect("built");
         let previous = shared.current.read().ok().and_then(|c| c.clone());
-        let taken = shared
-            .extracted
-            .lock()
-            .map(|e| e.clone())
-            .unwrap_or_default();
-        // The previous model's objects, or at start the registry's, minus those taken out.
-        let known: Vec<Known> = match &previous {
-            Some(p) => p.known(),
-            None => registry
-                .iter()
-                .map(|r| Known {
-                    id: r.id,
-                    centre_of_mass: r.centre_of_mass,
-                    extent: r.extent,
-                    major_axis: r.major_axis,
-                })
-                .collect(),
-        };
-        let known: Vec<Known> = known
-            .into_iter()
-            .filter(|k| !taken.contains(&k.id))
-            .collect();
-        // A defect in perception or mechanics on some frame must not stop the model: it is
-        // caught, counted and named like any frame that cannot be modelled.
-        let built = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let known = known_now(previous.as_deref(), &registry, shared);
+        let built = guarded(|| {
             let a = perception::analyze(&depth, &header, rays_now, perception)
                 .map_err(|e| e.to_string())?;
+            let perceived = Perceived {
+                objects: a.objects,
+                contacts: a.contacts,
+                labels: a.segmentation.labels,
+            };
             let next = Next {
                 version: version + 1,
                 first_new_id: next_id,
@@ -850,19 +981,11 @@ fn work(
                 previous: previous.as_deref(),
                 scales: shared.scales.lock().map(|s| *s).unwrap_or_default(),
             };
-            let b = build(&a, &next, mechanics, model);
-            Ok((a, b))
-        }))
-        .unwrap_or_else(|panic| {
-            let what = panic
-                .downcast_ref::<&str>()
-                .map(|s| s.to_string())
-                .or_else(|| panic.downcast_ref::<String>().cloned())
-                .unwrap_or_default();
-            Err(format!("an internal error (please report it): {what}"))
+            let b = build(&perceived, &next, mechanics, model);
+            Ok((a.depth_m, perceived, b))
         });
         window.clear();
-        let (analysis, built) = match built {
+        let (depth_m, perceived, built) = match built {
             Ok(b) => b,
             Err(e) => {
                 fail(shared, format!("frames up to {}: {e}", header.sequence));
@@ -876,7 +999,8 @@ fn work(
             version,
             header,
             fused,
-            analysis.depth_m,
+            depth_m,
+            perceived,
             built,
             started.elapsed(),
         );
@@ -886,27 +1010,82 @@ fn work(
             header.sequence,
             snapshot.build_time.as_secs_f64() * 1e3
         );
-        if let Some(store) = &store {
-            let recorded = store
-                .lock()
-                .map_err(|_| "the store's lock is poisoned".to_string())
-                .and_then(|mut s| {
-                    s.record_model(version, &snapshot.objects)
-                        .map_err(|e| e.to_string())
-                });
-            if let Err(e) = recorded {
-                warn!("cannot record model {version}: {e}");
-            }
-        }
-        let snapshot = Arc::new(snapshot);
-        match shared.current.write() {
-            Ok(mut current) => *current = Some(Arc::clone(&snapshot)),
-            Err(_) => return,
-        }
-        if let Some(a) = announcer {
-            a.announce(&snapshot, &mechanics.limits);
+        if !publish(shared, store.as_deref(), announcer, mechanics, snapshot) {
+            return;
         }
     }
+}
+
+/// The previous model's objects, or at start (no `previous`) the registry's, minus those
+/// reported taken out: what a new model's objects take their ids from.
+fn known_now(previous: Option<&Snapshot>, registry: &[Registered], shared: &Shared) -> Vec<Known> {
+    let taken = shared
+        .extracted
+        .lock()
+        .map(|e| e.clone())
+        .unwrap_or_default();
+    let known: Vec<Known> = match previous {
+        Some(p) => p.known(),
+        None => registry
+            .iter()
+            .map(|r| Known {
+                id: r.id,
+                centre_of_mass: r.centre_of_mass,
+                extent: r.extent,
+                major_axis: r.major_axis,
+            })
+            .collect(),
+    };
+    known
+        .into_iter()
+        .filter(|k| !taken.contains(&k.id))
+        .collect()
+}
+
+/// Runs `f`, a defect in which (perception or mechanics on some frame) must not stop the
+/// model: a panic is caught and named like any frame that cannot be modelled.
+fn guarded<T>(f: impl FnOnce() -> Result<T, String>) -> Result<T, String> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or_else(|panic| {
+        let what = panic
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| panic.downcast_ref::<String>().cloned())
+            .unwrap_or_default();
+        Err(format!("an internal error (please report it): {what}"))
+    })
+}
+
+/// Records `snapshot` in the store, makes it the current model and announces it. Returns
+/// false when the current model's lock is poisoned (the worker stops).
+fn publish(
+    shared: &Shared,
+    store: Option<&Mutex<Store>>,
+    announcer: Option<&Announcer>,
+    mechanics: &MechanicsParams,
+    snapshot: Snapshot,
+) -> bool {
+    let version = snapshot.version;
+    if let Some(store) = store {
+        let recorded = store
+            .lock()
+            .map_err(|_| "the store's lock is poisoned".to_string())
+            .and_then(|mut s| {
+                s.record_model(version, &snapshot.objects)
+                    .map_err(|e| e.to_string())
+            });
+        if let Err(e) = recorded {
+            warn!("cannot record model {version}: {e}");
+        }
+    }
+    let snapshot = Arc::new(snapshot);
+    match shared.current.write() {
+        Ok(mut current) => *current = Some(Arc::clone(&snapshot)),
+        Err(_) => return false,
+    }
+    if let Some(a) = announcer {
+        a.announce(&snapshot, &mechanics.limits);
+    }
+    true
 }
 
 /// When frames stop coming for this long with fewer than `fuse_frames` gathered, the

@@ -277,6 +277,9 @@ pub struct StatusReport {
     pub friction_scale: f64,
     /// Observations behind the two scales: of mass, of breakaway.
     pub observations: [u64; 2],
+    /// Models built without perception, from frames that showed objects of the model taken
+    /// out and nothing else (`[model.removal]`).
+    pub removals_modelled: u64,
 }
 
 impl StatusReport {

@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 
 use stiction_service::change::{self, ChangeParams};
 use stiction_service::mechanics::MechanicsParams;
-use stiction_service::model::{self, ModelParams, Next, Snapshot};
+use stiction_service::model::{self, ModelParams, Next, Perceived, Snapshot};
 use stiction_service::perception::deproject::RayTable;
 use stiction_service::perception::{self, PerceptionParams};
 use stiction_service::pile;
@@ -149,13 +149,15 @@ fn main() {
     // perception of that frame, ids, and mechanics only where the neighbourhood changed.
     let defaults = ModelParams::default();
     let before_model = {
-        let built = model::build(&analysis, &Next::first(), &mechanics, &defaults);
+        let perceived = Perceived::of(&analysis);
+        let built = model::build(&perceived, &Next::first(), &mechanics, &defaults);
         let frames = before.len();
         Snapshot::new(
             1,
             header,
             frames,
             analysis.depth_m.clone(),
+            perceived,
             built,
             Duration::ZERO,
         )
@@ -176,7 +178,7 @@ fn main() {
             let t0 = Instant::now();
             let a = perception::analyze(&[removed.as_slice()], &header, &rays, &params).unwrap();
             quick_perception = t0.elapsed();
-            let built = model::build(&a, &next, &mechanics, &defaults);
+            let built = model::build(&Perceived::of(&a), &next, &mechanics, &defaults);
             taken_over = (built.reused, built.objects.len());
             std::hint::black_box(built);
         }),
@@ -188,6 +190,71 @@ fn main() {
         taken_over.0,
         taken_over.1
     );
+    // What the daemon does instead when the frame shows one object taken out and nothing
+    // else ([model.removal]): the model without it, no perception.
+    let find = || {
+        stiction_service::removal::removed(
+            &before_model.depth_m,
+            &before_model.perceived.labels,
+            &before_model.perceived.objects,
+            removed,
+            header.depth_scale_m,
+            header.width as usize,
+            fx,
+            &params.noise,
+            &change_params,
+            &defaults.removal,
+        )
+    };
+    match find() {
+        Some(_) => {
+            let mut mechanics_ms = Duration::ZERO;
+            let mut solved = (0, 0);
+            row(
+                "object removed: model without it",
+                median_ms(repeat, || {
+                    let gone = find().expect("found before");
+                    let edited = before_model.perceived.without(&gone);
+                    let t0 = Instant::now();
+                    let built = model::build(&edited, &next, &mechanics, &defaults);
+                    mechanics_ms = t0.elapsed();
+                    solved = (built.objects.len() - built.reused, built.objects.len());
+                    std::hint::black_box(stiction_service::removal::depth_after(
+                        &before_model.depth_m,
+                        removed,
+                        header.depth_scale_m,
+                        fx,
+                        &params.noise,
+                        &change_params,
+                    ));
+                    std::hint::black_box(built);
+                }),
+            );
+            println!(
+                "{:>40} | {:>9.3}   ({} of {} objects solved again)",
+                "  of which mechanics (last run)",
+                mechanics_ms.as_secs_f64() * 1e3,
+                solved.0,
+                solved.1
+            );
+        }
+        None => println!(
+            "{:>40} | not a removal alone, perception models it: {:?}",
+            "object removed: model without it",
+            stiction_service::removal::differences(
+                &before_model.depth_m,
+                &before_model.perceived.labels,
+                &before_model.perceived.objects,
+                removed,
+                header.depth_scale_m,
+                header.width as usize,
+                fx,
+                &params.noise,
+                &change_params,
+                &defaults.removal,
+            )
+        ),
+    }
     // The daemon's models along the whole removal sequence: each rebuilt against the one
     // before, solving every object or only those whose neighbourhood changed.
     let reuse = defaults;
@@ -203,18 +270,32 @@ fn main() {
         perception::analyze(&depth, &header, &rays, &params).unwrap()
     };
     let a0 = analyse(0);
-    let built = model::build(&a0, &Next::first(), &mechanics, &reuse);
+    let p0 = Perceived::of(&a0);
+    let built = model::build(&p0, &Next::first(), &mechanics, &reuse);
     let mut next_id = built.next_id;
     let frames = of_step(0).len();
-    let mut current = Snapshot::new(1, header, frames, a0.depth_m.clone(), built, Duration::ZERO);
+    let mut current = Snapshot::new(
+        1,
+        header,
+        frames,
+        a0.depth_m.clone(),
+        p0,
+        built,
+        Duration::ZERO,
+    );
     println!();
     println!(
         "rebuild's mechanics along the removal sequence, ms (median of {} runs)",
         repeat.min(3)
     );
     println!(
-        "{:>8} {:>8} | {:>12} {:>13} | {:>10}",
-        "removal", "objects", "every object", "changed only", "taken over"
+        "{:>8} {:>8} | {:>12} {:>13} | {:>10} | {:>24}",
+        "removal",
+        "objects",
+        "every object",
+        "changed only",
+        "taken over",
+        "without it: ms, solved"
     );
     let (mut all_ms, mut changed_ms, mut taken, mut total) = (0.0, 0.0, 0, 0);
     for k in 1..seq.steps.len() {
@@ -222,6 +303,7 @@ fn main() {
         if a.objects.is_empty() {
             break;
         }
+        let p = Perceived::of(&a);
         let known = current.known();
         let next = Next {
             version: k as u64 + 1,
@@ -231,14 +313,45 @@ fn main() {
             scales: Default::default(),
         };
         let every = median_ms(repeat.min(3), || {
-            std::hint::black_box(model::build(&a, &next, &mechanics, &off));
+            std::hint::black_box(model::build(&p, &next, &mechanics, &off));
         });
         let changed = median_ms(repeat.min(3), || {
-            std::hint::black_box(model::build(&a, &next, &mechanics, &reuse));
+            std::hint::black_box(model::build(&p, &next, &mechanics, &reuse));
         });
-        let built = model::build(&a, &next, &mechanics, &reuse);
+        let built = model::build(&p, &next, &mechanics, &reuse);
+        // The model without the object taken out, from the first frame after it.
+        let first = &of_step(k)[0].depth;
+        let judged = stiction_service::removal::differences(
+            &current.depth_m,
+            &current.perceived.labels,
+            &current.perceived.objects,
+            first,
+            header.depth_scale_m,
+            header.width as usize,
+            fx,
+            &params.noise,
+            &change_params,
+            &reuse.removal,
+        );
+        let without = match judged.removal(&reuse.removal) {
+            Some(gone) => {
+                let edited = current.perceived.without(&gone);
+                let mut solved = 0;
+                let (ms, _, _) = median_ms(repeat.min(3), || {
+                    let b = model::build(&edited, &next, &mechanics, &reuse);
+                    solved = b.objects.len() - b.reused;
+                    std::hint::black_box(b);
+                });
+                format!("{ms:.1}, {solved}/{}", edited.objects.len())
+            }
+            None => format!(
+                "no ({} of {} differ on it)",
+                judged.on + judged.beside,
+                judged.total
+            ),
+        };
         println!(
-            "{k:>8} {:>8} | {:>12.1} {:>13.1} | {:>10}",
+            "{k:>8} {:>8} | {:>12.1} {:>13.1} | {:>10} | {without:>24}",
             a.objects.len(),
             every.0,
             changed.0,
@@ -254,6 +367,7 @@ fn main() {
             header,
             of_step(k).len(),
             a.depth_m.clone(),
+            p,
             built,
             Duration::ZERO,
         );

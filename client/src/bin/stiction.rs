@@ -749,8 +749,8 @@ fn print_status(s: &StatusReport) {
         println!("model:      none yet");
     } else {
         println!(
-            "model:      version {} ({} frame(s) fused)",
-            s.model_version, s.model_frames
+            "model:      version {} ({} frame(s) fused; {} removal(s) modelled without perception)",
+            s.model_version, s.model_frames, s.removals_modelled
         );
     }
     println!(

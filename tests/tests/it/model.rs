@@ -570,7 +570,22 @@ fn measured_extractions_refine_the_density_and_friction_of_the_models_to_come() 
 #[test]
 fn a_removal_is_modelled_from_its_first_frame_then_refined_by_the_next() {
     // The default model: 5 frames fused, a quick model of the first frame that shows a
-    // change. (Pile 5: perception places the object taken out first within 10 cm.)
+    // change, here without perception (the frame shows an object taken out and nothing
+    // else).
+    removal_modelled_at_once_then_refined("", true);
+}
+
+#[test]
+fn a_removal_modelled_by_perception_is_modelled_from_its_first_frame_too() {
+    removal_modelled_at_once_then_refined("[model.removal]\nenabled = false\n", false);
+}
+
+/// Pile 5 through a daemon with `config`: its first removal is gone in the model of the
+/// first frame after it (built without perception when `without_perception`), and every
+/// other object keeps its id. With `without_perception`, the frames that follow refine that
+/// model (with perception, as either way), the object stays gone and the ids stay too.
+fn removal_modelled_at_once_then_refined(config: &str, without_perception: bool) {
+    // (Pile 5: perception places the object taken out first within 10 cm.)
     let dir = tempfile::tempdir().unwrap();
     let seq = stiction_tests::simulated_sequence(dir.path(), 5, 6, 6, true).unwrap();
     let frames = stiction_tests::sequence_frames(dir.path(), &seq);
@@ -580,7 +595,7 @@ fn a_removal_is_modelled_from_its_first_frame_then_refined_by_the_next() {
             .filter(|f| seq.steps[k].frames.contains(&f.header.sequence))
             .collect()
     };
-    let daemon = Daemon::start("quick", "");
+    let daemon = Daemon::start("quick", config);
     let client = daemon.client();
     let mut camera = stiction_tests::Camera::new(&daemon, frames[0].depth.len());
     let mut publish = |f: &stiction_client::recording::RecordedFrame| camera.show(f);
@@ -624,6 +639,7 @@ fn a_removal_is_modelled_from_its_first_frame_then_refined_by_the_next() {
     );
     // One frame after the removal: modelled from it alone, the object is gone.
     let step1 = of_step(1);
+    let edits = daemon.status().removals_modelled;
     publish(step1[0]);
     let quick = client
         .wait_for_version(v0, Duration::from_secs(60))
@@ -631,11 +647,31 @@ fn a_removal_is_modelled_from_its_first_frame_then_refined_by_the_next() {
         .body;
     let s = daemon.status();
     assert_eq!((s.model_version, s.model_frames), (quick, 1), "{s:?}");
+    assert_eq!(
+        s.removals_modelled - edits,
+        u64::from(without_perception),
+        "{s:?}"
+    );
     let after = client.objects(Duration::from_secs(2)).unwrap().body;
     assert!(
         !after.iter().any(|o| there.contains(&o.id)),
         "object {there:?} still there a frame after its removal"
     );
+    let placed: Vec<_> = before
+        .iter()
+        .filter(|b| !there.contains(&b.id))
+        .filter_map(|b| Some((b.id, stiction_tests::nearest_true(truth, b.centre_of_mass)?)))
+        .collect();
+    assert!(!placed.is_empty(), "no other object placed");
+    for (id, t) in &placed {
+        assert!(
+            after.iter().any(|o| o.id == *id),
+            "object {id} (true {t}) lost its id in the quick model"
+        );
+    }
+    if !without_perception {
+        return;
+    }
     // Frames of the same scene refine it, and it stays gone.
     let started = std::time::Instant::now();
     for f in step1[1..].iter().cycle() {
@@ -648,21 +684,10 @@ fn a_removal_is_modelled_from_its_first_frame_then_refined_by_the_next() {
     assert!(s.model_version > quick && s.model_frames == 5, "{s:?}");
     let refined = client.objects(Duration::from_secs(2)).unwrap().body;
     assert!(!refined.iter().any(|o| there.contains(&o.id)));
-    // Every other object the model placed on a true object keeps its id, in the quick
-    // model and in the refined one.
-    let mut others = 0;
-    for b in before.iter().filter(|b| !there.contains(&b.id)) {
-        let Some(t) = stiction_tests::nearest_true(truth, b.centre_of_mass) else {
-            continue;
-        };
-        others += 1;
-        for (name, model) in [("quick", &after), ("refined", &refined)] {
-            assert!(
-                model.iter().any(|o| o.id == b.id),
-                "object {} (true {t}) lost its id in the {name} model",
-                b.id
-            );
-        }
+    for (id, t) in &placed {
+        assert!(
+            refined.iter().any(|o| o.id == *id),
+            "object {id} (true {t}) lost its id in the refined model"
+        );
     }
-    assert!(others >= 1, "no other object placed");
 }
