@@ -851,19 +851,26 @@ fn work(
             // An object taken out and nothing else: the model without it, at once and
             // without perception; the frames that follow refine it.
             let taken_out = match &current {
-                Some(c) if !unchanged && same_view(&c.header, &frame.header) => removal::removed(
-                    &c.depth_m,
-                    &c.perceived.labels,
-                    &c.perceived.objects,
-                    &frame.depth,
-                    frame.header.depth_scale_m,
-                    frame.header.width as usize,
-                    frame.header.intrinsics.fx as f64,
-                    &perception.noise,
-                    &model.change,
-                    &model.removal,
-                )
-                .map(|gone| (c, gone)),
+                Some(c)
+                    if model.removal.enabled
+                        && !unchanged
+                        && same_view(&c.header, &frame.header) =>
+                {
+                    removal::differences(
+                        &c.depth_m,
+                        &c.perceived.labels,
+                        &c.perceived.objects,
+                        &frame.depth,
+                        frame.header.depth_scale_m,
+                        frame.header.width as usize,
+                        frame.header.intrinsics.fx as f64,
+                        &perception.noise,
+                        &model.change,
+                        &model.removal,
+                    )
+                    .removal(&model.removal)
+                    .map(|gone| (c, gone))
+                }
                 _ => None,
             };
             if let Some((c, gone)) = taken_out {

@@ -77,7 +77,7 @@ impl RemovalParams {
     }
 }
 
-/// How a frame differs from the model, as [`removed`] judges it.
+/// How a frame differs from the model ([`differences`]).
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct Differences {
     /// Pixels that differ.
@@ -94,9 +94,10 @@ pub struct Differences {
 }
 
 impl Differences {
-    /// The objects taken out, if that is all they show.
+    /// The objects taken out, if that is all they show (never when `params` disable it).
     pub fn removal(&self, params: &RemovalParams) -> Option<Vec<u32>> {
-        let ok = self.total > 0
+        let ok = params.enabled
+            && self.total > 0
             && !self.gone.is_empty()
             && self.nearer as f64 <= params.nearer * self.total as f64
             && (self.on + self.beside) as f64 >= params.within * self.total as f64;
@@ -104,43 +105,11 @@ impl Differences {
     }
 }
 
-/// The labels of the objects of the model that `frame` shows taken out, if that is all it
-/// shows (usually one; an object perception split in segments is several). `model_m` is
-/// the model's depth (m, NaN = none) and `labels` its objects' pixels; `frame` is in raw
-/// units of `depth_scale_m` (0 = none), all `width` wide, seen by a camera of focal length
-/// `fx`; `objects` are the model's.
-#[allow(clippy::too_many_arguments)]
-pub fn removed(
-    model_m: &[f32],
-    labels: &[u32],
-    objects: &[Object],
-    frame: &[u16],
-    depth_scale_m: f32,
-    width: usize,
-    fx: f64,
-    noise: &NoiseModel,
-    change: &ChangeParams,
-    params: &RemovalParams,
-) -> Option<Vec<u32>> {
-    if !params.enabled {
-        return None;
-    }
-    differences(
-        model_m,
-        labels,
-        objects,
-        frame,
-        depth_scale_m,
-        width,
-        fx,
-        noise,
-        change,
-        params,
-    )
-    .removal(params)
-}
-
-/// How `frame` differs from the model (see [`removed`]).
+/// How `frame` differs from the model: [`Differences::removal`] gives the objects taken
+/// out, if that is all it shows (usually one; an object perception split in segments is
+/// several). `model_m` is the model's depth (m, NaN = none), `labels` its objects' pixels
+/// and `objects` its objects; `frame` is in raw units of `depth_scale_m` (0 = none), all
+/// `width` wide, seen by a camera of focal length `fx`.
 #[allow(clippy::too_many_arguments)]
 pub fn differences(
     model_m: &[f32],
@@ -236,7 +205,7 @@ pub fn differences(
 }
 
 /// The depth a model edited by a removal compares the next frames with: `frame`'s where it
-/// differs from `model_m` as [`removed`] judges, the model's elsewhere.
+/// differs from `model_m` as [`differences`] judges, the model's elsewhere.
 pub fn depth_after(
     model_m: &[f32],
     frame: &[u16],
@@ -329,7 +298,7 @@ mod tests {
     }
 
     fn find(depth: &[f32], labels: &[u32], frame: &[u16]) -> Option<Vec<u32>> {
-        removed(
+        differences(
             depth,
             labels,
             &objects(),
@@ -341,6 +310,7 @@ mod tests {
             &ChangeParams::default(),
             &RemovalParams::default(),
         )
+        .removal(&RemovalParams::default())
     }
 
     #[test]
@@ -410,7 +380,7 @@ mod tests {
             enabled: false,
             ..Default::default()
         };
-        let r = removed(
+        let r = differences(
             &depth,
             &labels,
             &objects(),
@@ -422,6 +392,6 @@ mod tests {
             &ChangeParams::default(),
             &off,
         );
-        assert_eq!(r, None);
+        assert_eq!(r.removal(&off), None);
     }
 }

@@ -23,6 +23,19 @@ use stiction_service::mechanics::{self, MassIntervals, MechanicsParams, SearchPa
 use stiction_service::pile;
 use stiction_tests::mechanics_eval::{bench_models, wall};
 
+/// `run` timed `repeat` times, ms, fastest first.
+fn timed(repeat: usize, mut run: impl FnMut()) -> Vec<f64> {
+    let mut ms: Vec<f64> = (0..repeat)
+        .map(|_| {
+            let t0 = Instant::now();
+            run();
+            t0.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    ms.sort_by(f64::total_cmp);
+    ms
+}
+
 fn main() {
     let mut repeat = 5usize;
     let mut args = std::env::args().skip(1);
@@ -63,14 +76,9 @@ fn main() {
             solves
         };
         let solves = run();
-        let mut ms: Vec<f64> = (0..repeat)
-            .map(|_| {
-                let t0 = Instant::now();
-                run();
-                t0.elapsed().as_secs_f64() * 1e3
-            })
-            .collect();
-        ms.sort_by(f64::total_cmp);
+        let ms = timed(repeat, || {
+            run();
+        });
         println!(
             "{label:>28} | {:>6} {:>8} | {:>8.3} {:>8.3} {:>8.3} | {:>7}",
             model.bodies.len(),
@@ -128,14 +136,9 @@ fn main() {
             std::hint::black_box(a.ranking.len())
         };
         run();
-        let mut ms: Vec<f64> = (0..repeat)
-            .map(|_| {
-                let t0 = Instant::now();
-                run();
-                t0.elapsed().as_secs_f64() * 1e3
-            })
-            .collect();
-        ms.sort_by(f64::total_cmp);
+        let ms = timed(repeat, || {
+            run();
+        });
         let median = ms[ms.len() / 2];
         if threads == 1 {
             one_thread = median;
@@ -226,14 +229,9 @@ fn main() {
             .expect("a fit")
         };
         let f = fit();
-        let mut ms: Vec<f64> = (0..repeat)
-            .map(|_| {
-                let t0 = Instant::now();
-                std::hint::black_box(fit());
-                t0.elapsed().as_secs_f64() * 1e3
-            })
-            .collect();
-        ms.sort_by(f64::total_cmp);
+        let ms = timed(repeat, || {
+            std::hint::black_box(fit());
+        });
         println!(
             "{label:>28} | {:>8.3} {:>8.3} {:>8.3} | {:>6} {:>7.3}",
             ms[ms.len() / 2],

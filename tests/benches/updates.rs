@@ -192,8 +192,8 @@ fn main() {
     );
     // What the daemon does instead when the frame shows one object taken out and nothing
     // else ([model.removal]): the model without it, no perception.
-    let find = || {
-        stiction_service::removal::removed(
+    let judge = || {
+        stiction_service::removal::differences(
             &before_model.depth_m,
             &before_model.perceived.labels,
             &before_model.perceived.objects,
@@ -206,6 +206,7 @@ fn main() {
             &defaults.removal,
         )
     };
+    let find = || judge().removal(&defaults.removal);
     match find() {
         Some(_) => {
             let mut mechanics_ms = Duration::ZERO;
@@ -241,18 +242,7 @@ fn main() {
         None => println!(
             "{:>40} | not a removal alone, perception models it: {:?}",
             "object removed: model without it",
-            stiction_service::removal::differences(
-                &before_model.depth_m,
-                &before_model.perceived.labels,
-                &before_model.perceived.objects,
-                removed,
-                header.depth_scale_m,
-                header.width as usize,
-                fx,
-                &params.noise,
-                &change_params,
-                &defaults.removal,
-            )
+            judge()
         ),
     }
     // The daemon's models along the whole removal sequence: each rebuilt against the one
