@@ -682,12 +682,35 @@ fn removal_modelled_at_once_then_refined(config: &str, without_perception: bool)
     }
     let s = daemon.status();
     assert!(s.model_version > quick && s.model_frames == 5, "{s:?}");
+    println!(
+        "refined: model {} after the quick model {quick}",
+        s.model_version
+    );
     let refined = client.objects(Duration::from_secs(2)).unwrap().body;
     assert!(!refined.iter().any(|o| there.contains(&o.id)));
+    // Every object the refined model places on the same true object as before keeps its
+    // id (as in the camera-motion test: perception of other noisy frames may not find an
+    // object again, or find it as two, and then there is no id to keep).
+    let truth_after = &seq.steps[1].ground_truth;
+    let mut found_again = 0;
     for (id, t) in &placed {
+        let on_it: Vec<u64> = refined
+            .iter()
+            .filter(|o| stiction_tests::nearest_true(truth_after, o.centre_of_mass) == Some(*t))
+            .map(|o| o.id)
+            .collect();
+        if on_it.is_empty() {
+            println!("true object {t} (id {id} before) not placed by the refined model");
+            continue;
+        }
+        found_again += 1;
         assert!(
-            refined.iter().any(|o| o.id == *id),
-            "object {id} (true {t}) lost its id in the refined model"
+            on_it.contains(id),
+            "object {id} (true {t}) lost its id in the refined model: it is {on_it:?} now"
         );
     }
+    assert!(
+        found_again >= 1,
+        "the refined model places none of {placed:?}"
+    );
 }
