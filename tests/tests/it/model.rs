@@ -228,9 +228,10 @@ fn frames_that_cannot_be_modelled_are_counted_and_named_and_the_daemon_carries_o
     let (status, message) = refused.expect("the daemon names why it has no model");
     assert_eq!(status, ResponseStatus::NoModel);
     assert!(message.contains("support plane"), "{message}");
-    // Still answering.
-    let s = daemon.status();
-    assert_eq!(s.frames_accepted, 4);
+    // Still answering, and every frame taken in (the last may still be on its way when
+    // the refusal comes: the first two frames fused made it).
+    let s = daemon.status_when(Duration::from_secs(10), |s| s.frames_accepted >= 4);
+    assert_eq!(s.frames_accepted, 4, "{s:?}");
     assert_eq!(s.model_version, 0);
 }
 
