@@ -856,7 +856,7 @@ fn work(
                         && !unchanged
                         && same_view(&c.header, &frame.header) =>
                 {
-                    removal::differences(
+                    let d = removal::differences(
                         &c.depth_m,
                         &c.perceived.labels,
                         &c.perceived.objects,
@@ -867,13 +867,12 @@ fn work(
                         &perception.noise,
                         &model.change,
                         &model.removal,
-                    )
-                    .removal(&model.removal)
-                    .map(|gone| (c, gone))
+                    );
+                    d.removal(&model.removal).map(|gone| (c, gone, d))
                 }
                 _ => None,
             };
-            if let Some((c, gone)) = taken_out {
+            if let Some((c, gone, differences)) = taken_out {
                 let started = Instant::now();
                 window.clear();
                 refining = false;
@@ -891,14 +890,8 @@ fn work(
                         next_id = built.next_id;
                         version += 1;
                         let h = &frame.header;
-                        let depth_m = removal::depth_after(
-                            &c.depth_m,
-                            &frame.depth,
-                            h.depth_scale_m,
-                            h.intrinsics.fx as f64,
-                            &perception.noise,
-                            &model.change,
-                        );
+                        let depth_m =
+                            differences.depth_after(&c.depth_m, &frame.depth, h.depth_scale_m);
                         // Counted as a model of one frame, so that the frames that follow
                         // refine it with perception.
                         let snapshot = Snapshot::new(

@@ -80,8 +80,8 @@ impl RemovalParams {
 /// How a frame differs from the model ([`differences`]).
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct Differences {
-    /// Pixels that differ.
-    pub total: usize,
+    /// The pixels that differ (row-major indices).
+    pub pixels: Vec<usize>,
     /// Of them, those that came nearer.
     pub nearer: usize,
     /// The objects at least `gone` of whose pixels differ (an object perception split in
@@ -94,13 +94,29 @@ pub struct Differences {
 }
 
 impl Differences {
+    /// How many pixels differ.
+    pub fn total(&self) -> usize {
+        self.pixels.len()
+    }
+
+    /// The depth a model edited by a removal compares the next frames with: `frame`'s
+    /// (raw units of `depth_scale_m`) where it differs from `model_m`, the model's elsewhere.
+    pub fn depth_after(&self, model_m: &[f32], frame: &[u16], depth_scale_m: f32) -> Vec<f32> {
+        let mut depth = model_m.to_vec();
+        for &i in &self.pixels {
+            depth[i] = frame[i] as f32 * depth_scale_m;
+        }
+        depth
+    }
+
     /// The objects taken out, if that is all they show (never when `params` disable it).
     pub fn removal(&self, params: &RemovalParams) -> Option<Vec<u32>> {
+        let total = self.total();
         let ok = params.enabled
-            && self.total > 0
+            && total > 0
             && !self.gone.is_empty()
-            && self.nearer as f64 <= params.nearer * self.total as f64
-            && (self.on + self.beside) as f64 >= params.within * self.total as f64;
+            && self.nearer as f64 <= params.nearer * total as f64
+            && (self.on + self.beside) as f64 >= params.within * total as f64;
         ok.then(|| self.gone.clone())
     }
 }
@@ -141,7 +157,7 @@ pub fn differences(
     let mut farther = vec![0.0f64; n];
     // Differing pixels on no object, to be put on one within the margin.
     let mut stray = Vec::new();
-    let (mut total, mut nearer) = (0usize, 0usize);
+    let (mut pixels, mut nearer) = (Vec::new(), 0usize);
     for (i, ((&raw, &z), &l)) in frame.iter().zip(model_m).zip(labels).enumerate() {
         if raw == 0 || z.is_nan() || z <= 0.0 {
             continue;
@@ -153,7 +169,7 @@ pub fn differences(
         if !differs.at(now, z) {
             continue;
         }
-        total += 1;
+        pixels.push(i);
         nearer += usize::from(now < z);
         if object(l) {
             differ[l as usize] += 1;
@@ -196,37 +212,12 @@ pub fn differences(
         stray.iter().filter(|&&i| near_gone(i)).count()
     };
     Differences {
-        total,
+        pixels,
         nearer,
         gone,
         on,
         beside,
     }
-}
-
-/// The depth a model edited by a removal compares the next frames with: `frame`'s where it
-/// differs from `model_m` as [`differences`] judges, the model's elsewhere.
-pub fn depth_after(
-    model_m: &[f32],
-    frame: &[u16],
-    depth_scale_m: f32,
-    fx: f64,
-    noise: &NoiseModel,
-    change: &ChangeParams,
-) -> Vec<f32> {
-    let differs = Differs::new(noise, fx, change);
-    model_m
-        .iter()
-        .zip(frame)
-        .map(|(&z, &raw)| {
-            let now = raw as f32 * depth_scale_m;
-            if raw != 0 && z > 0.0 && differs.at(now, z) {
-                now
-            } else {
-                z
-            }
-        })
-        .collect()
 }
 
 /// Whether two depths differ beyond the noise, as [`crate::change`] judges a pixel.
@@ -297,7 +288,7 @@ mod tests {
             .collect()
     }
 
-    fn find(depth: &[f32], labels: &[u32], frame: &[u16]) -> Option<Vec<u32>> {
+    fn judge(depth: &[f32], labels: &[u32], frame: &[u16]) -> Differences {
         differences(
             depth,
             labels,
@@ -310,7 +301,10 @@ mod tests {
             &ChangeParams::default(),
             &RemovalParams::default(),
         )
-        .removal(&RemovalParams::default())
+    }
+
+    fn find(depth: &[f32], labels: &[u32], frame: &[u16]) -> Option<Vec<u32>> {
+        judge(depth, labels, frame).removal(&RemovalParams::default())
     }
 
     #[test]
@@ -327,14 +321,7 @@ mod tests {
         }
         assert_eq!(find(&depth, &labels, &raw(&gone)), Some(vec![2]));
         // The next frames are compared with the ground there, the model elsewhere.
-        let after = depth_after(
-            &depth,
-            &raw(&gone),
-            0.001,
-            400.0,
-            &NoiseModel::default(),
-            &ChangeParams::default(),
-        );
+        let after = judge(&depth, &labels, &raw(&gone)).depth_after(&depth, &raw(&gone), 0.001);
         assert_eq!((after[15 * 40 + 25], after[15 * 40 + 10]), (1.6, 1.4));
         // The model's depth blurred its edge a pixel into the ground, which now shows
         // farther: still object 2.

@@ -206,35 +206,32 @@ fn main() {
             &defaults.removal,
         )
     };
-    let find = || judge().removal(&defaults.removal);
-    match find() {
+    match judge().removal(&defaults.removal) {
         Some(_) => {
-            let mut mechanics_ms = Duration::ZERO;
+            let mut build_ms = Duration::ZERO;
             let mut solved = (0, 0);
             row(
                 "object removed: model without it",
                 median_ms(repeat, || {
-                    let gone = find().expect("found before");
+                    let judged = judge();
+                    let gone = judged.removal(&defaults.removal).expect("found before");
                     let edited = before_model.perceived.without(&gone);
                     let t0 = Instant::now();
                     let built = model::build(&edited, &next, &mechanics, &defaults);
-                    mechanics_ms = t0.elapsed();
+                    build_ms = t0.elapsed();
                     solved = (built.objects.len() - built.reused, built.objects.len());
-                    std::hint::black_box(stiction_service::removal::depth_after(
+                    std::hint::black_box(judged.depth_after(
                         &before_model.depth_m,
                         removed,
                         header.depth_scale_m,
-                        fx,
-                        &params.noise,
-                        &change_params,
                     ));
                     std::hint::black_box(built);
                 }),
             );
             println!(
                 "{:>40} | {:>9.3}   ({} of {} objects solved again)",
-                "  of which mechanics (last run)",
-                mechanics_ms.as_secs_f64() * 1e3,
+                "  of which build: ids, mechanics (last)",
+                build_ms.as_secs_f64() * 1e3,
                 solved.0,
                 solved.1
             );
@@ -337,7 +334,7 @@ fn main() {
             None => format!(
                 "no ({} of {} differ on it)",
                 judged.on + judged.beside,
-                judged.total
+                judged.total()
             ),
         };
         println!(

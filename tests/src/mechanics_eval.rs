@@ -396,9 +396,7 @@ pub fn end_to_end(
             out.unmatched += 1;
             continue;
         };
-        if let Some(o) = objects.iter().find(|o| o.label == labels[k]) {
-            out.hidden.insert(id, o.hidden);
-        }
+        out.hidden.insert(id, objects[k].hidden);
         let mut built = problem(&model, k, params, truth.cap_n);
         for b in truth.breakaway.iter().filter(|b| b.object as u16 == id) {
             let got = match &mut built {
@@ -422,22 +420,15 @@ pub fn end_to_end(
         .take(3)
         .map(|&k| {
             let a = assessed.assessments[k].as_ref().ok();
+            // Body k is object k (`pile::model_of`).
+            let o = &objects[k];
             Ranked {
                 truth: true_of(assessed.labels[k]),
                 kg: masses.expected[k],
                 newtons: a.and_then(|a| a.newtons[1]),
-                hidden: objects
-                    .iter()
-                    .find(|o| o.label == assessed.labels[k])
-                    .map_or(f64::NAN, |o| o.hidden),
-                seen_m2: objects
-                    .iter()
-                    .find(|o| o.label == assessed.labels[k])
-                    .map_or(f64::NAN, |o| o.seen_m2),
-                size: objects
-                    .iter()
-                    .find(|o| o.label == assessed.labels[k])
-                    .map_or((0, [0.0; 3]), |o| (o.pixels, o.box_size)),
+                hidden: o.hidden,
+                seen_m2: o.seen_m2,
+                size: (o.pixels, o.box_size),
                 relaxed: a.is_some_and(|a| a.relaxed),
                 feasible: a.is_some_and(|a| a.feasible(&params.limits)),
             }
