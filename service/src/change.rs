@@ -73,6 +73,49 @@ impl ChangeParams {
     }
 }
 
+/// `[model.region]`: when a change is modelled by perceiving its region again, rather
+/// than the whole frame ([`crate::perception::region`]).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RegionParams {
+    /// Whether a changed region is perceived again alone.
+    pub enabled: bool,
+    /// The pixels this close to a changed pixel are in the region, and so is every object
+    /// they reach, whole.
+    pub margin_px: usize,
+    /// A region larger than this share of the image is perceived whole instead.
+    pub max_share: f64,
+}
+
+impl Default for RegionParams {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            margin_px: 4,
+            max_share: 0.5,
+        }
+    }
+}
+
+impl RegionParams {
+    /// Checks the numbers: the error names the key.
+    pub fn check(&self) -> Result<(), (String, String)> {
+        if self.margin_px > 64 {
+            return Err((
+                "margin_px".into(),
+                format!("must be at most 64, got {}", self.margin_px),
+            ));
+        }
+        if !(self.max_share.is_finite() && (0.0..=1.0).contains(&self.max_share)) {
+            return Err((
+                "max_share".into(),
+                format!("must be a share between 0 and 1, got {}", self.max_share),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// What changed.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct Change {
@@ -139,6 +182,56 @@ pub fn compare(
     change
 }
 
+/// The pixels (row-major, `width` wide) that differ from the model inside `change`'s changed
+/// tiles, by [`compare`]'s arguments: where the frame shows a change, without the noise
+/// pixels that differ here and there in tiles that did not change.
+#[allow(clippy::too_many_arguments)]
+pub fn changed_pixels(
+    model_m: &[f32],
+    frame: &[u16],
+    depth_scale_m: f32,
+    width: usize,
+    fx: f64,
+    noise: &NoiseModel,
+    params: &ChangeParams,
+    change: &Change,
+) -> Vec<bool> {
+    let mut out = vec![false; frame.len()];
+    let height = frame.len() / width.max(1);
+    let t = params.tile_px;
+    let differs = Differs::new(noise, fx, params);
+    for &(tc, tr) in &change.changed {
+        for v in tr * t..((tr + 1) * t).min(height) {
+            for u in tc * t..((tc + 1) * t).min(width) {
+                let i = v * width + u;
+                let (raw, z) = (frame[i], model_m[i]);
+                out[i] = raw != 0 && z > 0.0 && differs.at(raw as f32 * depth_scale_m, z);
+            }
+        }
+    }
+    out
+}
+
+/// Whether two depths differ beyond the noise, as [`compare`] judges a pixel.
+pub(crate) struct Differs {
+    /// σ(z) · sigmas = k z².
+    k: f32,
+    min_m: f32,
+}
+
+impl Differs {
+    pub(crate) fn new(noise: &NoiseModel, fx: f64, change: &ChangeParams) -> Self {
+        Self {
+            k: (noise.sigma_m(1.0, fx) * change.sigmas) as f32,
+            min_m: change.min_m as f32,
+        }
+    }
+
+    pub(crate) fn at(&self, now: f32, model: f32) -> bool {
+        (now - model).abs() > (self.k * model * model).max(self.min_m)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -174,6 +267,12 @@ mod tests {
         }
         let c = compare(&model, &frame, 0.001, 64, 400.0, &noise, &p);
         assert_eq!(c.changed, vec![(1, 1)], "{c:?}");
+        // Its pixels are the changed ones; the noise elsewhere is not.
+        let changed = changed_pixels(&model, &frame, 0.001, 64, 400.0, &noise, &p, &c);
+        let expected: Vec<bool> = (0..64 * 48)
+            .map(|i| (20..30).contains(&(i % 64)) && (20..30).contains(&(i / 64)))
+            .collect();
+        assert_eq!(changed, expected);
         // Holes are neither change nor sameness.
         let holes = vec![0u16; frame.len()];
         let c = compare(&model, &holes, 0.001, 64, 400.0, &noise, &p);

@@ -45,14 +45,17 @@ use stiction_shared::services::{self, Access};
 use stiction_shared::{FrameHeader, ModelSummary, PROTOCOL_VERSION, ServiceNames};
 use tracing::{debug, warn};
 
-use crate::change::{ChangeParams, compare};
+use crate::change::{self, Change, ChangeParams, RegionParams, compare};
 use crate::identity;
 pub use crate::identity::{IdentityParams, Known};
 use crate::mechanics::{self, Assessment, Limits, MechanicsParams};
 use crate::perception::contacts::{self, ObjectContact, With};
 use crate::perception::deproject::RayTable;
 use crate::perception::objects::Object;
+use crate::perception::plane::Plane;
+use crate::perception::region::{self, Prior};
 use crate::perception::segment;
+use crate::perception::world::Transform;
 use crate::perception::{self, Analysis, PerceptionParams};
 use crate::pile::{self, PileMechanics};
 use crate::refine::{RefineParams, Scales};
@@ -80,6 +83,8 @@ pub struct ModelParams {
     pub refine: RefineParams,
     /// When a change is an object taken out, modelled without perception.
     pub removal: RemovalParams,
+    /// When a change is modelled by perceiving its region again.
+    pub region: RegionParams,
 }
 
 impl Default for ModelParams {
@@ -92,6 +97,7 @@ impl Default for ModelParams {
             identity: IdentityParams::default(),
             refine: RefineParams::default(),
             removal: RemovalParams::default(),
+            region: RegionParams::default(),
         }
     }
 }
@@ -128,7 +134,10 @@ impl ModelParams {
             .map_err(|(key, reason)| (format!("refine.{key}"), reason))?;
         self.removal
             .check()
-            .map_err(|(key, reason)| (format!("removal.{key}"), reason))
+            .map_err(|(key, reason)| (format!("removal.{key}"), reason))?;
+        self.region
+            .check()
+            .map_err(|(key, reason)| (format!("region.{key}"), reason))
     }
 }
 
@@ -384,8 +393,8 @@ pub struct Built {
     pub mechanics_time: Duration,
 }
 
-/// What a model is built from: perception's objects and their contacts, and the labels of
-/// the pixels they were found in.
+/// What a model is built from: perception's objects and their contacts, the labels of the
+/// pixels they were found in, and what perceiving a region of it again needs.
 #[derive(Debug, Clone, Default)]
 pub struct Perceived {
     /// The objects.
@@ -395,16 +404,35 @@ pub struct Perceived {
     /// Per pixel of the frame, the object seen there (its label) or
     /// [`crate::perception::segment::NONE`] / [`crate::perception::segment::GROUND`].
     pub labels: Vec<u32>,
+    /// Per pixel, the surface normal (world frame; NaN off the objects).
+    pub normals: Vec<[f32; 3]>,
+    /// The pose and the support plane they were found with (none for a model built
+    /// otherwise, as in tests).
+    pub scene: Option<(Transform, Plane)>,
+    /// The pixels perceived from fewer frames than the rest since the model was last
+    /// perceived whole from `fuse_frames` frames: a region perceived again, or a removal.
+    /// The frames that refine the model perceive these again. None when the whole model
+    /// was perceived from the same frames.
+    pub unrefined: Option<Vec<bool>>,
 }
 
 impl Perceived {
     /// What `analysis` found.
     pub fn of(analysis: &Analysis) -> Self {
-        Self {
-            objects: analysis.objects.clone(),
-            contacts: analysis.contacts.clone(),
-            labels: analysis.segmentation.labels.clone(),
-        }
+        Self::from(analysis.clone())
+    }
+
+    /// The model's part that perceiving a region again keeps, with its `depth_m`; none
+    /// without a pose and plane.
+    pub fn prior<'a>(&'a self, depth_m: &'a [f32]) -> Option<Prior<'a>> {
+        let (world_from_camera, ground) = self.scene?;
+        Some(Prior {
+            world_from_camera,
+            ground,
+            depth_m,
+            normals: &self.normals,
+            labels: &self.labels,
+        })
     }
 
     /// The same without the objects `gone` (labels) and their contacts, their pixels
@@ -429,6 +457,22 @@ impl Perceived {
                 .iter()
                 .map(|&l| if kept(l) { l } else { segment::NONE })
                 .collect(),
+            normals: self.normals.clone(),
+            scene: self.scene,
+            unrefined: self.unrefined.clone(),
+        }
+    }
+}
+
+impl From<Analysis> for Perceived {
+    fn from(a: Analysis) -> Self {
+        Self {
+            objects: a.objects,
+            contacts: a.contacts,
+            labels: a.segmentation.labels,
+            normals: a.normals,
+            scene: Some((a.world_from_camera, a.ground)),
+            unrefined: None,
         }
     }
 }
@@ -834,28 +878,18 @@ fn work(
             // Whether it shows the current model's scene: same camera and pose, nothing
             // changed beyond the noise, and no prior refined since.
             let current = shared.current.read().ok().and_then(|c| c.clone());
+            let change = current
+                .as_ref()
+                .filter(|c| same_view(&c.header, &frame.header))
+                .map(|c| changed_tiles(c, &frame, perception, model));
             let unchanged = current.as_ref().is_some_and(|current| {
                 shared.scales.lock().is_ok_and(|s| *s == current.scales)
-                    && same_view(&current.header, &frame.header)
-                    && compare(
-                        &current.depth_m,
-                        &frame.depth,
-                        frame.header.depth_scale_m,
-                        frame.header.width as usize,
-                        frame.header.intrinsics.fx as f64,
-                        &perception.noise,
-                        &model.change,
-                    )
-                    .none()
+                    && change.as_ref().is_some_and(Change::none)
             });
             // An object taken out and nothing else: the model without it, at once and
             // without perception; the frames that follow refine it.
-            let taken_out = match &current {
-                Some(c)
-                    if model.removal.enabled
-                        && !unchanged
-                        && same_view(&c.header, &frame.header) =>
-                {
+            let taken_out = match (&current, &change) {
+                (Some(c), Some(change)) if model.removal.enabled && !unchanged => {
                     let d = removal::differences(
                         &c.depth_m,
                         &c.perceived.labels,
@@ -868,15 +902,24 @@ fn work(
                         &model.change,
                         &model.removal,
                     );
-                    d.removal(&model.removal).map(|gone| (c, gone, d))
+                    d.removal(&model.removal).map(|gone| (c, gone, d, change))
                 }
                 _ => None,
             };
-            if let Some((c, gone, differences)) = taken_out {
+            if let Some((c, gone, differences, change)) = taken_out {
                 let started = Instant::now();
                 window.clear();
                 refining = false;
-                let edited = c.perceived.without(&gone);
+                let mut edited = c.perceived.without(&gone);
+                if model.region.enabled {
+                    // What the frames that refine it perceive again: the change, and where
+                    // the objects taken out were.
+                    let mut changed = changed_pixels(c, &frame, change, perception, model);
+                    for (m, l) in changed.iter_mut().zip(&c.perceived.labels) {
+                        *m |= gone.contains(l);
+                    }
+                    edited.unrefined = Some(changed);
+                }
                 let known = known_now(Some(c), &registry, shared);
                 let next = Next {
                     version: version + 1,
@@ -945,6 +988,7 @@ fn work(
                 continue;
             }
         }
+        let refine = refining;
         refining = false;
         let started = Instant::now();
         let header = window.last().expect("a gathered frame").header;
@@ -966,14 +1010,25 @@ fn work(
         let rays_now = rays.as_ref().expect("built");
         let previous = shared.current.read().ok().and_then(|c| c.clone());
         let known = known_now(previous.as_deref(), &registry, shared);
+        // Only the changed region perceived again, when the model is of the same view.
+        let last = window.last().expect("a gathered frame");
+        let regional = previous.as_deref().and_then(|p| {
+            let region = changed_region(p, last, refine, perception, model)?;
+            Some((p.perceived.prior(&p.depth_m)?, region))
+        });
         let built = guarded(|| {
-            let a = perception::analyze(&depth, &header, rays_now, perception)
-                .map_err(|e| e.to_string())?;
-            let perceived = Perceived {
-                objects: a.objects,
-                contacts: a.contacts,
-                labels: a.segmentation.labels,
-            };
+            let mut a = match &regional {
+                Some((prior, region)) => {
+                    region::reanalyze(&depth, &header, rays_now, perception, prior, region)
+                }
+                None => perception::analyze(&depth, &header, rays_now, perception),
+            }
+            .map_err(|e| e.to_string())?;
+            let depth_m = std::mem::take(&mut a.depth_m);
+            let mut perceived = Perceived::from(a);
+            if !refine {
+                perceived.unrefined = regional.as_ref().map(|(_, region)| region.clone());
+            }
             let next = Next {
                 version: version + 1,
                 first_new_id: next_id,
@@ -982,7 +1037,7 @@ fn work(
                 scales: shared.scales.lock().map(|s| *s).unwrap_or_default(),
             };
             let b = build(&perceived, &next, mechanics, model);
-            Ok((a.depth_m, perceived, b))
+            Ok((depth_m, perceived, b))
         });
         window.clear();
         let (depth_m, perceived, built) = match built {
@@ -1014,6 +1069,82 @@ fn work(
             return;
         }
     }
+}
+
+/// The tiles of `frame` that changed from `model`'s depth.
+fn changed_tiles(
+    model: &Snapshot,
+    frame: &Frame,
+    perception: &PerceptionParams,
+    params: &ModelParams,
+) -> Change {
+    let h = &frame.header;
+    compare(
+        &model.depth_m,
+        &frame.depth,
+        h.depth_scale_m,
+        h.width as usize,
+        h.intrinsics.fx as f64,
+        &perception.noise,
+        &params.change,
+    )
+}
+
+/// The pixels of `frame` that differ from `model`'s depth in the tiles of `change`.
+fn changed_pixels(
+    model: &Snapshot,
+    frame: &Frame,
+    change: &Change,
+    perception: &PerceptionParams,
+    params: &ModelParams,
+) -> Vec<bool> {
+    let h = &frame.header;
+    change::changed_pixels(
+        &model.depth_m,
+        &frame.depth,
+        h.depth_scale_m,
+        h.width as usize,
+        h.intrinsics.fx as f64,
+        &perception.noise,
+        &params.change,
+        change,
+    )
+}
+
+/// The region of `previous` to perceive again for a model ending with `last` (its frames
+/// of the same view): for a model that refines `previous` (`refine`), what `previous`
+/// perceived from fewer frames; else also what `last` changed. None when the whole frame
+/// is to be perceived: regions disabled, another view, no pose and plane kept, a refine of
+/// a model perceived whole, or a region over `max_share` of the image.
+fn changed_region(
+    previous: &Snapshot,
+    last: &Frame,
+    refine: bool,
+    perception: &PerceptionParams,
+    params: &ModelParams,
+) -> Option<Vec<bool>> {
+    let p = &params.region;
+    if !p.enabled
+        || !same_view(&previous.header, &last.header)
+        || previous.perceived.scene.is_none()
+    {
+        return None;
+    }
+    let unrefined = previous.perceived.unrefined.as_ref();
+    let changed = if refine {
+        unrefined?.clone()
+    } else {
+        let change = changed_tiles(previous, last, perception, params);
+        let mut changed = changed_pixels(previous, last, &change, perception, params);
+        if let Some(u) = unrefined {
+            changed.iter_mut().zip(u).for_each(|(c, &u)| *c |= u);
+        }
+        changed
+    };
+    let width = last.header.width as usize;
+    let region = region::grow(&previous.perceived.labels, &changed, width, p.margin_px);
+    let share = region.iter().filter(|&&r| r).count() as f64 / region.len().max(1) as f64;
+    (share <= p.max_share).then_some(region)
 }
 
 /// The previous model's objects, or at start (no `previous`) the registry's, minus those

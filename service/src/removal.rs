@@ -13,7 +13,7 @@
 
 use serde::Deserialize;
 
-use crate::change::ChangeParams;
+use crate::change::{ChangeParams, Differs};
 use crate::perception::NoiseModel;
 use crate::perception::objects::Object;
 use crate::perception::segment::{GROUND, NONE};
@@ -217,26 +217,6 @@ pub fn differences(
         gone,
         on,
         beside,
-    }
-}
-
-/// Whether two depths differ beyond the noise, as [`crate::change`] judges a pixel.
-struct Differs {
-    /// σ(z) · sigmas = k z².
-    k: f32,
-    min_m: f32,
-}
-
-impl Differs {
-    fn new(noise: &NoiseModel, fx: f64, change: &ChangeParams) -> Self {
-        Self {
-            k: (noise.sigma_m(1.0, fx) * change.sigmas) as f32,
-            min_m: change.min_m as f32,
-        }
-    }
-
-    fn at(&self, now: f32, model: f32) -> bool {
-        (now - model).abs() > (self.k * model * model).max(self.min_m)
     }
 }
 

@@ -25,6 +25,7 @@ pub mod fuse;
 mod merge;
 pub mod objects;
 pub mod plane;
+pub mod region;
 pub mod segment;
 pub mod world;
 
@@ -247,6 +248,9 @@ pub enum PerceptionError {
     /// The ray table is for another camera.
     #[error("the ray table is for another camera or size than the frame's")]
     Rays,
+    /// The model a region is perceived again in is of another image size than the frame.
+    #[error("the model to perceive a region again in is of another image size than the frame")]
+    Prior,
 }
 
 /// What one analysis found.
@@ -260,6 +264,8 @@ pub struct Analysis {
     pub depth_m: Vec<f32>,
     /// The points, world frame (NaN = no data).
     pub points: Vec<[f32; 3]>,
+    /// Per-pixel unit normals of the object candidates, world frame (NaN elsewhere).
+    pub normals: Vec<[f32; 3]>,
     /// Labels per pixel.
     pub segmentation: Segmentation,
     /// The objects.
@@ -272,21 +278,50 @@ pub struct Analysis {
     pub timings: Vec<(&'static str, Duration)>,
 }
 
-/// Analyses `frames` (z16, all of one still scene, described by `header`; one frame or
-/// several to fuse), with `rays` the table of the header's intrinsics.
-pub fn analyze(
+/// Time per stage, lap by lap.
+struct Laps {
+    clock: Instant,
+    timings: Vec<(&'static str, Duration)>,
+}
+
+impl Laps {
+    fn start() -> Self {
+        Self {
+            clock: Instant::now(),
+            timings: Vec::new(),
+        }
+    }
+
+    /// Ends the stage `name`.
+    fn lap(&mut self, name: &'static str) {
+        let now = Instant::now();
+        self.timings.push((name, now - self.clock));
+        self.clock = now;
+    }
+}
+
+/// The stages up to the world frame: smoothed depth, world points, which of them are in
+/// the workspace, and the view they were seen in.
+struct Cloud {
+    world_from_camera: Transform,
+    depth_m: Vec<f32>,
+    points: Vec<[f32; 3]>,
+    view: View,
+}
+
+/// Fuses and smooths `frames`, and deprojects them into the world frame: by the header's
+/// pose, else by `known` (the pose of an earlier analysis of the same view), else found
+/// from the ground. With `kept` = (depth, region), the smoothed depth outside the region
+/// is that depth.
+fn cloud(
     frames: &[&[u16]],
     header: &FrameHeader,
     rays: &RayTable,
     params: &PerceptionParams,
-) -> Result<Analysis, PerceptionError> {
-    let mut timings = Vec::new();
-    let mut clock = Instant::now();
-    let mut lap = |name: &'static str, timings: &mut Vec<(&'static str, Duration)>| {
-        let now = Instant::now();
-        timings.push((name, now - clock));
-        clock = now;
-    };
+    known: Option<Transform>,
+    kept: Option<(&[f32], &[bool])>,
+    laps: &mut Laps,
+) -> Result<Cloud, PerceptionError> {
     if !rays.matches(&header.intrinsics, header.width, header.height) {
         return Err(PerceptionError::Rays);
     }
@@ -298,7 +333,7 @@ pub fn analyze(
         &params.noise,
         &params.fusion,
     )?;
-    lap("fuse", &mut timings);
+    laps.lap("fuse");
     let mut view = View {
         width: header.width as usize,
         height: header.height as usize,
@@ -308,55 +343,74 @@ pub fn analyze(
         frames: frames.len(),
     };
     let seg = &params.segment;
-    let depth_m = segment::smooth(
+    let mut depth_m = segment::smooth(
         &raw.depth_m,
         &view,
         seg.smoothing_radius,
         seg.smoothing_sigmas,
     );
-    lap("smooth", &mut timings);
+    if let Some((kept, region)) = kept {
+        for ((z, &k), &r) in depth_m.iter_mut().zip(kept).zip(region) {
+            if !r {
+                *z = k;
+            }
+        }
+    }
+    laps.lap("smooth");
     let mut points = Vec::new();
     rays.deproject_m(&depth_m, &mut points);
-    lap("deproject", &mut timings);
-    let world_from_camera = match header.pose() {
-        Some(pose) => Transform::from_pose(&pose),
-        None => {
+    laps.lap("deproject");
+    let world_from_camera = match (header.pose(), known) {
+        (Some(pose), _) => Transform::from_pose(&pose),
+        (None, Some(known)) => known,
+        (None, None) => {
             let fit = plane::fit(&points, [0.0; 3], None, fx, &params.noise, &params.plane)?;
             world::auto_world_from_camera(&fit.plane)
         }
     };
     world_from_camera.apply_all(&mut points);
     view.eye = world_from_camera.apply([0.0; 3]);
-    lap("world", &mut timings);
-    let (inside, cropped): (Vec<bool>, Vec<[f32; 3]>) = points
+    laps.lap("world");
+    Ok(Cloud {
+        world_from_camera,
+        depth_m,
+        points,
+        view,
+    })
+}
+
+/// The points inside the workspace (the others NaN), and which they are.
+fn crop(points: &[[f32; 3]], workspace: &Workspace) -> (Vec<bool>, Vec<[f32; 3]>) {
+    points
         .iter()
         .map(|&p| {
-            if !p[0].is_nan() && params.workspace.contains(p) {
+            if !p[0].is_nan() && workspace.contains(p) {
                 (true, p)
             } else {
                 (false, [f32::NAN; 3])
             }
         })
-        .unzip();
-    lap("crop", &mut timings);
-    let ground = plane::fit(
-        &cropped,
-        view.eye,
-        Some([0.0, 0.0, 1.0]),
-        fx,
-        &params.noise,
-        &params.plane,
-    )?
-    .plane;
-    lap("plane", &mut timings);
-    let object = segment::candidates(&depth_m, &points, &ground, &inside, &view, seg);
-    let normals = segment::normals(&points, &depth_m, &object, &view, seg);
-    lap("normals", &mut timings);
-    let segmentation = segment::segment(&depth_m, &points, &normals, &object, &inside, &view, seg);
-    lap("segment", &mut timings);
+        .unzip()
+}
+
+/// The stages after segmentation: the objects, their contacts, and what of them is hidden.
+fn finish(
+    cloud: Cloud,
+    ground: Plane,
+    normals: Vec<[f32; 3]>,
+    segmentation: Segmentation,
+    params: &PerceptionParams,
+    mut laps: Laps,
+) -> Analysis {
+    let Cloud {
+        world_from_camera,
+        depth_m,
+        points,
+        view,
+    } = cloud;
     let (mut objects, columns) =
         objects::describe(&segmentation, &points, &ground, &params.objects);
-    lap("objects", &mut timings);
+    laps.lap("objects");
     let contacts = contacts::find(
         &segmentation.labels,
         &points,
@@ -367,7 +421,7 @@ pub fn analyze(
         &ground,
         &params.contacts,
     );
-    lap("contacts", &mut timings);
+    laps.lap("contacts");
     let touching: rustc_hash::FxHashSet<(u32, u32)> = contacts
         .iter()
         .filter_map(|c| match c.with {
@@ -386,16 +440,50 @@ pub fn analyze(
     for o in &mut objects {
         o.hidden = hidden.get(o.label as usize).copied().unwrap_or(0.0);
     }
-    lap("hidden", &mut timings);
-    Ok(Analysis {
+    laps.lap("hidden");
+    Analysis {
         world_from_camera,
         ground,
         depth_m,
         points,
+        normals,
         segmentation,
         objects,
         columns,
         contacts,
-        timings,
-    })
+        timings: laps.timings,
+    }
+}
+
+/// Analyses `frames` (z16, all of one still scene, described by `header`; one frame or
+/// several to fuse), with `rays` the table of the header's intrinsics.
+pub fn analyze(
+    frames: &[&[u16]],
+    header: &FrameHeader,
+    rays: &RayTable,
+    params: &PerceptionParams,
+) -> Result<Analysis, PerceptionError> {
+    let mut laps = Laps::start();
+    let cloud = cloud(frames, header, rays, params, None, None, &mut laps)?;
+    let (inside, cropped) = crop(&cloud.points, &params.workspace);
+    laps.lap("crop");
+    let view = &cloud.view;
+    let ground = plane::fit(
+        &cropped,
+        view.eye,
+        Some([0.0, 0.0, 1.0]),
+        view.fx,
+        &params.noise,
+        &params.plane,
+    )?
+    .plane;
+    laps.lap("plane");
+    let seg = &params.segment;
+    let (depth_m, points) = (&cloud.depth_m, &cloud.points);
+    let object = segment::candidates(depth_m, points, &ground, &inside, view, seg);
+    let normals = segment::normals(points, depth_m, &object, view, seg);
+    laps.lap("normals");
+    let segmentation = segment::segment(depth_m, points, &normals, &object, &inside, view, seg);
+    laps.lap("segment");
+    Ok(finish(cloud, ground, normals, segmentation, params, laps))
 }
