@@ -227,6 +227,7 @@ impl State {
             friction_scale: scales.friction,
             observations: self.observed.each_ref().map(|o| o.len() as u64),
             removals_modelled: self.modeller.removals_modelled(),
+            regions_modelled: self.modeller.regions_modelled(),
         }
     }
 

@@ -592,6 +592,8 @@ struct Shared {
     unchanged: AtomicU64,
     /// Models built without perception: a removal and nothing else.
     removals_modelled: AtomicU64,
+    /// Models built by perceiving a changed region only.
+    regions_modelled: AtomicU64,
     /// Objects reported taken out: their ids are never given again.
     extracted: Mutex<Vec<u64>>,
     /// The prior scales the next model is built with.
@@ -739,6 +741,11 @@ impl Modeller {
     /// nothing else.
     pub fn removals_modelled(&self) -> u64 {
         self.shared.removals_modelled.load(Ordering::Relaxed)
+    }
+
+    /// Models built by perceiving a changed region only ([`region_to_perceive`]).
+    pub fn regions_modelled(&self) -> u64 {
+        self.shared.regions_modelled.load(Ordering::Relaxed)
     }
 
     /// Frame sets that could not be modelled, and the last reason.
@@ -1013,7 +1020,7 @@ fn work(
         // Only the changed region perceived again, when the model is of the same view.
         let last = window.last().expect("a gathered frame");
         let regional = previous.as_deref().and_then(|p| {
-            let region = changed_region(p, last, refine, perception, model)?;
+            let region = region_to_perceive(p, last, refine, perception, model)?;
             Some((p.perceived.prior(&p.depth_m)?, region))
         });
         let built = guarded(|| {
@@ -1026,7 +1033,9 @@ fn work(
             .map_err(|e| e.to_string())?;
             let depth_m = std::mem::take(&mut a.depth_m);
             let mut perceived = Perceived::from(a);
-            if !refine {
+            // A region perceived from fewer frames than the rest is perceived again by the
+            // frames that refine the model.
+            if fused < model.fuse_frames {
                 perceived.unrefined = regional.as_ref().map(|(_, region)| region.clone());
             }
             let next = Next {
@@ -1050,6 +1059,9 @@ fn work(
         next_id = built.next_id;
         let reused = built.reused;
         version += 1;
+        if regional.is_some() {
+            shared.regions_modelled.fetch_add(1, Ordering::Relaxed);
+        }
         let snapshot = Snapshot::new(
             version,
             header,
@@ -1116,7 +1128,7 @@ fn changed_pixels(
 /// perceived from fewer frames; else also what `last` changed. None when the whole frame
 /// is to be perceived: regions disabled, another view, no pose and plane kept, a refine of
 /// a model perceived whole, or a region over `max_share` of the image.
-fn changed_region(
+pub fn region_to_perceive(
     previous: &Snapshot,
     last: &Frame,
     refine: bool,

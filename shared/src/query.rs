@@ -280,6 +280,9 @@ pub struct StatusReport {
     /// Models built without perception, from frames that showed objects of the model taken
     /// out and nothing else (`[model.removal]`).
     pub removals_modelled: u64,
+    /// Models built by perceiving only the region of the image that changed, the rest of
+    /// the model standing (`[model.region]`).
+    pub regions_modelled: u64,
 }
 
 impl StatusReport {

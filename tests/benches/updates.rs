@@ -4,7 +4,9 @@
 //! object, or (as the daemon does) only of those whose neighbourhood changed, the others
 //! keeping their assessment ([`stiction_service::reuse`]). Then the quick model the daemon
 //! builds from the first frame after the removal (`[model] quick_frames = 1`): perception of
-//! that frame, ids against the model before, and mechanics where the neighbourhood changed.
+//! that frame, ids against the model before, and mechanics where the neighbourhood changed;
+//! the same with only the region that changed perceived again ([model.region]); and the
+//! model without the object, no perception ([model.removal]).
 //!
 //!     cargo bench -p stiction-tests --bench updates
 //!     (options after `--`: --repeat R timed runs per case, default 7; --seed S, default 4;
@@ -190,6 +192,49 @@ fn main() {
         taken_over.0,
         taken_over.1
     );
+    // What the daemon does when the frame is not a removal alone ([model.region]): the
+    // region that changed perceived again, the rest of the model standing.
+    let removed_frame = model::Frame {
+        header: after[0].header,
+        depth: removed.clone(),
+    };
+    let mut region_perception = Duration::ZERO;
+    let mut share = 0.0;
+    row(
+        "object removed: its region perceived again",
+        median_ms(repeat.min(5), || {
+            let t0 = Instant::now();
+            let region =
+                model::region_to_perceive(&before_model, &removed_frame, false, &params, &defaults)
+                    .expect("a region, not the whole frame");
+            share = region.iter().filter(|&&r| r).count() as f64 / region.len() as f64;
+            let prior = before_model
+                .perceived
+                .prior(&before_model.depth_m)
+                .expect("a pose and plane");
+            let a = perception::region::reanalyze(
+                &[removed.as_slice()],
+                &header,
+                &rays,
+                &params,
+                &prior,
+                &region,
+            )
+            .unwrap();
+            region_perception = t0.elapsed();
+            let built = model::build(&Perceived::of(&a), &next, &mechanics, &defaults);
+            taken_over = (built.reused, built.objects.len());
+            std::hint::black_box(built);
+        }),
+    );
+    println!(
+        "{:>40} | {:>9.3}   (region {:.1} % of the image; {} of {} efforts taken over)",
+        "  of which perception (last run)",
+        region_perception.as_secs_f64() * 1e3,
+        100.0 * share,
+        taken_over.0,
+        taken_over.1
+    );
     // What the daemon does instead when the frame shows one object taken out and nothing
     // else ([model.removal]): the model without it, no perception.
     let judge = || {
@@ -276,13 +321,14 @@ fn main() {
         repeat.min(3)
     );
     println!(
-        "{:>8} {:>8} | {:>12} {:>13} | {:>10} | {:>24}",
+        "{:>8} {:>8} | {:>12} {:>13} | {:>10} | {:>24} | {:>26}",
         "removal",
         "objects",
         "every object",
         "changed only",
         "taken over",
-        "without it: ms, solved"
+        "without it: ms, solved",
+        "1st frame perceived: whole, region ms (share)"
     );
     let (mut all_ms, mut changed_ms, mut taken, mut total) = (0.0, 0.0, 0, 0);
     for k in 1..seq.steps.len() {
@@ -337,8 +383,44 @@ fn main() {
                 judged.total()
             ),
         };
+        // Perception of that first frame: whole, and only where it changed.
+        let frame = model::Frame {
+            header: of_step(k)[0].header,
+            depth: first.clone(),
+        };
+        let whole = median_ms(repeat.min(3), || {
+            std::hint::black_box(
+                perception::analyze(&[first.as_slice()], &header, &rays, &params).unwrap(),
+            );
+        });
+        let mut share = None;
+        let regional = median_ms(repeat.min(3), || {
+            let region = model::region_to_perceive(&current, &frame, false, &params, &reuse);
+            share = region
+                .as_ref()
+                .map(|r| r.iter().filter(|&&x| x).count() as f64 / r.len() as f64);
+            let prior = current.perceived.prior(&current.depth_m).expect("a pose");
+            std::hint::black_box(match &region {
+                Some(r) => perception::region::reanalyze(
+                    &[first.as_slice()],
+                    &header,
+                    &rays,
+                    &params,
+                    &prior,
+                    r,
+                ),
+                None => perception::analyze(&[first.as_slice()], &header, &rays, &params),
+            })
+            .unwrap();
+        });
+        let perceived = format!(
+            "{:.1}, {:.1} ({})",
+            whole.0,
+            regional.0,
+            share.map_or("whole".into(), |x| format!("{:.1} %", 100.0 * x))
+        );
         println!(
-            "{k:>8} {:>8} | {:>12.1} {:>13.1} | {:>10} | {without:>24}",
+            "{k:>8} {:>8} | {:>12.1} {:>13.1} | {:>10} | {without:>24} | {perceived:>26}",
             a.objects.len(),
             every.0,
             changed.0,

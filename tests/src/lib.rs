@@ -12,6 +12,7 @@ use std::time::{Duration, Instant};
 
 pub mod eval;
 pub mod mechanics_eval;
+pub mod region_eval;
 pub mod score;
 
 use stiction_client::QueryClient;

@@ -749,8 +749,9 @@ fn print_status(s: &StatusReport) {
         println!("model:      none yet");
     } else {
         println!(
-            "model:      version {} ({} frame(s) fused; {} removal(s) modelled without perception)",
-            s.model_version, s.model_frames, s.removals_modelled
+            "model:      version {} ({} frame(s) fused; {} removal(s) modelled without perception, \
+             {} change(s) by perceiving their region only)",
+            s.model_version, s.model_frames, s.removals_modelled, s.regions_modelled
         );
     }
     println!(

@@ -311,15 +311,13 @@ struct Cloud {
 
 /// Fuses and smooths `frames`, and deprojects them into the world frame: by the header's
 /// pose, else by `known` (the pose of an earlier analysis of the same view), else found
-/// from the ground. With `kept` = (depth, region), the smoothed depth outside the region
-/// is that depth.
+/// from the ground.
 fn cloud(
     frames: &[&[u16]],
     header: &FrameHeader,
     rays: &RayTable,
     params: &PerceptionParams,
     known: Option<Transform>,
-    kept: Option<(&[f32], &[bool])>,
     laps: &mut Laps,
 ) -> Result<Cloud, PerceptionError> {
     if !rays.matches(&header.intrinsics, header.width, header.height) {
@@ -334,7 +332,7 @@ fn cloud(
         &params.fusion,
     )?;
     laps.lap("fuse");
-    let mut view = View {
+    let view = View {
         width: header.width as usize,
         height: header.height as usize,
         fx,
@@ -343,20 +341,27 @@ fn cloud(
         frames: frames.len(),
     };
     let seg = &params.segment;
-    let mut depth_m = segment::smooth(
+    let depth_m = segment::smooth(
         &raw.depth_m,
         &view,
         seg.smoothing_radius,
         seg.smoothing_sigmas,
     );
-    if let Some((kept, region)) = kept {
-        for ((z, &k), &r) in depth_m.iter_mut().zip(kept).zip(region) {
-            if !r {
-                *z = k;
-            }
-        }
-    }
     laps.lap("smooth");
+    in_world(depth_m, header, rays, params, known, view, laps)
+}
+
+/// The cloud of smoothed `depth_m` seen in `view`: deprojected, and put in the world frame
+/// as [`cloud`] says.
+fn in_world(
+    depth_m: Vec<f32>,
+    header: &FrameHeader,
+    rays: &RayTable,
+    params: &PerceptionParams,
+    known: Option<Transform>,
+    mut view: View,
+    laps: &mut Laps,
+) -> Result<Cloud, PerceptionError> {
     let mut points = Vec::new();
     rays.deproject_m(&depth_m, &mut points);
     laps.lap("deproject");
@@ -364,7 +369,14 @@ fn cloud(
         (Some(pose), _) => Transform::from_pose(&pose),
         (None, Some(known)) => known,
         (None, None) => {
-            let fit = plane::fit(&points, [0.0; 3], None, fx, &params.noise, &params.plane)?;
+            let fit = plane::fit(
+                &points,
+                [0.0; 3],
+                None,
+                view.fx,
+                &params.noise,
+                &params.plane,
+            )?;
             world::auto_world_from_camera(&fit.plane)
         }
     };
@@ -464,7 +476,7 @@ pub fn analyze(
     params: &PerceptionParams,
 ) -> Result<Analysis, PerceptionError> {
     let mut laps = Laps::start();
-    let cloud = cloud(frames, header, rays, params, None, None, &mut laps)?;
+    let cloud = cloud(frames, header, rays, params, None, &mut laps)?;
     let (inside, cropped) = crop(&cloud.points, &params.workspace);
     laps.lap("crop");
     let view = &cloud.view;

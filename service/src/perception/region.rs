@@ -11,7 +11,7 @@
 //! exactly as before, and its mechanics can be taken over ([`crate::reuse`]).
 
 use super::segment::{self, GROUND, NONE, Segmentation, View};
-use super::{Cloud, Laps, PerceptionError, PerceptionParams, finish};
+use super::{Cloud, Laps, PerceptionError, PerceptionParams, finish, fuse};
 use super::{deproject::RayTable, plane::Plane, world::Transform};
 use stiction_shared::FrameHeader;
 
@@ -112,21 +112,36 @@ pub fn reanalyze(
     {
         return Err(PerceptionError::Prior);
     }
+    if !rays.matches(&header.intrinsics, header.width, header.height) {
+        return Err(PerceptionError::Rays);
+    }
     let mut laps = Laps::start();
-    let cloud = super::cloud(
-        frames,
-        header,
-        rays,
-        params,
-        Some(prior.world_from_camera),
-        Some((prior.depth_m, region)),
-        &mut laps,
-    )?;
     let seg = &params.segment;
-    // The region's box, with room for the normals' neighbourhood around it.
-    let pad = seg.step.max(1) + seg.normal_radius + 2;
+    let view = View {
+        width,
+        height,
+        fx: header.intrinsics.fx as f64,
+        eye: [0.0; 3],
+        noise: params.noise,
+        frames: frames.len(),
+    };
+    // The region's box, with room around it for the smoothing's and the normals'
+    // neighbourhoods: inside the region, the box's pixels are as the whole frame's.
+    let pad = seg
+        .smoothing_radius
+        .max(seg.step.max(1) + seg.normal_radius)
+        + 2;
     let Some(bounds) = Bounds::of(region, width, pad) else {
-        laps.lap("crop");
+        laps.lap("fuse");
+        let cloud = super::in_world(
+            prior.depth_m.to_vec(),
+            header,
+            rays,
+            params,
+            Some(prior.world_from_camera),
+            view,
+            &mut laps,
+        )?;
         let segmentation = renumbered(prior.labels.to_vec(), vec![false; n]);
         return Ok(finish(
             cloud,
@@ -137,6 +152,44 @@ pub fn reanalyze(
             laps,
         ));
     };
+    let boxed: Vec<Vec<u16>> = frames.iter().map(|f| bounds.cut(f)).collect();
+    let boxed: Vec<&[u16]> = boxed.iter().map(|f| f.as_slice()).collect();
+    let raw = fuse::fuse(
+        &boxed,
+        header.depth_scale_m,
+        view.fx,
+        &params.noise,
+        &params.fusion,
+    )?;
+    laps.lap("fuse");
+    let boxed_view = View {
+        width: bounds.width(),
+        height: bounds.height(),
+        ..view
+    };
+    let smoothed = segment::smooth(
+        &raw.depth_m,
+        &boxed_view,
+        seg.smoothing_radius,
+        seg.smoothing_sigmas,
+    );
+    // The region takes the frames' depth; the rest keeps the prior's.
+    let mut depth_m = prior.depth_m.to_vec();
+    for (i, s) in bounds.pixels() {
+        if region[i] {
+            depth_m[i] = smoothed[s];
+        }
+    }
+    laps.lap("smooth");
+    let cloud = super::in_world(
+        depth_m,
+        header,
+        rays,
+        params,
+        Some(prior.world_from_camera),
+        view,
+        &mut laps,
+    )?;
     let Cloud {
         depth_m, points, ..
     } = &cloud;
@@ -145,9 +198,8 @@ pub fn reanalyze(
         super::crop(&bounds.cut(points), &params.workspace);
     laps.lap("crop");
     let view = View {
-        width: bounds.width(),
-        height: bounds.height(),
-        ..cloud.view
+        eye: cloud.view.eye,
+        ..boxed_view
     };
     let object = segment::candidates(&depth_s, &points_s, &prior.ground, &inside_s, &view, seg);
     let normals_s = segment::normals(&points_s, &depth_s, &object, &view, seg);
@@ -180,18 +232,20 @@ pub fn reanalyze(
     }
     // A segment the region's edge cut down below the smallest object is dropped.
     let mut area = vec![0.0f64; (offset + sub.count) as usize + 1];
-    for (i, &l) in labels.iter().enumerate() {
-        if l > offset && l != NONE {
-            area[l as usize] += (depth_m[i] as f64 / view.fx).powi(2);
+    let new = |l: u32| l > offset && l != NONE;
+    for (i, _) in bounds.pixels() {
+        if new(labels[i]) {
+            area[labels[i] as usize] += (depth_m[i] as f64 / view.fx).powi(2);
         }
     }
-    for l in labels.iter_mut() {
-        if *l > offset && *l != NONE && area[*l as usize] < seg.min_area_m2 {
-            *l = NONE;
+    for (i, _) in bounds.pixels() {
+        if new(labels[i]) && area[labels[i] as usize] < seg.min_area_m2 {
+            labels[i] = NONE;
         }
     }
-    let segmentation = renumbered(labels, creases);
     laps.lap("segment");
+    let segmentation = renumbered(labels, creases);
+    laps.lap("compose");
     Ok(finish(
         cloud,
         prior.ground,

@@ -115,6 +115,17 @@ enum Command {
         #[arg(long, default_value = "")]
         config: String,
     },
+    /// Perception of a changed region against perception of the whole frame, along
+    /// removal sequences: the first frame after each removal, both ways, scored against the
+    /// truth, with the objects outside the region described as before and the efforts
+    /// taken over.
+    Region {
+        #[command(flatten)]
+        set: PileSet,
+        /// Frames of each state (the model before a removal fuses them all).
+        #[arg(long, default_value_t = 5)]
+        frames: usize,
+    },
     /// Camera motion through a real daemon (built binaries needed): one pile seen from the
     /// default camera, then from eyes orbiting it; do the objects keep their ids.
     Motion {
@@ -232,6 +243,7 @@ fn main() -> ExitCode {
             frames,
             weighed,
         } => refine(&set, frames, weighed),
+        Command::Region { set, frames } => region(&set, frames),
         Command::Motion {
             set,
             degrees,
@@ -1144,6 +1156,96 @@ fn refine(set: &PileSet, frames: usize, weighed: usize) -> ExitCode {
         100.0 * quantile(&session_errors, 0.9),
         refine.posterior(&session),
         session.len()
+    );
+    ExitCode::SUCCESS
+}
+
+fn region(set: &PileSet, frames: usize) -> ExitCode {
+    use stiction_tests::region_eval;
+    println!(
+        "the first frame after each removal ({} objects; the model before from {frames} fused \
+         frames), perceived whole and in the changed region only\n",
+        set.objects
+    );
+    println!(
+        "{:>5} {:>4} {:>7} | {:>9} {:>9} | {:>8} {:>8} | {:>12} | {:>9} {:>9}",
+        "seed",
+        "step",
+        "region",
+        "F1 whole",
+        "regional",
+        "ms whole",
+        "regional",
+        "same/outside",
+        "kept whole",
+        "regional"
+    );
+    let params = PerceptionParams::default();
+    let model = stiction_service::model::ModelParams::default();
+    let mechanics = stiction_service::mechanics::MechanicsParams::default();
+    let (mut whole, mut regional) = (SegmentationScore::default(), SegmentationScore::default());
+    let (mut whole_ms, mut regional_ms) = (Vec::new(), Vec::new());
+    let (mut outside, mut same, mut fallbacks, mut steps) = (0, 0, 0, 0);
+    let (mut kept_whole, mut kept_regional, mut objects) = (0, 0, 0);
+    for seed in set.first_seed..set.first_seed + set.piles {
+        let run = match region_eval::removal_sequence(
+            seed,
+            set.objects,
+            frames,
+            &params,
+            &model,
+            &mechanics,
+        ) {
+            Ok(r) => r,
+            Err(e) => {
+                println!("{seed:>5} rejected: {e}");
+                continue;
+            }
+        };
+        for s in run {
+            let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
+            println!(
+                "{:>5} {:>4} {:>7} | {:>9.3} {:>9.3} | {:>8.1} {:>8.1} | {:>12} | {:>9} {:>9}",
+                s.seed,
+                s.step,
+                s.share
+                    .map_or("whole".to_string(), |x| format!("{:.1} %", 100.0 * x)),
+                s.whole.f1(),
+                s.regional.f1(),
+                ms(s.whole_time),
+                ms(s.regional_time),
+                format!("{}/{}", s.same, s.outside),
+                format!("{}/{}", s.whole_reused.0, s.whole_reused.1),
+                format!("{}/{}", s.regional_reused.0, s.regional_reused.1),
+            );
+            whole.add(&s.whole);
+            regional.add(&s.regional);
+            whole_ms.push(ms(s.whole_time));
+            regional_ms.push(ms(s.regional_time));
+            outside += s.outside;
+            same += s.same;
+            fallbacks += usize::from(s.share.is_none());
+            steps += 1;
+            kept_whole += s.whole_reused.0;
+            kept_regional += s.regional_reused.0;
+            objects += s.regional_reused.1;
+        }
+    }
+    whole_ms.sort_by(f64::total_cmp);
+    regional_ms.sort_by(f64::total_cmp);
+    println!(
+        "\n{steps} removals ({fallbacks} perceived whole: region over max_share)\n\
+         object F1: whole {:.3}, regional {:.3}; mean IoU {:.3} / {:.3}\n\
+         perception, median ms: whole {:.1}, regional {:.1} (ratio {:.2})\n\
+         objects outside the region described as before (to rounding): {same} of {outside}\n\
+         efforts taken over by the model built: whole {kept_whole}, regional {kept_regional} (of about {objects} objects)",
+        whole.f1(),
+        regional.f1(),
+        whole.mean_iou(),
+        regional.mean_iou(),
+        quantile(&whole_ms, 0.5),
+        quantile(&regional_ms, 0.5),
+        quantile(&regional_ms, 0.5) / quantile(&whole_ms, 0.5)
     );
     ExitCode::SUCCESS
 }

@@ -573,19 +573,39 @@ fn a_removal_is_modelled_from_its_first_frame_then_refined_by_the_next() {
     // The default model: 5 frames fused, a quick model of the first frame that shows a
     // change, here without perception (the frame shows an object taken out and nothing
     // else).
-    removal_modelled_at_once_then_refined("", true);
+    removal_modelled_at_once_then_refined("", Quick::WithoutPerception);
 }
 
 #[test]
-fn a_removal_modelled_by_perception_is_modelled_from_its_first_frame_too() {
-    removal_modelled_at_once_then_refined("[model.removal]\nenabled = false\n", false);
+fn a_removal_perceived_in_its_region_is_modelled_from_its_first_frame_then_refined() {
+    removal_modelled_at_once_then_refined("[model.removal]\nenabled = false\n", Quick::InItsRegion);
+}
+
+#[test]
+fn a_removal_perceived_in_the_whole_frame_is_modelled_from_its_first_frame_too() {
+    removal_modelled_at_once_then_refined(
+        "[model.removal]\nenabled = false\n[model.region]\nenabled = false\n",
+        Quick::Whole,
+    );
+}
+
+/// How the model of the first frame after a removal is built.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Quick {
+    /// The model before, without the object ([model.removal]).
+    WithoutPerception,
+    /// The model before, with the region that changed perceived again ([model.region]).
+    InItsRegion,
+    /// The whole frame perceived.
+    Whole,
 }
 
 /// Pile 5 through a daemon with `config`: its first removal is gone in the model of the
-/// first frame after it (built without perception when `without_perception`), and every
-/// other object keeps its id. With `without_perception`, the frames that follow refine that
-/// model (with perception, as either way), the object stays gone and the ids stay too.
-fn removal_modelled_at_once_then_refined(config: &str, without_perception: bool) {
+/// first frame after it (built as `quick` says), and every other object keeps its id.
+/// Unless the whole frame was perceived, the frames that follow refine that model (they
+/// perceive again what the quick model changed), the object stays gone and the ids stay
+/// too.
+fn removal_modelled_at_once_then_refined(config: &str, quick_path: Quick) {
     // (Pile 5: perception places the object taken out first within 10 cm.)
     let dir = tempfile::tempdir().unwrap();
     let seq = stiction_tests::simulated_sequence(dir.path(), 5, 6, 6, true).unwrap();
@@ -640,7 +660,10 @@ fn removal_modelled_at_once_then_refined(config: &str, without_perception: bool)
     );
     // One frame after the removal: modelled from it alone, the object is gone.
     let step1 = of_step(1);
-    let edits = daemon.status().removals_modelled;
+    let (edits, regions) = {
+        let s = daemon.status();
+        (s.removals_modelled, s.regions_modelled)
+    };
     publish(step1[0]);
     let quick = client
         .wait_for_version(v0, Duration::from_secs(60))
@@ -649,8 +672,11 @@ fn removal_modelled_at_once_then_refined(config: &str, without_perception: bool)
     let s = daemon.status();
     assert_eq!((s.model_version, s.model_frames), (quick, 1), "{s:?}");
     assert_eq!(
-        s.removals_modelled - edits,
-        u64::from(without_perception),
+        (s.removals_modelled - edits, s.regions_modelled - regions),
+        (
+            u64::from(quick_path == Quick::WithoutPerception),
+            u64::from(quick_path == Quick::InItsRegion)
+        ),
         "{s:?}"
     );
     let after = client.objects(Duration::from_secs(2)).unwrap().body;
@@ -670,7 +696,7 @@ fn removal_modelled_at_once_then_refined(config: &str, without_perception: bool)
             "object {id} (true {t}) lost its id in the quick model"
         );
     }
-    if !without_perception {
+    if quick_path == Quick::Whole {
         return;
     }
     // Frames of the same scene refine it, and it stays gone.
@@ -683,6 +709,11 @@ fn removal_modelled_at_once_then_refined(config: &str, without_perception: bool)
     }
     let s = daemon.status();
     assert!(s.model_version > quick && s.model_frames == 5, "{s:?}");
+    // The refining frames perceived only what the quick model changed.
+    assert!(
+        s.regions_modelled - regions > u64::from(quick_path == Quick::InItsRegion),
+        "the refined model was perceived whole: {s:?}"
+    );
     println!(
         "refined: model {} after the quick model {quick}",
         s.model_version

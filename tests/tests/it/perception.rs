@@ -284,3 +284,56 @@ fn the_best_extraction_is_never_a_sliver_whose_true_effort_dwarfs_the_claim() {
         );
     }
 }
+
+#[test]
+fn a_changed_region_perceived_again_finds_the_objects_the_whole_frame_does_and_keeps_the_rest() {
+    // Piles 1 and 2, 6 objects each, taken out one by one: the first frame after each
+    // removal perceived whole and, in the model of the frames before, in its changed
+    // region only (`stiction-eval region` over more piles).
+    let params = PerceptionParams::default();
+    let model = stiction_service::model::ModelParams::default();
+    let mechanics = stiction_service::mechanics::MechanicsParams::default();
+    let (mut whole, mut regional) = (
+        stiction_tests::score::SegmentationScore::default(),
+        stiction_tests::score::SegmentationScore::default(),
+    );
+    let (mut outside, mut same, mut regions) = (0, 0, 0);
+    for seed in [1, 2] {
+        let steps =
+            stiction_tests::region_eval::removal_sequence(seed, 6, 5, &params, &model, &mechanics)
+                .expect("the pile and its removals");
+        for s in steps {
+            println!(
+                "pile {seed} removal {}: region {:?}, F1 whole {:.3}, regional {:.3}, {} of {} \
+                 outside as before",
+                s.step,
+                s.share,
+                s.whole.f1(),
+                s.regional.f1(),
+                s.same,
+                s.outside
+            );
+            whole.add(&s.whole);
+            regional.add(&s.regional);
+            outside += s.outside;
+            same += s.same;
+            regions += usize::from(s.share.is_some_and(|x| x < 0.3));
+        }
+    }
+    // Every removal here changes less than 30 % of the image, and is perceived in its
+    // region.
+    assert_eq!(regions, 12, "regions perceived");
+    // As good as perceiving the whole frame: within 0.05 of its object F1.
+    assert!(
+        regional.f1() >= whole.f1() - 0.05,
+        "regional F1 {:.3}, whole {:.3}",
+        regional.f1(),
+        whole.f1()
+    );
+    // The objects outside the region stand: most are described exactly as before (the
+    // others rest on, or are hidden by, an object that changed).
+    assert!(
+        outside >= 4 && 2 * same >= outside,
+        "{same} of {outside} outside the region described as before"
+    );
+}
