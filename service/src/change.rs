@@ -182,9 +182,10 @@ pub fn compare(
     change
 }
 
-/// The pixels (row-major, `width` wide) that differ from the model inside `change`'s changed
-/// tiles, by [`compare`]'s arguments: where the frame shows a change, without the noise
-/// pixels that differ here and there in tiles that did not change.
+/// The pixels (row-major, `width` wide) that differ from the model in `change`'s changed
+/// tiles or the tiles next to them, by [`compare`]'s arguments, or that have a depth in one
+/// of them only: where the frame shows a change, without the noise pixels that differ here
+/// and there far from it.
 #[allow(clippy::too_many_arguments)]
 pub fn changed_pixels(
     model_m: &[f32],
@@ -200,12 +201,33 @@ pub fn changed_pixels(
     let height = frame.len() / width.max(1);
     let t = params.tile_px;
     let differs = Differs::new(noise, fx, params);
+    // The changed tiles and those around them, where a change's edge may differ in too few
+    // pixels to change its tile.
+    let (cols, rows) = (width.div_ceil(t), height.div_ceil(t));
+    let mut near = vec![false; cols * rows];
     for &(tc, tr) in &change.changed {
+        for r in tr.saturating_sub(1)..(tr + 2).min(rows) {
+            for c in tc.saturating_sub(1)..(tc + 2).min(cols) {
+                near[r * cols + c] = true;
+            }
+        }
+    }
+    let tiles = near
+        .iter()
+        .enumerate()
+        .filter(|&(_, &n)| n)
+        .map(|(k, _)| (k % cols, k / cols));
+    for (tc, tr) in tiles {
         for v in tr * t..((tr + 1) * t).min(height) {
             for u in tc * t..((tc + 1) * t).min(width) {
                 let i = v * width + u;
                 let (raw, z) = (frame[i], model_m[i]);
-                out[i] = raw != 0 && z > 0.0 && differs.at(raw as f32 * depth_scale_m, z);
+                // A pixel that gained or lost its depth changed too (what an object hid
+                // shows, or a new one shadows it).
+                out[i] = match (raw != 0, z > 0.0) {
+                    (true, true) => differs.at(raw as f32 * depth_scale_m, z),
+                    (now, before) => now != before,
+                };
             }
         }
     }

@@ -45,7 +45,9 @@ pub struct RegionStep {
 }
 
 /// Every removal of simulated pile `seed` (`objects` objects, `frames` frames of each
-/// state), perceived both ways with `params`, the region chosen by `model`.
+/// state), perceived both ways with `params`, the region chosen by `model`. With `images`,
+/// each removal's labels both ways beside the true ones, the region's edge in white, are
+/// written there.
 pub fn removal_sequence(
     seed: u64,
     objects: usize,
@@ -53,6 +55,7 @@ pub fn removal_sequence(
     params: &PerceptionParams,
     model: &ModelParams,
     mechanics: &MechanicsParams,
+    images: Option<&std::path::Path>,
 ) -> Result<Vec<RegionStep>, String> {
     let dir = tempfile::tempdir().map_err(|e| e.to_string())?;
     let seq = crate::simulated_sequence(dir.path(), seed, objects, frames, true)
@@ -128,6 +131,27 @@ pub fn removal_sequence(
                 params.segment.min_area_m2,
             )
         };
+        if let Some(dir) = images {
+            let w = header.width as usize;
+            // The region's edge drawn over the regional labels.
+            let edge: Vec<bool> = region.as_ref().map_or(vec![false; truth.len()], |r| {
+                (0..r.len())
+                    .map(|i| {
+                        r[i] && [i.checked_sub(1), i.checked_sub(w), Some(i + 1), Some(i + w)]
+                            .into_iter()
+                            .any(|j| j.is_none_or(|j| !r.get(j).copied().unwrap_or(false)))
+                    })
+                    .collect()
+            });
+            let name = |what: &str| dir.join(format!("seed-{seed}-removal-{k}-{what}.png"));
+            std::fs::create_dir_all(dir)
+                .and_then(|_| {
+                    let (l, r) = (&regional.segmentation.labels, &whole.segmentation.labels);
+                    crate::eval::write_comparison(&name("region"), w, &truth, l, &edge)?;
+                    crate::eval::write_comparison(&name("whole"), w, &truth, r, &[])
+                })
+                .map_err(|e| format!("cannot write the images into {}: {e}", dir.display()))?;
+        }
         let (outside, same) = described_as_before(&prior, &regional, region.as_deref());
         let known = snapshot.known();
         let next = Next {

@@ -125,6 +125,9 @@ enum Command {
         /// Frames of each state (the model before a removal fuses them all).
         #[arg(long, default_value_t = 5)]
         frames: usize,
+        /// Write each removal's labels, whole and regional, beside the true ones here.
+        #[arg(long)]
+        images: Option<std::path::PathBuf>,
     },
     /// Camera motion through a real daemon (built binaries needed): one pile seen from the
     /// default camera, then from eyes orbiting it; do the objects keep their ids.
@@ -243,7 +246,11 @@ fn main() -> ExitCode {
             frames,
             weighed,
         } => refine(&set, frames, weighed),
-        Command::Region { set, frames } => region(&set, frames),
+        Command::Region {
+            set,
+            frames,
+            images,
+        } => region(&set, frames, images.as_deref()),
         Command::Motion {
             set,
             degrees,
@@ -1160,7 +1167,7 @@ fn refine(set: &PileSet, frames: usize, weighed: usize) -> ExitCode {
     ExitCode::SUCCESS
 }
 
-fn region(set: &PileSet, frames: usize) -> ExitCode {
+fn region(set: &PileSet, frames: usize, images: Option<&std::path::Path>) -> ExitCode {
     use stiction_tests::region_eval;
     println!(
         "the first frame after each removal ({} objects; the model before from {frames} fused \
@@ -1195,6 +1202,7 @@ fn region(set: &PileSet, frames: usize) -> ExitCode {
             &params,
             &model,
             &mechanics,
+            images,
         ) {
             Ok(r) => r,
             Err(e) => {

@@ -299,9 +299,10 @@ fn a_changed_region_perceived_again_finds_the_objects_the_whole_frame_does_and_k
     );
     let (mut outside, mut same, mut regions) = (0, 0, 0);
     for seed in [1, 2] {
-        let steps =
-            stiction_tests::region_eval::removal_sequence(seed, 6, 5, &params, &model, &mechanics)
-                .expect("the pile and its removals");
+        let steps = stiction_tests::region_eval::removal_sequence(
+            seed, 6, 5, &params, &model, &mechanics, None,
+        )
+        .expect("the pile and its removals");
         for s in steps {
             println!(
                 "pile {seed} removal {}: region {:?}, F1 whole {:.3}, regional {:.3}, {} of {} \
