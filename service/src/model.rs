@@ -27,8 +27,12 @@
 //! A frame that shows objects of the model taken out and nothing else ([`crate::removal`])
 //! is modelled without perception: the model's objects minus those, with the mechanics of
 //! the objects whose neighbourhood changed solved again; the frames that follow refine it
-//! as they refine any quick model. Not built yet (issue 6): re-segmenting only a changed
-//! region (any other change runs perception on the whole frame).
+//! as they refine any quick model. Any other change of the model's view perceives again
+//! only the region that changed ([`region_to_perceive`], [`crate::perception::region`]):
+//! the rest of the model keeps its depth, normals and segments, so its objects keep their
+//! description and, through [`crate::reuse`], their assessments. The frames that refine such
+//! a model (or one edited by a removal) perceive that region again from `fuse_frames`
+//! frames; a change elsewhere in between adds its region to it.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -919,11 +923,14 @@ fn work(
                 refining = false;
                 let mut edited = c.perceived.without(&gone);
                 if model.region.enabled {
-                    // What the frames that refine it perceive again: the change, and where
-                    // the objects taken out were.
+                    // What the frames that refine it perceive again: the change, where the
+                    // objects taken out were, and what the model had yet to refine.
                     let mut changed = changed_pixels(c, &frame, change, perception, model);
                     for (m, l) in changed.iter_mut().zip(&c.perceived.labels) {
                         *m |= gone.contains(l);
+                    }
+                    if let Some(before) = &c.perceived.unrefined {
+                        changed.iter_mut().zip(before).for_each(|(m, &b)| *m |= b);
                     }
                     edited.unrefined = Some(changed);
                 }
@@ -1072,9 +1079,16 @@ fn work(
             started.elapsed(),
         );
         debug!(
-            "model {version}: {} objects ({reused} assessments taken over) from frames up to {} in {:.0} ms",
+            "model {version}: {} objects ({reused} assessments taken over) from frames up to {}, \
+             {} perceived, in {:.0} ms",
             snapshot.objects.len(),
             header.sequence,
+            regional
+                .as_ref()
+                .map_or("the whole frame".to_string(), |(_, r)| format!(
+                    "a region of {:.1} %",
+                    100.0 * r.iter().filter(|&&x| x).count() as f64 / r.len().max(1) as f64
+                )),
             snapshot.build_time.as_secs_f64() * 1e3
         );
         if !publish(shared, store.as_deref(), announcer, mechanics, snapshot) {
