@@ -281,11 +281,17 @@ fn main() {
                 solved.1
             );
         }
-        None => println!(
-            "{:>40} | not a removal alone, perception models it: {:?}",
-            "object removed: model without it",
-            judge()
-        ),
+        None => {
+            let d = judge();
+            println!(
+                "{:>40} | not a removal alone ({} of {} differing pixels on or beside objects \
+                 gone, {} nearer): perception models it",
+                "object removed: model without it",
+                d.on + d.beside,
+                d.total(),
+                d.nearer
+            )
+        }
     }
     // The daemon's models along the whole removal sequence: each rebuilt against the one
     // before, solving every object or only those whose neighbourhood changed.

@@ -33,6 +33,8 @@ pub struct RegionStep {
     pub whole_time: Duration,
     /// ...
     pub regional_time: Duration,
+    /// The regional perception's time per stage.
+    pub regional_stages: Vec<(&'static str, Duration)>,
     /// The model's objects outside the region...
     pub outside: usize,
     /// ...and those of them the regional perception describes as the model did, to
@@ -175,6 +177,7 @@ pub fn removal_sequence(
             regional: scored(&regional),
             whole_time,
             regional_time,
+            regional_stages: regional.timings.clone(),
             outside,
             same,
             whole_reused: reused(&whole),

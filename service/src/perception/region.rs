@@ -60,31 +60,52 @@ fn dilate(mask: &[bool], width: usize, r: usize) -> Vec<bool> {
     if r == 0 || width == 0 {
         return mask.to_vec();
     }
-    let height = mask.len() / width;
-    // One pass along lines of `len` pixels `stride` apart, starting at each of `starts`.
-    let pass = |input: &[bool], starts: Vec<usize>, len: usize, stride: usize| {
-        let mut out = vec![false; input.len()];
-        for start in starts {
-            let at = |k: usize| start + k * stride;
-            let mut last: Option<usize> = None;
-            for k in 0..len {
-                if input[at(k)] {
-                    last = Some(k);
-                }
-                out[at(k)] |= last.is_some_and(|l| k - l <= r);
-            }
-            let mut next: Option<usize> = None;
-            for k in (0..len).rev() {
-                if input[at(k)] {
-                    next = Some(k);
-                }
-                out[at(k)] |= next.is_some_and(|n| n - k <= r);
-            }
-        }
-        out
+    // Only the mask's box, grown by `r`, can change.
+    let Some(b) = Bounds::of(mask, width, r) else {
+        return vec![false; mask.len()];
     };
-    let across = pass(mask, (0..height).map(|v| v * width).collect(), width, 1);
-    pass(&across, (0..width).collect(), height, width)
+    let mut across = vec![false; mask.len()];
+    for v in b.v0..b.v1 {
+        let row = v * width;
+        sweep(b.u0..b.u1, r, |u| mask[row + u], |u| across[row + u] = true);
+    }
+    let mut out = vec![false; mask.len()];
+    for u in b.u0..b.u1 {
+        sweep(
+            b.v0..b.v1,
+            r,
+            |v| across[v * width + u],
+            |v| out[v * width + u] = true,
+        );
+    }
+    out
+}
+
+/// Calls `set` at every index of `range` within `r` of an index where `get` holds.
+fn sweep(
+    range: std::ops::Range<usize>,
+    r: usize,
+    get: impl Fn(usize) -> bool,
+    mut set: impl FnMut(usize),
+) {
+    let mut last: Option<usize> = None;
+    for k in range.clone() {
+        if get(k) {
+            last = Some(k);
+        }
+        if last.is_some_and(|l| k - l <= r) {
+            set(k);
+        }
+    }
+    let mut next: Option<usize> = None;
+    for k in range.rev() {
+        if get(k) {
+            next = Some(k);
+        }
+        if next.is_some_and(|n| n - k <= r) {
+            set(k);
+        }
+    }
 }
 
 /// Analyses `frames` (as [`super::analyze`]) in `region` only ([`grow`]: it holds every

@@ -1194,6 +1194,7 @@ fn region(set: &PileSet, frames: usize, images: Option<&std::path::Path>) -> Exi
     let (mut whole_ms, mut regional_ms) = (Vec::new(), Vec::new());
     let (mut outside, mut same, mut fallbacks, mut steps) = (0, 0, 0, 0);
     let (mut kept_whole, mut kept_regional, mut objects) = (0, 0, 0);
+    let mut stages: Vec<(&'static str, Vec<f64>)> = Vec::new();
     for seed in set.first_seed..set.first_seed + set.piles {
         let run = match region_eval::removal_sequence(
             seed,
@@ -1226,6 +1227,12 @@ fn region(set: &PileSet, frames: usize, images: Option<&std::path::Path>) -> Exi
                 format!("{}/{}", s.whole_reused.0, s.whole_reused.1),
                 format!("{}/{}", s.regional_reused.0, s.regional_reused.1),
             );
+            for &(name, t) in &s.regional_stages {
+                match stages.iter_mut().find(|(n, _)| *n == name) {
+                    Some((_, v)) => v.push(ms(t)),
+                    None => stages.push((name, vec![ms(t)])),
+                }
+            }
             whole.add(&s.whole);
             regional.add(&s.regional);
             whole_ms.push(ms(s.whole_time));
@@ -1254,6 +1261,17 @@ fn region(set: &PileSet, frames: usize, images: Option<&std::path::Path>) -> Exi
         quantile(&whole_ms, 0.5),
         quantile(&regional_ms, 0.5),
         quantile(&regional_ms, 0.5) / quantile(&whole_ms, 0.5)
+    );
+    let stages: Vec<String> = stages
+        .into_iter()
+        .map(|(name, mut v)| {
+            v.sort_by(f64::total_cmp);
+            format!("{name} {:.2}", quantile(&v, 0.5))
+        })
+        .collect();
+    println!(
+        "regional perception per stage, median ms: {}",
+        stages.join(", ")
     );
     ExitCode::SUCCESS
 }
