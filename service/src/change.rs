@@ -4,7 +4,10 @@
 //! The image is cut into square tiles. A pixel differs when both it and the model have depth
 //! there and they disagree by more than `sigmas` times the noise at that range (at least
 //! `min_m`); a tile has changed when at least `tile_fraction` of its comparable pixels
-//! differ. A frame with no changed tile only confirms the model.
+//! differ, or when they moved by more than `mean_m` on average (each pixel's difference
+//! clipped to `sigmas` σ): the mean over a tile is some 16 times less noisy than a pixel, so
+//! an object thinner than one pixel's noise is seen to go. A frame with no changed tile only
+//! confirms the model.
 
 use serde::Deserialize;
 
@@ -24,6 +27,11 @@ pub struct ChangeParams {
     pub tile_fraction: f64,
     /// Tiles with fewer comparable pixels than this are not judged.
     pub min_pixels: usize,
+    /// A tile has also changed when its comparable pixels moved by this much on average,
+    /// m (each pixel's difference clipped to `sigmas` σ, so that a few stray pixels cannot
+    /// move it): an object thinner than the noise of one pixel, taken out or put down,
+    /// changes few pixels beyond `sigmas` σ but moves the whole tile.
+    pub mean_m: f64,
 }
 
 impl Default for ChangeParams {
@@ -34,6 +42,7 @@ impl Default for ChangeParams {
             min_m: 0.01,
             tile_fraction: 0.25,
             min_pixels: 32,
+            mean_m: 0.01,
         }
     }
 }
@@ -51,6 +60,7 @@ impl ChangeParams {
             ("sigmas", self.sigmas, 0.5, 100.0),
             ("min_m", self.min_m, 0.0, 1.0),
             ("tile_fraction", self.tile_fraction, 0.01, 1.0),
+            ("mean_m", self.mean_m, 0.001, 1.0),
         ] {
             if !(v.is_finite() && (lo..=hi).contains(&v)) {
                 return Err((
@@ -123,6 +133,9 @@ pub struct Change {
     pub judged: usize,
     /// The changed tiles, as (column, row) of the tile grid.
     pub changed: Vec<(usize, usize)>,
+    /// Of them, those that changed only by their pixels moving on average by more than
+    /// `mean_m` (too few differ beyond the noise).
+    pub moved: Vec<(usize, usize)>,
 }
 
 impl Change {
@@ -148,6 +161,7 @@ pub fn compare(
     let (cols, rows) = (width.div_ceil(t), height.div_ceil(t));
     let mut differ = vec![0u32; cols * rows];
     let mut compared = vec![0u32; cols * rows];
+    let mut moved = vec![0.0f32; cols * rows];
     // σ(z) = k z²: one constant per camera.
     let k = (noise.sigma_m(1.0, fx) * params.sigmas) as f32;
     let min_m = params.min_m as f32;
@@ -157,26 +171,37 @@ pub fn compare(
         let (frame_line, model_line) = (&frame[line..line + width], &model_m[line..line + width]);
         // One tile's width of the line at a time, counted locally.
         for (tc, (f, m)) in frame_line.chunks(t).zip(model_line.chunks(t)).enumerate() {
-            let (mut n, mut d) = (0u32, 0u32);
+            let (mut n, mut d, mut sum) = (0u32, 0u32, 0.0f32);
             // Branch-free, so that the loop vectorises; NaN (no model depth) compares false.
             for (&raw, &z) in f.iter().zip(m) {
                 let valid = (raw != 0) & (z > 0.0);
-                let diff = (raw as f32 * depth_scale_m - z).abs();
+                let signed = raw as f32 * depth_scale_m - z;
+                let limit = k * z * z;
                 n += u32::from(valid);
-                d += u32::from(valid & (diff > (k * z * z).max(min_m)));
+                d += u32::from(valid & (signed.abs() > limit.max(min_m)));
+                sum += if valid {
+                    signed.clamp(-limit, limit)
+                } else {
+                    0.0
+                };
             }
             compared[row + tc] += n;
             differ[row + tc] += d;
+            moved[row + tc] += sum;
         }
     }
     let mut change = Change::default();
-    for (tile, (&n, &d)) in compared.iter().zip(&differ).enumerate() {
+    for (tile, ((&n, &d), &sum)) in compared.iter().zip(&differ).zip(&moved).enumerate() {
         if (n as usize) < params.min_pixels {
             continue;
         }
         change.judged += 1;
+        let at = (tile % cols, tile / cols);
         if d as f64 >= params.tile_fraction * n as f64 {
-            change.changed.push((tile % cols, tile / cols));
+            change.changed.push(at);
+        } else if (sum / n as f32).abs() as f64 > params.mean_m {
+            change.moved.push(at);
+            change.changed.push(at);
         }
     }
     change
@@ -184,8 +209,8 @@ pub fn compare(
 
 /// The pixels (row-major, `width` wide) that differ from the model in `change`'s changed
 /// tiles or the tiles next to them, by [`compare`]'s arguments, or that have a depth in one
-/// of them only: where the frame shows a change, without the noise pixels that differ here
-/// and there far from it.
+/// of them only, and every pixel of a tile that moved only as a whole: where the frame shows a
+/// change, without the noise pixels that differ here and there far from it.
 #[allow(clippy::too_many_arguments)]
 pub fn changed_pixels(
     model_m: &[f32],
@@ -228,6 +253,15 @@ pub fn changed_pixels(
                     (true, true) => differs.at(raw as f32 * depth_scale_m, z),
                     (now, before) => now != before,
                 };
+            }
+        }
+    }
+    // A tile that moved only as a whole changed in every pixel with a depth.
+    for &(tc, tr) in &change.moved {
+        for v in tr * t..((tr + 1) * t).min(height) {
+            for u in tc * t..((tc + 1) * t).min(width) {
+                let i = v * width + u;
+                out[i] |= frame[i] != 0 || model_m[i] > 0.0;
             }
         }
     }
@@ -295,6 +329,21 @@ mod tests {
             .map(|i| (20..30).contains(&(i % 64)) && (20..30).contains(&(i / 64)))
             .collect();
         assert_eq!(changed, expected);
+        // A thin object taken out of tile (2, 1): 1.5 cm farther, within the noise of any
+        // one pixel (σ is 9 mm here), but the whole tile moved.
+        let mut thin = frame.clone();
+        for v in 16..32 {
+            for u in 32..48 {
+                let s = if (u + v) % 2 == 0 { 1.0 } else { -1.0 };
+                let z = model[v * 64 + u] as f64 + 0.015 + s * sigma;
+                thin[v * 64 + u] = (z * 1000.0).round() as u16;
+            }
+        }
+        let c = compare(&model, &thin, 0.001, 64, 400.0, &noise, &p);
+        assert_eq!(c.moved, vec![(2, 1)], "{c:?}");
+        assert_eq!(c.changed, vec![(1, 1), (2, 1)], "{c:?}");
+        let changed = changed_pixels(&model, &thin, 0.001, 64, 400.0, &noise, &p, &c);
+        assert!((16..32).all(|v| (32..48).all(|u| changed[v * 64 + u])));
         // Holes are neither change nor sameness.
         let holes = vec![0u16; frame.len()];
         let c = compare(&model, &holes, 0.001, 64, 400.0, &noise, &p);

@@ -40,6 +40,9 @@ pub struct RegionStep {
     /// ...and those of them the regional perception describes as the model did, to
     /// rounding.
     pub same: usize,
+    /// Tiles the last frame of the state before changed against the model of its other
+    /// frames ([`stiction_service::change::compare`]): a false change, the scene stood.
+    pub false_tiles: usize,
     /// Of the objects of the model built from each, (assessments taken over, objects).
     pub whole_reused: (usize, usize),
     /// ...
@@ -78,6 +81,25 @@ pub fn removal_sequence(
         let before: Vec<&[u16]> = of_step(k - 1).iter().map(|f| f.depth.as_slice()).collect();
         let prior =
             perception::analyze(&before, &header, &rays, params).map_err(|e| e.to_string())?;
+        let false_tiles = match before.split_last() {
+            Some((last, others)) if !others.is_empty() => {
+                let model_m = perception::analyze(others, &header, &rays, params)
+                    .map_err(|e| e.to_string())?
+                    .depth_m;
+                stiction_service::change::compare(
+                    &model_m,
+                    last,
+                    header.depth_scale_m,
+                    header.width as usize,
+                    fx,
+                    &params.noise,
+                    &model.change,
+                )
+                .changed
+                .len()
+            }
+            _ => 0,
+        };
         let perceived = Perceived::of(&prior);
         let built = model::build(&perceived, &Next::first(), mechanics, model);
         let snapshot = Snapshot::new(
@@ -180,6 +202,7 @@ pub fn removal_sequence(
             regional_stages: regional.timings.clone(),
             outside,
             same,
+            false_tiles,
             whole_reused: reused(&whole),
             regional_reused: reused(&regional),
         });

@@ -1192,7 +1192,7 @@ fn region(set: &PileSet, frames: usize, images: Option<&std::path::Path>) -> Exi
     let mechanics = stiction_service::mechanics::MechanicsParams::default();
     let (mut whole, mut regional) = (SegmentationScore::default(), SegmentationScore::default());
     let (mut whole_ms, mut regional_ms) = (Vec::new(), Vec::new());
-    let (mut outside, mut same, mut fallbacks, mut steps) = (0, 0, 0, 0);
+    let (mut outside, mut same, mut fallbacks, mut steps, mut false_tiles) = (0, 0, 0, 0, 0);
     let (mut kept_whole, mut kept_regional, mut objects) = (0, 0, 0);
     let mut stages: Vec<(&'static str, Vec<f64>)> = Vec::new();
     for seed in set.first_seed..set.first_seed + set.piles {
@@ -1240,6 +1240,7 @@ fn region(set: &PileSet, frames: usize, images: Option<&std::path::Path>) -> Exi
             outside += s.outside;
             same += s.same;
             fallbacks += usize::from(s.share.is_none());
+            false_tiles += s.false_tiles;
             steps += 1;
             kept_whole += s.whole_reused.0;
             kept_regional += s.regional_reused.0;
@@ -1253,6 +1254,8 @@ fn region(set: &PileSet, frames: usize, images: Option<&std::path::Path>) -> Exi
          object F1: whole {:.3}, regional {:.3}; mean IoU {:.3} / {:.3}\n\
          perception, median ms: whole {:.1}, regional {:.1} (ratio {:.2})\n\
          objects outside the region described as before (to rounding): {same} of {outside}\n\
+         tiles a frame of a still scene changed against the model of its other frames: \
+         {false_tiles} in {steps} frames\n\
          efforts taken over by the model built: whole {kept_whole}, regional {kept_regional} (of about {objects} objects)",
         whole.f1(),
         regional.f1(),
