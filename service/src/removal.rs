@@ -16,7 +16,7 @@ use serde::Deserialize;
 use crate::change::{ChangeParams, Differs};
 use crate::perception::NoiseModel;
 use crate::perception::objects::Object;
-use crate::perception::segment::{GROUND, NONE};
+use crate::perception::segment::{is_object, top_label};
 
 /// `[model.removal]`.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -144,13 +144,8 @@ pub fn differences(
     }
     let height = frame.len() / width;
     let differs = Differs::new(noise, fx, change);
-    let object = |l: u32| l != NONE && l != GROUND;
-    let n = labels
-        .iter()
-        .copied()
-        .filter(|&l| object(l))
-        .max()
-        .map_or(0, |m| m as usize + 1);
+    let object = is_object;
+    let n = top_label(labels) as usize + 1;
     // Per label: its pixels with a depth in both, those of them that differ, and by how
     // much farther they are in all.
     let (mut seen, mut differ) = (vec![0usize; n], vec![0usize; n]);
@@ -223,6 +218,7 @@ pub fn differences(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::perception::segment::GROUND;
 
     /// A 40 × 30 model at 1.6 m: object 1 in columns 5..15, object 2 in columns 20..30,
     /// rows 10..20, both 0.2 m nearer; the rest ground.

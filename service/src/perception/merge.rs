@@ -10,7 +10,9 @@ use rustc_hash::FxHashMap as HashMap;
 
 use nalgebra::{Matrix3, Vector3};
 
-use super::segment::{GROUND, Jump, NONE, SegmentParams, Segmentation, UnionFind, View, relabel};
+use super::segment::{
+    GROUND, Jump, NONE, SegmentParams, Segmentation, UnionFind, View, is_object, relabel,
+};
 
 /// How far (pixels) across unlabelled pixels a boundary pixel's neighbour is looked for.
 const REACH: usize = 4;
@@ -20,10 +22,6 @@ const BRIDGE_SAMPLES: usize = 160;
 
 /// Points within this of a boundary pixel make the surface there, m.
 const PATCH_M: f64 = 0.06;
-
-fn is_object(l: u32) -> bool {
-    l != NONE && l != GROUND
-}
 
 fn point(points: &[[f32; 3]], i: usize) -> Vector3<f64> {
     let p = points[i];

@@ -10,7 +10,7 @@
 //! An object outside the region keeps its pixels, depth and normals, so it is described
 //! exactly as before, and its mechanics can be taken over ([`crate::reuse`]).
 
-use super::segment::{self, GROUND, NONE, Segmentation, View};
+use super::segment::{self, GROUND, NONE, Segmentation, View, is_object, top_label};
 use super::{Cloud, Laps, PerceptionError, PerceptionParams, finish, fuse};
 use super::{deproject::RayTable, plane::Plane, world::Transform};
 use stiction_shared::FrameHeader;
@@ -36,21 +36,14 @@ pub struct Prior<'a> {
 /// of `labels` those reach.
 pub fn grow(labels: &[u32], changed: &[bool], width: usize, margin_px: usize) -> Vec<bool> {
     let mut region = dilate(changed, width, margin_px);
-    let object = |l: u32| l != NONE && l != GROUND;
-    let n = labels
-        .iter()
-        .copied()
-        .filter(|&l| object(l))
-        .max()
-        .map_or(0, |m| m as usize + 1);
-    let mut reached = vec![false; n];
+    let mut reached = vec![false; top_label(labels) as usize + 1];
     for (&l, &r) in labels.iter().zip(&region) {
-        if r && object(l) {
+        if r && is_object(l) {
             reached[l as usize] = true;
         }
     }
     for (r, &l) in region.iter_mut().zip(labels) {
-        *r |= object(l) && reached[l as usize];
+        *r |= is_object(l) && reached[l as usize];
     }
     region
 }
@@ -88,24 +81,20 @@ fn sweep(
     get: impl Fn(usize) -> bool,
     mut set: impl FnMut(usize),
 ) {
-    let mut last: Option<usize> = None;
-    for k in range.clone() {
-        if get(k) {
-            last = Some(k);
+    // Forwards, then backwards, from the last index where `get` held.
+    let mut pass = |indices: &mut dyn Iterator<Item = usize>| {
+        let mut near: Option<usize> = None;
+        for k in indices {
+            if get(k) {
+                near = Some(k);
+            }
+            if near.is_some_and(|n| n.abs_diff(k) <= r) {
+                set(k);
+            }
         }
-        if last.is_some_and(|l| k - l <= r) {
-            set(k);
-        }
-    }
-    let mut next: Option<usize> = None;
-    for k in range.rev() {
-        if get(k) {
-            next = Some(k);
-        }
-        if next.is_some_and(|n| n - k <= r) {
-            set(k);
-        }
-    }
+    };
+    pass(&mut range.clone());
+    pass(&mut range.rev());
 }
 
 /// Analyses `frames` (as [`super::analyze`]) in `region` only ([`grow`]: it holds every
@@ -230,13 +219,7 @@ pub fn reanalyze(
     );
     // The region takes the new labels (numbered after the prior's) and normals; the rest
     // keeps the prior's.
-    let offset = prior
-        .labels
-        .iter()
-        .copied()
-        .filter(|&l| l != NONE && l != GROUND)
-        .max()
-        .unwrap_or(0);
+    let offset = top_label(prior.labels);
     let mut labels = prior.labels.to_vec();
     let mut normals = prior.normals.to_vec();
     let mut creases = vec![false; n];
@@ -280,16 +263,9 @@ pub fn reanalyze(
 /// The segmentation of `labels` with its objects numbered 1..=count in the order of their
 /// numbers (gaps closed).
 fn renumbered(mut labels: Vec<u32>, creases: Vec<bool>) -> Segmentation {
-    let object = |l: u32| l != NONE && l != GROUND;
-    let top = labels
-        .iter()
-        .copied()
-        .filter(|&l| object(l))
-        .max()
-        .unwrap_or(0);
-    let mut new = vec![0u32; top as usize + 1];
+    let mut new = vec![0u32; top_label(&labels) as usize + 1];
     for &l in &labels {
-        if object(l) {
+        if is_object(l) {
             new[l as usize] = 1;
         }
     }
@@ -301,7 +277,7 @@ fn renumbered(mut labels: Vec<u32>, creases: Vec<bool>) -> Segmentation {
         }
     }
     for l in labels.iter_mut() {
-        if object(*l) {
+        if is_object(*l) {
             *l = new[*l as usize];
         }
     }

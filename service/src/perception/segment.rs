@@ -43,6 +43,21 @@ pub const GROUND: u32 = 0;
 /// The label of a pixel without data, outside the workspace, or in no object.
 pub const NONE: u32 = u32::MAX;
 
+/// Whether label `l` is an object's (not [`GROUND`] nor [`NONE`]).
+pub fn is_object(l: u32) -> bool {
+    l != NONE && l != GROUND
+}
+
+/// The highest object label of `labels` (0 when there is none).
+pub fn top_label(labels: &[u32]) -> u32 {
+    labels
+        .iter()
+        .copied()
+        .filter(|&l| is_object(l))
+        .max()
+        .unwrap_or(0)
+}
+
 /// Segmentation parameters (`[perception.segment]`).
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
