@@ -4,10 +4,9 @@
 //! The image is cut into square tiles. A pixel differs when both it and the model have depth
 //! there and they disagree by more than `sigmas` times the noise at that range (at least
 //! `min_m`); a tile has changed when at least `tile_fraction` of its comparable pixels
-//! differ, or when they moved by more than `mean_m` on average (each pixel's difference
-//! clipped to `sigmas` σ): the mean over a tile is some 16 times less noisy than a pixel, so
-//! an object thinner than one pixel's noise is seen to go. A frame with no changed tile only
-//! confirms the model.
+//! differ, or when most of them moved one way by more than one σ (`shift_share`): a tile
+//! is some 16 times less noisy than a pixel, so an object thinner than one pixel's noise is
+//! seen to go. A frame with no changed tile only confirms the model.
 
 use serde::Deserialize;
 
@@ -27,11 +26,12 @@ pub struct ChangeParams {
     pub tile_fraction: f64,
     /// Tiles with fewer comparable pixels than this are not judged.
     pub min_pixels: usize,
-    /// A tile has also changed when its comparable pixels moved by this much on average,
-    /// m (each pixel's difference clipped to `sigmas` σ, so that a few stray pixels cannot
-    /// move it): an object thinner than the noise of one pixel, taken out or put down,
-    /// changes few pixels beyond `sigmas` σ but moves the whole tile.
-    pub mean_m: f64,
+    /// A tile has also changed when the share of its comparable pixels farther than one σ
+    /// minus the share nearer than one σ is at least this, either way: the whole tile moved.
+    /// An object thinner than one pixel's noise, taken out or put down, changes few pixels
+    /// beyond `sigmas` σ, but moves most of them one way (noise alone gives 0 ± 0.04 over a
+    /// tile of 256 pixels, a shift of one σ 0.48, of two σ 0.84).
+    pub shift_share: f64,
 }
 
 impl Default for ChangeParams {
@@ -42,7 +42,7 @@ impl Default for ChangeParams {
             min_m: 0.01,
             tile_fraction: 0.25,
             min_pixels: 32,
-            mean_m: 0.01,
+            shift_share: 0.5,
         }
     }
 }
@@ -60,7 +60,7 @@ impl ChangeParams {
             ("sigmas", self.sigmas, 0.5, 100.0),
             ("min_m", self.min_m, 0.0, 1.0),
             ("tile_fraction", self.tile_fraction, 0.01, 1.0),
-            ("mean_m", self.mean_m, 0.001, 1.0),
+            ("shift_share", self.shift_share, 0.05, 1.0),
         ] {
             if !(v.is_finite() && (lo..=hi).contains(&v)) {
                 return Err((
@@ -133,8 +133,8 @@ pub struct Change {
     pub judged: usize,
     /// The changed tiles, as (column, row) of the tile grid.
     pub changed: Vec<(usize, usize)>,
-    /// Of them, those that changed only by their pixels moving on average by more than
-    /// `mean_m` (too few differ beyond the noise).
+    /// Of them, those that changed only by moving as a whole (`shift_share`; too few of
+    /// their pixels differ beyond the noise).
     pub moved: Vec<(usize, usize)>,
 }
 
@@ -161,9 +161,11 @@ pub fn compare(
     let (cols, rows) = (width.div_ceil(t), height.div_ceil(t));
     let mut differ = vec![0u32; cols * rows];
     let mut compared = vec![0u32; cols * rows];
-    let mut moved = vec![0.0f32; cols * rows];
+    // Per tile, pixels farther than one σ minus pixels nearer than one σ.
+    let mut shift = vec![0i32; cols * rows];
     // σ(z) = k z²: one constant per camera.
-    let k = (noise.sigma_m(1.0, fx) * params.sigmas) as f32;
+    let sigma = noise.sigma_m(1.0, fx) as f32;
+    let k = sigma * params.sigmas as f32;
     let min_m = params.min_m as f32;
     for v in 0..height {
         let row = v / t * cols;
@@ -171,27 +173,24 @@ pub fn compare(
         let (frame_line, model_line) = (&frame[line..line + width], &model_m[line..line + width]);
         // One tile's width of the line at a time, counted locally.
         for (tc, (f, m)) in frame_line.chunks(t).zip(model_line.chunks(t)).enumerate() {
-            let (mut n, mut d, mut sum) = (0u32, 0u32, 0.0f32);
+            let (mut n, mut d, mut up, mut down) = (0u32, 0u32, 0i32, 0i32);
             // Branch-free, so that the loop vectorises; NaN (no model depth) compares false.
             for (&raw, &z) in f.iter().zip(m) {
                 let valid = (raw != 0) & (z > 0.0);
                 let signed = raw as f32 * depth_scale_m - z;
-                let limit = k * z * z;
+                let z2 = z * z;
                 n += u32::from(valid);
-                d += u32::from(valid & (signed.abs() > limit.max(min_m)));
-                sum += if valid {
-                    signed.clamp(-limit, limit)
-                } else {
-                    0.0
-                };
+                d += u32::from(valid & (signed.abs() > (k * z2).max(min_m)));
+                up += i32::from(valid & (signed > sigma * z2));
+                down += i32::from(valid & (signed < -sigma * z2));
             }
             compared[row + tc] += n;
             differ[row + tc] += d;
-            moved[row + tc] += sum;
+            shift[row + tc] += up - down;
         }
     }
     let mut change = Change::default();
-    for (tile, ((&n, &d), &sum)) in compared.iter().zip(&differ).zip(&moved).enumerate() {
+    for (tile, ((&n, &d), &shift)) in compared.iter().zip(&differ).zip(&shift).enumerate() {
         if (n as usize) < params.min_pixels {
             continue;
         }
@@ -199,7 +198,7 @@ pub fn compare(
         let at = (tile % cols, tile / cols);
         if d as f64 >= params.tile_fraction * n as f64 {
             change.changed.push(at);
-        } else if (sum / n as f32).abs() as f64 > params.mean_m {
+        } else if shift.unsigned_abs() as f64 >= params.shift_share * n as f64 {
             change.moved.push(at);
             change.changed.push(at);
         }
@@ -329,13 +328,13 @@ mod tests {
             .map(|i| (20..30).contains(&(i % 64)) && (20..30).contains(&(i / 64)))
             .collect();
         assert_eq!(changed, expected);
-        // A thin object taken out of tile (2, 1): 1.5 cm farther, within the noise of any
-        // one pixel (σ is 9 mm here), but the whole tile moved.
+        // A thin object taken out of tile (2, 1): 2 cm farther, within the noise test of
+        // any one pixel (4 σ is 3.6 cm here), but the whole tile moved.
         let mut thin = frame.clone();
         for v in 16..32 {
             for u in 32..48 {
                 let s = if (u + v) % 2 == 0 { 1.0 } else { -1.0 };
-                let z = model[v * 64 + u] as f64 + 0.015 + s * sigma;
+                let z = model[v * 64 + u] as f64 + 0.02 + s * sigma;
                 thin[v * 64 + u] = (z * 1000.0).round() as u16;
             }
         }
