@@ -6,7 +6,8 @@
 //!     (options after `--`: --repeat R timed runs per case, default 5)
 //!
 //! Each case is solved once untimed, then R times; the table gives the median and the
-//! fastest and slowest run, and the solves each run needed. The models are synthetic
+//! fastest and slowest run, the median with clarabel alone (`[mechanics] solver =
+//! "clarabel"`) in the same run and the ratio, and the solves each run needed. The models are synthetic
 //! boxes (see `stiction_tests::mechanics_eval::bench_models`, and a three-layer wall), so
 //! every run does the same work. The pile is timed with the default neighbourhood (2 hops)
 //! and with 1, 3 and 64 (the whole pile).
@@ -19,7 +20,7 @@
 
 use std::time::Instant;
 
-use stiction_service::mechanics::{self, MassIntervals, MechanicsParams, SearchParams};
+use stiction_service::mechanics::{self, MassIntervals, MechanicsParams, SearchParams, Solver};
 use stiction_service::pile;
 use stiction_tests::mechanics_eval::{bench_models, wall};
 
@@ -53,12 +54,13 @@ fn main() {
     }
     let params = MechanicsParams::default();
     println!(
-        "least effort (pile model, {} samples, {} starts, mass interval), {repeat} runs; ms",
+        "least effort (pile model, {} samples, {} starts, mass interval), {repeat} runs; ms, \
+         with the structured solver (the default) and with clarabel alone",
         params.search.samples, params.search.starts
     );
     println!(
-        "{:>28} | {:>6} {:>8} | {:>8} {:>8} {:>8} | {:>7}",
-        "case", "bodies", "contacts", "median", "min", "max", "solves"
+        "{:>28} | {:>6} {:>8} | {:>8} {:>8} {:>8} | {:>8} {:>6} | {:>7}",
+        "case", "bodies", "contacts", "median", "min", "max", "clarabel", "ratio", "solves"
     );
     let time = |label: &str,
                 model: &mechanics::Model,
@@ -66,7 +68,7 @@ fn main() {
                 contacts: usize,
                 params: &MechanicsParams| {
         let masses = MassIntervals::exact(model);
-        let run = || {
+        let run = |params: &MechanicsParams| {
             let mut solves = 0;
             for &t in targets {
                 let a = mechanics::assess(model, t, &masses, None, &[], params)
@@ -75,17 +77,28 @@ fn main() {
             }
             solves
         };
-        let solves = run();
+        let clarabel = MechanicsParams {
+            solver: Solver::Clarabel,
+            ..*params
+        };
+        let solves = run(params);
+        run(&clarabel);
         let ms = timed(repeat, || {
-            run();
+            run(params);
         });
+        let base = timed(repeat, || {
+            run(&clarabel);
+        });
+        let (median, base_median) = (ms[ms.len() / 2], base[base.len() / 2]);
         println!(
-            "{label:>28} | {:>6} {:>8} | {:>8.3} {:>8.3} {:>8.3} | {:>7}",
+            "{label:>28} | {:>6} {:>8} | {:>8.3} {:>8.3} {:>8.3} | {:>8.3} {:>6.2} | {:>7}",
             model.bodies.len(),
             contacts,
-            ms[ms.len() / 2],
+            median,
             ms[0],
             ms[ms.len() - 1],
+            base_median,
+            median / base_median,
             solves
         );
     };

@@ -3,7 +3,7 @@
 //! hold-test breakaway the physics engine measured.
 
 use stiction_service::mechanics::{
-    Body, Contact, MechanicsParams, Model, ModelKind, Other, Problem, Rows, paper,
+    Body, Contact, MechanicsParams, Model, ModelKind, Other, Problem, Rows, Solver, paper,
 };
 use stiction_sim::truth::Truth;
 
@@ -106,7 +106,7 @@ type Built = Result<(Problem, Vec<usize>), ()>;
 
 /// Object `target`'s problem under `params`, and the model index of each of its bodies.
 fn problem(model: &Model, target: usize, params: &MechanicsParams, cap_n: f64) -> Built {
-    match params.model {
+    let built = match params.model {
         ModelKind::Pile => {
             let (local, t, kept) = model.neighbourhood(target, params.hops);
             Problem::new(&local, t, Rows::ForceTorque, None, cap_n).map(|p| (p, kept))
@@ -114,8 +114,12 @@ fn problem(model: &Model, target: usize, params: &MechanicsParams, cap_n: f64) -
         ModelKind::Paper => paper::model(model, target)
             .and_then(|m| Problem::new(&m, 0, Rows::Force, None, cap_n))
             .map(|p| (p, vec![target])),
+    };
+    let (mut p, kept) = built.map_err(|_| ())?;
+    if params.solver == Solver::Clarabel {
+        p.clarabel_only();
     }
-    .map_err(|_| ())
+    Ok((p, kept))
 }
 
 /// The four corners of a horizontal rectangle centred at (x, y) at height z, half sizes

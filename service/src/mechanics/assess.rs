@@ -29,6 +29,39 @@ impl ModelKind {
     }
 }
 
+/// Which solver answers the per-direction problems (`[mechanics] solver`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Solver {
+    /// The interior-point method specialised to these problems where it applies (a
+    /// neighbourhood of at most 16 bodies that stands, every contact with friction), clarabel
+    /// elsewhere and wherever it does not converge. The efforts agree with clarabel's to 3e-5.
+    Structured,
+    /// clarabel for every problem.
+    Clarabel,
+}
+
+impl Solver {
+    /// Its name in the config and the CLI.
+    pub fn name(self) -> &'static str {
+        match self {
+            Solver::Structured => "structured",
+            Solver::Clarabel => "clarabel",
+        }
+    }
+}
+
+impl std::str::FromStr for Solver {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "structured" => Ok(Solver::Structured),
+            "clarabel" => Ok(Solver::Clarabel),
+            other => Err(format!("unknown solver {other:?} (structured or clarabel)")),
+        }
+    }
+}
+
 impl std::str::FromStr for ModelKind {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
@@ -87,6 +120,8 @@ pub struct MechanicsParams {
     /// Threads a pile's objects are assessed on (0: one per core). Each object's solve is
     /// independent; the answers do not depend on it.
     pub threads: usize,
+    /// The solver.
+    pub solver: Solver,
 }
 
 impl Default for MechanicsParams {
@@ -101,6 +136,7 @@ impl Default for MechanicsParams {
             max_hidden: 0.35,
             min_seen_m2: 0.015,
             threads: 0,
+            solver: Solver::Structured,
         }
     }
 }
@@ -244,19 +280,23 @@ impl Assessment {
 fn problem(
     model: &Model,
     target: usize,
-    kind: ModelKind,
+    params: &MechanicsParams,
     masses: &[f64],
     at: Option<[f64; 3]>,
-    cap_n: f64,
 ) -> Result<Problem, MechanicsError> {
     let mut m = model.clone();
     for (b, &mass) in m.bodies.iter_mut().zip(masses) {
         b.mass_kg = mass;
     }
-    match kind {
+    let cap_n = params.cap_n;
+    let mut p = match params.model {
         ModelKind::Pile => Problem::new(&m, target, Rows::ForceTorque, at, cap_n),
         ModelKind::Paper => Problem::new(&paper::model(&m, target)?, 0, Rows::Force, None, cap_n),
+    }?;
+    if params.solver == Solver::Clarabel {
+        p.clarabel_only();
     }
+    Ok(p)
 }
 
 /// Assesses body `target` of `model`, pulled at `at` (its centre of mass when `None`;
@@ -298,14 +338,7 @@ pub fn assess(
         high: pick(&masses.high),
     };
     let model = &local;
-    let mut expected = problem(
-        model,
-        target,
-        params.model,
-        &masses.expected,
-        at,
-        params.cap_n,
-    )?;
+    let mut expected = problem(model, target, params, &masses.expected, at)?;
     let manifold = manifold::search(&mut expected, &params.search)?;
     let direction = manifold.minimum.direction;
     let mut along_samples = Vec::with_capacity(along.len());
@@ -323,7 +356,7 @@ pub fn assess(
                 expected.set_masses(m)?;
                 None
             }
-            ModelKind::Paper => Some(problem(model, target, params.model, m, None, params.cap_n)?),
+            ModelKind::Paper => Some(problem(model, target, params, m, None)?),
         };
         let p = p.as_mut().unwrap_or(&mut expected);
         let hit = p.along(direction)?;

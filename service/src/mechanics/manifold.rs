@@ -94,6 +94,11 @@ pub struct Manifold {
     pub solves: usize,
 }
 
+/// A re-aim counts as a step down when the effort falls by more than this share: below it,
+/// what falls is the solvers' precision (the structured one agrees with clarabel to 3e-5),
+/// not the effort.
+const FALL: f64 = 1e-5;
+
 /// Re-aims from `start`, solved as `hit`, along the supporting normals until the effort
 /// stops falling. Returns the best direction and its effort, and the solves spent.
 pub fn refine(
@@ -121,7 +126,7 @@ pub fn refine(
         let trial = problem.along(next)?;
         solves += 1;
         match (trial.effort.newtons, best.0.newtons) {
-            (Some(t), Some(b)) if t < b * (1.0 - 1e-9) => {}
+            (Some(t), Some(b)) if t < b * (1.0 - FALL) => {}
             (Some(_), None) => {}
             _ => break,
         }

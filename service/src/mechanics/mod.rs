@@ -1,5 +1,6 @@
 //! Mechanics: the extraction effort of every object, the *wrench space stiction manifold*
-//! of the seed paper, as the second-order cone programs of MECHANICS.md, solved by clarabel.
+//! of the seed paper, as the second-order cone programs of MECHANICS.md, solved by an
+//! interior-point method specialised to them where it applies, and by clarabel elsewhere.
 //!
 //! Along a unit direction d, the effort is the largest λ for which every body of the model
 //! can still be in static equilibrium under gravity, its contact forces (each in its exact
@@ -18,6 +19,8 @@
 //! forces, so the effort is an upper bound on the breakaway force.
 //!
 //! - [`socp`]: the problem, built once per object and re-aimed by its λ column;
+//! - `ipm`: the structured solver (block-diagonal cone Hessian, dense Schur complement on
+//!   the equilibrium rows) for neighbourhoods of up to 16 bodies;
 //! - [`manifold`]: sampled on a Fibonacci sphere, its minimum refined along the duals;
 //! - [`paper`]: the seed paper's model, and its closed-form support function;
 //! - [`assess`]: mass intervals, wrist torque, end-effector limits, the ranking.
@@ -28,11 +31,14 @@
 use clarabel::solver::SolverStatus;
 
 pub mod assess;
+mod ipm;
 pub mod manifold;
 pub mod paper;
 pub mod socp;
 
-pub use assess::{Assessment, Limits, MassIntervals, MechanicsParams, ModelKind, assess, rank};
+pub use assess::{
+    Assessment, Limits, MassIntervals, MechanicsParams, ModelKind, Solver, assess, rank,
+};
 pub use manifold::{Manifold, Sample, SearchParams};
 pub use socp::{Hit, Problem, Rows, SLACK_COST};
 
@@ -274,6 +280,59 @@ mod tests {
             (measured - expected).abs() <= 0.005 * expected,
             "{measured} N, expected {expected} N"
         );
+    }
+
+    #[test]
+    fn the_structured_solver_agrees_with_clarabel_where_it_applies() {
+        // The stacked boxes pulled at the centre of mass and at a grasp point, and with the
+        // top box's normals bounded (as a far body's load is).
+        let mut bounded = stacked();
+        for c in bounded.contacts.iter_mut().filter(|c| c.a == 1) {
+            c.max_normal_n = Some(20.0);
+        }
+        let cases = [
+            (single(), 0, None),
+            (stacked(), 0, None),
+            (stacked(), 1, Some([0.05, 0.0, 0.35])),
+            (bounded, 0, Some([0.1, 0.1, 0.2])),
+        ];
+        for (case, (model, target, at)) in cases.into_iter().enumerate() {
+            let mut fast = Problem::new(&model, target, Rows::ForceTorque, at, 1000.0).unwrap();
+            let mut slow = Problem::new(&model, target, Rows::ForceTorque, at, 1000.0).unwrap();
+            slow.clarabel_only();
+            for d in manifold::fibonacci(64) {
+                let (a, b) = (fast.along(d).unwrap(), slow.along(d).unwrap());
+                match (a.effort.newtons, b.effort.newtons) {
+                    (Some(x), Some(y)) => assert!(
+                        (x - y).abs() <= 2e-5 * y.max(1.0),
+                        "case {case} along {d:?}: {x} N structured, {y} N clarabel"
+                    ),
+                    (x, y) => assert_eq!(x.is_none(), y.is_none(), "case {case} along {d:?}"),
+                }
+                if let (Some(u), Some(v)) = (a.normal, b.normal) {
+                    let apart = Vector3::from(u) - Vector3::from(v);
+                    assert!(apart.norm() < 1e-2, "case {case} along {d:?}: {u:?} {v:?}");
+                }
+            }
+            // Where it does not converge clarabel answers (checked above all the same); that
+            // is the exception.
+            let (structured, fallbacks) = fast.solves_by_method();
+            assert_eq!(structured + fallbacks, 64, "case {case}");
+            assert!(
+                structured >= 58,
+                "case {case}: {fallbacks} of 64 left to clarabel"
+            );
+            assert_eq!(slow.solves_by_method(), (0, 0), "case {case}");
+        }
+    }
+
+    #[test]
+    fn a_frictionless_contact_is_left_to_clarabel() {
+        let mut model = single();
+        model.contacts[0].mu = 0.0;
+        let mut p = Problem::new(&model, 0, Rows::ForceTorque, None, 1000.0).unwrap();
+        p.along([0.0, 0.0, 1.0]).unwrap();
+        assert_eq!(p.solves_by_method(), (0, 0));
     }
 
     #[test]

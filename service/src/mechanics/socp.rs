@@ -1,5 +1,7 @@
 //! The per-direction SOCP of MECHANICS.md, built once per object and re-aimed by changing
-//! only its λ column (clarabel's `update_A`, presolve off).
+//! only its λ column. The structured method (`ipm`) solves it where it applies; clarabel
+//! (`update_A`, presolve off, built only when first needed) where it does not, where the
+//! structured method does not converge, and to tell a pile that cannot stand.
 //!
 //! ```text
 //! max λ  s.t.  Σ_k G_ik f_k + [i = T] λ w_d = (0, 0, m_i g, 0, 0, 0)   for every body i
@@ -22,6 +24,7 @@ use clarabel::solver::{
 };
 use nalgebra::Vector3;
 
+use super::ipm::{self, ContactColumns, Structured};
 use super::{Effort, G, MechanicsError, Model, Other};
 
 /// Which equilibrium rows each body keeps.
@@ -47,6 +50,10 @@ impl Rows {
 /// the pile cannot otherwise stand, never to raise the effort.
 pub const SLACK_COST: f64 = 1000.0;
 
+/// λ within this share of the cap is at the cap: the structured method stops within 5e-5
+/// of the optimum.
+const AT_CAP: f64 = 1e-4;
+
 /// The solve along one direction.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Hit {
@@ -60,7 +67,10 @@ pub struct Hit {
 
 /// One object's SOCP, ready to be solved along any direction.
 pub struct Problem {
-    solver: DefaultSolver<f64>,
+    /// clarabel, built when first needed (the structured method answers most problems).
+    solver: Option<DefaultSolver<f64>>,
+    /// What clarabel is built from: A, q and the cones (b is `b`).
+    pending: (CscMatrix<f64>, Vec<f64>, Vec<SupportedConeT<f64>>),
     /// The unscaled values of A's λ column (column 0: the target's rows, in row order).
     lambda_rows: usize,
     target_row0: usize,
@@ -74,6 +84,14 @@ pub struct Problem {
     slack0: usize,
     /// The right-hand side (masses enter its z-force rows).
     b: Vec<f64>,
+    /// The same problem for the structured interior-point method ([`ipm`]), when it
+    /// applies (not relaxed, every μ > 0); clarabel solves where it does not converge.
+    structured: Option<Structured>,
+    /// Solves done by [`ipm`], and those it left to clarabel.
+    pub(super) fast_solves: usize,
+    pub(super) fallbacks: usize,
+    /// Iterations of the structured solves.
+    pub(super) fast_iterations: usize,
 }
 
 impl std::fmt::Debug for Problem {
@@ -160,7 +178,17 @@ impl Problem {
         }
         let mut problem = Self::build(model, target, rows, at, cap_n, None)?;
         // With a zero λ column, the problem is feasible exactly when the pile stands
-        // without a pull.
+        // without a pull (and λ is the cap). The structured method answers when it
+        // converges; clarabel tells a pile that cannot stand.
+        let zero = problem.column(Vector3::zeros());
+        if let Some(s) = &mut problem.structured {
+            s.set_column(&zero);
+            if s.solve()
+                .is_ok_and(|sol| sol.lambda >= cap_n * (1.0 - AT_CAP))
+            {
+                return Ok(problem);
+            }
+        }
         let first = problem.solve([0.0; 3]);
         match first {
             Ok(_) => Ok(problem),
@@ -183,6 +211,21 @@ impl Problem {
         self.arm.into()
     }
 
+    /// Turns the structured method off, so that clarabel solves every direction (to
+    /// compare them).
+    pub fn clarabel_only(&mut self) {
+        self.structured = None;
+    }
+
+    /// Solves by the structured method so far, and those it left to clarabel.
+    pub fn solves_by_method(&self) -> (usize, usize) {
+        (self.fast_solves, self.fallbacks)
+    }
+
+    /// The structured solves' iterations so far.
+    pub fn structured_iterations(&self) -> usize {
+        self.fast_iterations
+    }
     /// The cap, N.
     pub fn cap_n(&self) -> f64 {
         self.cap_n
@@ -203,6 +246,18 @@ impl Problem {
         let arm = at.map_or(Vector3::zeros(), |r| Vector3::from(r) - c_t);
         let (mut ri, mut ci, mut vals) = (Vec::new(), Vec::new(), Vec::new());
         let mut b = Vec::new();
+        // Each contact's columns in its bodies' rows, for the structured method.
+        let mut columns: Vec<ContactColumns> = model
+            .contacts
+            .iter()
+            .map(|c| ContactColumns {
+                a: c.a,
+                on_a: Default::default(),
+                b: None,
+                mu: c.mu,
+                bound: c.max_normal_n,
+            })
+            .collect();
         // Equilibrium (zero cone). The λ column first: every target row, zeros kept, so
         // that re-aiming only overwrites values.
         let target_row0 = per_body * target;
@@ -229,9 +284,18 @@ impl Problem {
                 let n = Vector3::from(c.normal);
                 let (t1, t2) = tangents(n);
                 let lever = Vector3::from(c.point) - c_i;
+                let block = if sign > 0.0 {
+                    &mut columns[k].on_a
+                } else {
+                    &mut columns[k].b.get_or_insert((i, Default::default())).1
+                };
                 for (v, axis) in [n, t1, t2].iter().enumerate() {
                     let f = axis * sign;
                     let torque = lever.cross(&f);
+                    for row in 0..3 {
+                        block[(row, v)] = f[row];
+                        block[(row + 3, v)] = torque[row];
+                    }
                     for row in 0..3 {
                         ri.push(r0 + row);
                         ci.push(1 + 3 * k + v);
@@ -287,26 +351,27 @@ impl Problem {
             cones.push(SecondOrderConeT(3));
         }
         let a = CscMatrix::new_from_triplets(b.len(), nx, ri, ci, vals);
-        let p = CscMatrix::zeros((nx, nx));
         let mut q = vec![0.0; nx];
         q[0] = -1.0;
         if let Some(cost) = relax {
             q[slack0..].fill(cost);
         }
-        let settings = DefaultSettings {
-            verbose: false,
-            presolve_enable: false,
-            input_sparse_dropzeros: false,
-            // Iterative refinement of every KKT solve doubles the time of these small
-            // problems and changes nothing measured: over the 20-pile mechanics eval every
-            // effort agrees to the digits printed (`stiction-eval mechanics`, both ways).
-            iterative_refinement_enable: false,
-            ..DefaultSettings::default()
-        };
-        let solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings)
-            .map_err(|e| MechanicsError::Invalid(format!("{e:?}")))?;
+        let structured = (relax.is_none()
+            && nb <= ipm::MAX_BODIES
+            && model.contacts.iter().all(|c| c.mu > 1e-6))
+        .then(|| {
+            Structured::new(
+                per_body,
+                nb,
+                target,
+                columns,
+                cap_n,
+                b[..equilibrium].to_vec(),
+            )
+        });
         Ok(Self {
-            solver,
+            solver: None,
+            pending: (a, q, cones),
             lambda_rows: per_body,
             target_row0,
             rows,
@@ -317,6 +382,10 @@ impl Problem {
             bodies: nb,
             slack0,
             b,
+            structured,
+            fast_solves: 0,
+            fallbacks: 0,
+            fast_iterations: 0,
         })
     }
 
@@ -340,27 +409,91 @@ impl Problem {
         }
         for (i, m) in masses_kg.iter().enumerate() {
             self.b[self.per_body * i + 2] = m * G;
+            if let Some(s) = &mut self.structured {
+                s.g[self.per_body * i + 2] = m * G;
+            }
         }
-        self.solver
-            .update_b(&self.b)
-            .map_err(|e| MechanicsError::Invalid(format!("mass update: {e}")))
+        match &mut self.solver {
+            Some(solver) => solver
+                .update_b(&self.b)
+                .map_err(|e| MechanicsError::Invalid(format!("mass update: {e}"))),
+            None => Ok(()),
+        }
+    }
+
+    /// clarabel's solver of this problem, built the first time.
+    fn clarabel(&mut self) -> Result<&mut DefaultSolver<f64>, MechanicsError> {
+        if self.solver.is_none() {
+            let (a, q, cones) = &self.pending;
+            let p = CscMatrix::zeros((q.len(), q.len()));
+            let settings = DefaultSettings {
+                verbose: false,
+                presolve_enable: false,
+                input_sparse_dropzeros: false,
+                // Iterative refinement of every KKT solve doubles the time of these small
+                // problems and changes nothing measured: over the 20-pile mechanics eval
+                // every effort agrees to the digits printed (`stiction-eval mechanics`,
+                // both ways).
+                iterative_refinement_enable: false,
+                ..DefaultSettings::default()
+            };
+            let solver = DefaultSolver::new(&p, q, a, &self.b, cones, settings)
+                .map_err(|e| MechanicsError::Invalid(format!("{e:?}")))?;
+            self.solver = Some(solver);
+        }
+        Ok(self.solver.as_mut().expect("built above"))
     }
 
     /// The effort along unit direction `direction`.
     pub fn along(&mut self, direction: [f64; 3]) -> Result<Hit, MechanicsError> {
         let d = unit(direction)?;
+        let col = self.column(d);
+        if let Some(s) = &mut self.structured {
+            s.set_column(&col);
+            match s.solve() {
+                Ok(sol) => {
+                    self.fast_solves += 1;
+                    self.fast_iterations += sol.iterations;
+                    let effort = Effort {
+                        newtons: None,
+                        relaxed: false,
+                        slack: 0.0,
+                        unbalanced: None,
+                    };
+                    return Ok(self.hit(d, sol.lambda, &sol.target_duals, effort));
+                }
+                Err(_) => self.fallbacks += 1,
+            }
+        }
         self.solve(d.into())
+    }
+
+    /// The solve's outcome from λ and the target rows' duals.
+    fn hit(&self, d: Vector3<f64>, lambda: f64, z: &[f64], mut effort: Effort) -> Hit {
+        let at_cap = lambda >= self.cap_n * (1.0 - AT_CAP);
+        effort.newtons = (!at_cap).then_some(lambda.max(0.0));
+        // The supporting normal: ∂(λ column)/∂d transposed times the target rows' duals.
+        let mut u = Vector3::new(z[0], z[1], z[2]);
+        if self.rows == Rows::ForceTorque {
+            // ∂(arm × d)/∂d = [arm]×, so its transpose adds −arm × z_τ.
+            u -= self.arm.cross(&Vector3::new(z[3], z[4], z[5]));
+        }
+        // The duals enter as Aᵀz = −q at an interior λ, so u·d = 1 there.
+        let usable = u.iter().all(|v| v.is_finite()) && u.dot(&d) > 0.0;
+        let normal = (usable && !at_cap).then(|| u.normalize().into());
+        Hit { effort, normal }
     }
 
     fn solve(&mut self, direction: [f64; 3]) -> Result<Hit, MechanicsError> {
         let d = Vector3::from(direction);
         let col = self.column(d);
         let index: Vec<usize> = (0..self.lambda_rows).collect();
-        self.solver
+        let solver = self.clarabel()?;
+        solver
             .update_A(&std::iter::zip(&index, &col))
             .map_err(|e| MechanicsError::Invalid(format!("direction update: {e}")))?;
-        self.solver.solve();
-        let status = self.solver.solution.status;
+        solver.solve();
+        let status = solver.solution.status;
         match status {
             SolverStatus::Solved | SolverStatus::AlmostSolved => {}
             SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible
@@ -370,7 +503,8 @@ impl Problem {
             }
             status => return Err(MechanicsError::Solver(status)),
         }
-        let x = &self.solver.solution.x;
+        let solution = &self.solver.as_ref().expect("solved above").solution;
+        let x = &solution.x;
         let lambda = x[0];
         // Per body: its rows × (σ⁺, σ⁻).
         let per_body: Vec<f64> = x[self.slack0..]
@@ -382,23 +516,13 @@ impl Problem {
             .enumerate()
             .max_by(|a, b| a.1.total_cmp(b.1))
             .map(|(i, _)| i);
-        let at_cap = lambda >= self.cap_n * (1.0 - 1e-6);
         let effort = Effort {
-            newtons: (!at_cap).then_some(lambda.max(0.0)),
+            newtons: None,
             relaxed: self.relaxed,
             slack: per_body.iter().sum(),
             unbalanced,
         };
-        // The supporting normal: ∂(λ column)/∂d transposed times the target rows' duals.
-        let z = &self.solver.solution.z[self.target_row0..self.target_row0 + self.lambda_rows];
-        let mut u = Vector3::new(z[0], z[1], z[2]);
-        if self.rows == Rows::ForceTorque {
-            // ∂(arm × d)/∂d = [arm]×, so its transpose adds −arm × z_τ.
-            u -= self.arm.cross(&Vector3::new(z[3], z[4], z[5]));
-        }
-        // Clarabel's duals enter as A'z = −q at an interior λ, so u·d = 1 there.
-        let usable = u.iter().all(|v| v.is_finite()) && u.dot(&d) > 0.0;
-        let normal = (usable && !at_cap).then(|| u.normalize().into());
-        Ok(Hit { effort, normal })
+        let z = &solution.z[self.target_row0..self.target_row0 + self.lambda_rows];
+        Ok(self.hit(d, lambda, z, effort))
     }
 }

@@ -70,6 +70,9 @@ enum Command {
         /// ...of at most this many re-aims.
         #[arg(long, default_value_t = stiction_service::mechanics::SearchParams::default().steps)]
         steps: usize,
+        /// The solver: structured or clarabel.
+        #[arg(long, default_value = "structured")]
+        solver: stiction_service::mechanics::Solver,
     },
     /// Perception and mechanics together (fused frames) against the hold tests.
     EndToEnd {
@@ -191,11 +194,13 @@ fn main() -> ExitCode {
             samples,
             starts,
             steps,
+            solver,
         } => {
             let params = stiction_service::mechanics::MechanicsParams {
                 model,
                 hops,
                 cap_n,
+                solver,
                 search: stiction_service::mechanics::SearchParams {
                     samples,
                     starts,
@@ -509,10 +514,11 @@ fn mechanics(
     let (first, piles, objects, cap_n) = (set.first_seed, set.piles, set.objects, params.cap_n);
     let catalogue = Catalogue::builtin();
     println!(
-        "mechanics ({} model, hops {}, true geometry) against hold tests, {objects} objects, 13 \
-         directions, cap {cap_n} N; relative error |model - truth| / truth\n",
+        "mechanics ({} model, hops {}, {} solver, true geometry) against hold tests, {objects} \
+         objects, 13 directions, cap {cap_n} N; relative error |model - truth| / truth\n",
         params.model.name(),
-        params.hops
+        params.hops,
+        params.solver.name()
     );
     println!(
         "{:>5} {:>6} {:>6} {:>7} {:>7} {:>7} {:>8} {:>8} {:>7} {:>6}",
