@@ -20,9 +20,9 @@
 //! positive definite (a body whose contacts cannot hold all its rows), it says so and the
 //! caller solves with clarabel instead.
 //!
-//! S is dense, so this pays only up to [`MAX_BODIES`] bodies: per solve it took 0.6 of
-//! clarabel's time at 1–3 bodies, 0.6–0.8 at 7–13, and 2.2 times it at 30 (the wall of the
-//! mechanics bench). Its efforts agree with clarabel's to 3e-5 (relative), and the
+//! S is dense, so this pays only up to [`MAX_BODIES`] bodies: per solve it took 0.45–0.5 of
+//! clarabel's time at 1–3 bodies, 0.55–0.6 at 7–13, and about as long at 30 (the wall of
+//! the mechanics bench). Its efforts agree with clarabel's to 3e-5 (relative), and the
 //! supporting normals to 4e-3.
 
 use nalgebra::{Matrix3, SMatrix, Vector3};
@@ -45,7 +45,8 @@ const GAP_TOLERANCE: f64 = 1e-5;
 /// tolerances (still tighter than clarabel's almost solved) is kept, and returned if the
 /// strict ones are not reached.
 const LOOSE: f64 = 5.0;
-/// Iterative refinements of each Newton solve.
+/// Iterative refinements of each corrector's Newton solve (without, up to 9 of 64 solves
+/// did not converge).
 const REFINEMENTS: usize = 1;
 
 /// One contact: its columns in the rows of the body its normal points into (`a`) and of the
@@ -494,7 +495,7 @@ impl Structured {
             lambda: 0.0,
             f: vec![Vector3::zeros(); nq],
         };
-        let (x, _, z0) = kkt.reduced(self, &identity, &zero_primal, &self.g, &h);
+        let (x, _, z0) = kkt.reduced(self, &identity, &zero_primal, &self.g, &h, 0);
         let mut s = z0.scaled(-1.0);
         let c = Primal {
             lambda: 1.0,
@@ -507,6 +508,7 @@ impl Structured {
             &c,
             &vec![0.0; self.rows()],
             &Cone::zeros(nb, nq),
+            0,
         );
         let shift = |v: &mut Cone| {
             let t = v.outside();
@@ -575,7 +577,8 @@ impl Structured {
             let bz = rz.scaled(-1.0);
             let lambda = &scaling.lambda;
             let ds_aff = lambda.product(lambda).scaled(-1.0);
-            let aff = kkt.newton(self, &scaling, &bx, &by, &bz, &ds_aff);
+            // The predictor only sets σ and the corrector: it is not refined.
+            let aff = kkt.newton(self, &scaling, &bx, &by, &bz, &ds_aff, 0);
             let alpha_aff = s.step(&aff.ds).min(z.step(&aff.dz)).min(1.0);
             let sigma = (1.0 - alpha_aff).powi(3);
             // The corrector: (W⁻¹ ds_a) ∘ (W dz_a), with W⁻¹ ds_a = λ⋄(ds term) − W dz_a.
@@ -585,7 +588,7 @@ impl Structured {
             let mut ds = ds_aff;
             ds.axpy(-1.0, &wids.product(&wdz));
             ds.add_identity(sigma * mu);
-            let step = kkt.newton(self, &scaling, &bx, &by, &bz, &ds);
+            let step = kkt.newton(self, &scaling, &bx, &by, &bz, &ds, REFINEMENTS);
             let alpha = (0.99 * s.step(&step.ds).min(z.step(&step.dz))).min(1.0);
             x.axpy(alpha, &step.dx);
             for (a, b) in y.iter_mut().zip(&step.dy) {
@@ -639,7 +642,7 @@ impl Kkt {
             }
             h_inv.push(hi);
         }
-        // S = E H⁻¹ Eᵀ.
+        // S = E H⁻¹ Eᵀ, its lower triangle (all the factorisation reads).
         let mut s = vec![0.0; n * n];
         let mut add = |i: usize, j: usize, m: &SMatrix<f64, 6, 6>| {
             for r in 0..per {
@@ -655,29 +658,29 @@ impl Kkt {
             add(c.a, c.a, &(ma * c.on_a.transpose()));
             if let Some((b, on_b)) = &c.b {
                 let ab = ma * on_b.transpose();
-                add(c.a, *b, &ab);
-                add(*b, c.a, &ab.transpose());
+                if c.a > *b {
+                    add(c.a, *b, &ab);
+                } else {
+                    add(*b, c.a, &ab.transpose());
+                }
                 add(*b, *b, &(on_b * hi * on_b.transpose()));
             }
         }
-        // In-place Cholesky, lower.
+        // In-place Cholesky, lower, row by row (the dot products run over contiguous rows).
         let scale = (0..n).map(|i| s[i * n + i]).fold(0.0, f64::max);
+        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
         for j in 0..n {
-            let mut d = s[j * n + j];
-            for k in 0..j {
-                d -= s[j * n + k] * s[j * n + k];
-            }
+            let (done, below) = s.split_at_mut((j + 1) * n);
+            let row_j = &mut done[j * n..j * n + j + 1];
+            let d = row_j[j] - dot(&row_j[..j], &row_j[..j]);
             if d.is_nan() || d <= 1e-13 * scale {
                 return Err(Failure::Singular);
             }
             let d = d.sqrt();
-            s[j * n + j] = d;
-            for i in j + 1..n {
-                let mut v = s[i * n + j];
-                for k in 0..j {
-                    v -= s[i * n + k] * s[j * n + k];
-                }
-                s[i * n + j] = v / d;
+            row_j[j] = d;
+            let row_j = &row_j[..j];
+            for row_i in below.chunks_exact_mut(n) {
+                row_i[j] = (row_i[j] - dot(&row_i[..j], row_j)) / d;
             }
         }
         Ok(Self {
@@ -724,9 +727,10 @@ impl Kkt {
         bx: &Primal,
         by: &[f64],
         r3: &Cone,
+        refinements: usize,
     ) -> (Primal, Vec<f64>, Cone) {
         let (mut dx, mut dy, mut dz) = self.eliminate(p, w, bx, by, r3);
-        for _ in 0..REFINEMENTS {
+        for _ in 0..refinements {
             // The residuals of the three block rows.
             let mut ex = bx.clone();
             ex.axpy(-1.0, &p.et(&dy));
@@ -767,6 +771,7 @@ impl Kkt {
     }
 
     /// The Newton step: also  G dx + ds = bz,  W⁻¹ ds + W dz = λ ⋄ d_s.
+    #[allow(clippy::too_many_arguments)]
     fn newton(
         &self,
         p: &Structured,
@@ -775,11 +780,12 @@ impl Kkt {
         by: &[f64],
         bz: &Cone,
         d_s: &Cone,
+        refinements: usize,
     ) -> Step {
         let wu = w.apply(&w.lambda.divide(d_s), 1);
         let mut r3 = bz.clone();
         r3.axpy(-1.0, &wu);
-        let (dx, dy, dz) = self.reduced(p, w, bx, by, &r3);
+        let (dx, dy, dz) = self.reduced(p, w, bx, by, &r3, refinements);
         let mut ds = wu;
         ds.axpy(-1.0, &w.apply(&dz, 2));
         Step { dx, dy, dz, ds }
