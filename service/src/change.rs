@@ -145,17 +145,30 @@ impl Change {
     }
 }
 
-/// Compares `frame` (raw units of `depth_scale_m`, 0 = none) with the model's `model_m`
-/// (m, NaN = none), both `width` wide, seen by a camera of focal length `fx`.
-pub fn compare(
-    model_m: &[f32],
-    frame: &[u16],
-    depth_scale_m: f32,
-    width: usize,
-    fx: f64,
-    noise: &NoiseModel,
-    params: &ChangeParams,
-) -> Change {
+/// A frame and the model's depth it is compared with ([`compare`], [`changed_pixels`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Depths<'a> {
+    /// The model's depth, m (NaN = none).
+    pub model_m: &'a [f32],
+    /// The frame, in raw units of `depth_scale_m` (0 = none).
+    pub frame: &'a [u16],
+    /// Metres per raw unit.
+    pub depth_scale_m: f32,
+    /// Both images' width, pixels.
+    pub width: usize,
+    /// The camera's focal length, pixels.
+    pub fx: f64,
+}
+
+/// Compares the frame of `depths` with the model's depth, tile by tile.
+pub fn compare(depths: &Depths, noise: &NoiseModel, params: &ChangeParams) -> Change {
+    let &Depths {
+        model_m,
+        frame,
+        depth_scale_m,
+        width,
+        fx,
+    } = depths;
     let height = frame.len() / width.max(1);
     let t = params.tile_px;
     let (cols, rows) = (width.div_ceil(t), height.div_ceil(t));
@@ -165,8 +178,7 @@ pub fn compare(
     let mut shift = vec![0i32; cols * rows];
     // σ(z) = k z²: one constant per camera.
     let sigma = noise.sigma_m(1.0, fx) as f32;
-    let k = sigma * params.sigmas as f32;
-    let min_m = params.min_m as f32;
+    let Differs { k, min_m } = Differs::new(noise, fx, params);
     for v in 0..height {
         let row = v / t * cols;
         let line = v * width;
@@ -206,21 +218,23 @@ pub fn compare(
     change
 }
 
-/// The pixels (row-major, `width` wide) that differ from the model in `change`'s changed
-/// tiles or the tiles next to them, by [`compare`]'s arguments, or that have a depth in one
+/// The pixels (row-major) of `depths`' frame that differ from the model in `change`'s
+/// changed tiles or the tiles next to them, as [`compare`] judges a pixel, or that have a depth in one
 /// of them only, and every pixel of a tile that moved only as a whole: where the frame shows a
 /// change, without the noise pixels that differ here and there far from it.
-#[allow(clippy::too_many_arguments)]
 pub fn changed_pixels(
-    model_m: &[f32],
-    frame: &[u16],
-    depth_scale_m: f32,
-    width: usize,
-    fx: f64,
+    depths: &Depths,
     noise: &NoiseModel,
     params: &ChangeParams,
     change: &Change,
 ) -> Vec<bool> {
+    let &Depths {
+        model_m,
+        frame,
+        depth_scale_m,
+        width,
+        fx,
+    } = depths;
     let mut out = vec![false; frame.len()];
     let height = frame.len() / width.max(1);
     let t = params.tile_px;
@@ -298,12 +312,23 @@ mod tests {
         (model, frame)
     }
 
+    /// The fixture's images, 64 wide, 1 mm per raw unit, seen at fx = 400 px.
+    fn depths<'a>(model_m: &'a [f32], frame: &'a [u16]) -> Depths<'a> {
+        Depths {
+            model_m,
+            frame,
+            depth_scale_m: 0.001,
+            width: 64,
+            fx: 400.0,
+        }
+    }
+
     #[test]
     fn an_unchanged_frame_changes_no_tile_and_a_moved_object_its_own() {
         let (model, mut frame) = fixture();
         let p = ChangeParams::default();
         let noise = NoiseModel::default();
-        let c = compare(&model, &frame, 0.001, 64, 400.0, &noise, &p);
+        let c = compare(&depths(&model, &frame), &noise, &p);
         assert!(c.none(), "{c:?}");
         assert_eq!(c.judged, 12);
         // Noise of 1 σ everywhere changes nothing.
@@ -312,7 +337,7 @@ mod tests {
             let s = if i % 2 == 0 { 1.0 } else { -1.0 };
             *v = ((model[i] as f64 + s * sigma) * 1000.0).round() as u16;
         }
-        assert!(compare(&model, &frame, 0.001, 64, 400.0, &noise, &p).none());
+        assert!(compare(&depths(&model, &frame), &noise, &p).none());
         // An object 10 cm nearer in pixels 20..30 × 20..30: all inside tile (1, 1), 100 of
         // its 256 pixels.
         for v in 20..30 {
@@ -320,10 +345,10 @@ mod tests {
                 frame[v * 64 + u] = ((model[v * 64 + u] - 0.1) * 1000.0) as u16;
             }
         }
-        let c = compare(&model, &frame, 0.001, 64, 400.0, &noise, &p);
+        let c = compare(&depths(&model, &frame), &noise, &p);
         assert_eq!(c.changed, vec![(1, 1)], "{c:?}");
         // Its pixels are the changed ones; the noise elsewhere is not.
-        let changed = changed_pixels(&model, &frame, 0.001, 64, 400.0, &noise, &p, &c);
+        let changed = changed_pixels(&depths(&model, &frame), &noise, &p, &c);
         let expected: Vec<bool> = (0..64 * 48)
             .map(|i| (20..30).contains(&(i % 64)) && (20..30).contains(&(i / 64)))
             .collect();
@@ -338,14 +363,14 @@ mod tests {
                 thin[v * 64 + u] = (z * 1000.0).round() as u16;
             }
         }
-        let c = compare(&model, &thin, 0.001, 64, 400.0, &noise, &p);
+        let c = compare(&depths(&model, &thin), &noise, &p);
         assert_eq!(c.moved, vec![(2, 1)], "{c:?}");
         assert_eq!(c.changed, vec![(1, 1), (2, 1)], "{c:?}");
-        let changed = changed_pixels(&model, &thin, 0.001, 64, 400.0, &noise, &p, &c);
+        let changed = changed_pixels(&depths(&model, &thin), &noise, &p, &c);
         assert!((16..32).all(|v| (32..48).all(|u| changed[v * 64 + u])));
         // Holes are neither change nor sameness.
         let holes = vec![0u16; frame.len()];
-        let c = compare(&model, &holes, 0.001, 64, 400.0, &noise, &p);
+        let c = compare(&depths(&model, &holes), &noise, &p);
         assert_eq!((c.judged, c.none()), (0, true));
     }
 }

@@ -49,7 +49,7 @@ use stiction_shared::services::{self, Access};
 use stiction_shared::{FrameHeader, ModelSummary, PROTOCOL_VERSION, ServiceNames};
 use tracing::{debug, warn};
 
-use crate::change::{self, Change, ChangeParams, RegionParams, compare};
+use crate::change::{self, Change, ChangeParams, Depths, RegionParams, compare};
 use crate::identity;
 pub use crate::identity::{IdentityParams, Known};
 use crate::mechanics::{self, Assessment, Limits, MechanicsParams};
@@ -855,6 +855,9 @@ fn work(
     // Whether `window` gathers frames of the current model's scene to refine it (else
     // frames that showed a change).
     let mut refining = false;
+    // The change the last frame of `window` showed against the current model (none when
+    // it was of another view, or there was no model).
+    let mut window_change: Option<Change> = None;
     let mut rays: Option<RayTable> = None;
     let mut version = 0u64;
     let Memory {
@@ -892,7 +895,7 @@ fn work(
             let change = current
                 .as_ref()
                 .filter(|c| same_view(&c.header, &frame.header))
-                .map(|c| changed_tiles(c, &frame, perception, model));
+                .map(|c| change_of(c, &frame, perception, model));
             let unchanged = current.as_ref().is_some_and(|current| {
                 shared.scales.lock().is_ok_and(|s| *s == current.scales)
                     && change.as_ref().is_some_and(Change::none)
@@ -925,7 +928,12 @@ fn work(
                 if model.region.enabled {
                     // What the frames that refine it perceive again: the change, where the
                     // objects taken out were, and what the model had yet to refine.
-                    let mut changed = changed_pixels(c, &frame, change, perception, model);
+                    let mut changed = change::changed_pixels(
+                        &depths(c, &frame),
+                        &perception.noise,
+                        &model.change,
+                        change,
+                    );
                     for (m, l) in changed.iter_mut().zip(&c.perceived.labels) {
                         *m |= gone.contains(l);
                     }
@@ -992,6 +1000,7 @@ fn work(
                 window.clear();
                 refining = false;
             }
+            window_change = change;
             gather(&mut window, frame);
             let needed = if refining {
                 model.fuse_frames
@@ -1027,7 +1036,12 @@ fn work(
         // Only the changed region perceived again, when the model is of the same view.
         let last = window.last().expect("a gathered frame");
         let regional = previous.as_deref().and_then(|p| {
-            let region = region_to_perceive(p, last, refine, perception, model)?;
+            let since = if refine {
+                Since::Refining
+            } else {
+                Since::Changed(window_change.as_ref()?)
+            };
+            let region = region_to_perceive(p, last, since, perception, model)?;
             Some((p.perceived.prior(&p.depth_m)?, region))
         });
         let built = guarded(|| {
@@ -1097,55 +1111,46 @@ fn work(
     }
 }
 
-/// The tiles of `frame` that changed from `model`'s depth.
-fn changed_tiles(
+/// `frame` against `model`'s depth.
+fn depths<'a>(model: &'a Snapshot, frame: &'a Frame) -> Depths<'a> {
+    let h = &frame.header;
+    Depths {
+        model_m: &model.depth_m,
+        frame: &frame.depth,
+        depth_scale_m: h.depth_scale_m,
+        width: h.width as usize,
+        fx: h.intrinsics.fx as f64,
+    }
+}
+
+/// The tiles of `frame` that changed from `model`'s depth (of the same view).
+pub fn change_of(
     model: &Snapshot,
     frame: &Frame,
     perception: &PerceptionParams,
     params: &ModelParams,
 ) -> Change {
-    let h = &frame.header;
-    compare(
-        &model.depth_m,
-        &frame.depth,
-        h.depth_scale_m,
-        h.width as usize,
-        h.intrinsics.fx as f64,
-        &perception.noise,
-        &params.change,
-    )
+    compare(&depths(model, frame), &perception.noise, &params.change)
 }
 
-/// The pixels of `frame` that differ from `model`'s depth in the tiles of `change`.
-fn changed_pixels(
-    model: &Snapshot,
-    frame: &Frame,
-    change: &Change,
-    perception: &PerceptionParams,
-    params: &ModelParams,
-) -> Vec<bool> {
-    let h = &frame.header;
-    change::changed_pixels(
-        &model.depth_m,
-        &frame.depth,
-        h.depth_scale_m,
-        h.width as usize,
-        h.intrinsics.fx as f64,
-        &perception.noise,
-        &params.change,
-        change,
-    )
+/// What a model's frames are perceived against ([`region_to_perceive`]).
+#[derive(Debug, Clone, Copy)]
+pub enum Since<'a> {
+    /// They refine the model: what it perceived from fewer frames is perceived again.
+    Refining,
+    /// They show this change of the model ([`change_of`] of the last of them).
+    Changed(&'a Change),
 }
 
 /// The region of `previous` to perceive again for a model ending with `last` (its frames
-/// of the same view): for a model that refines `previous` (`refine`), what `previous`
-/// perceived from fewer frames; else also what `last` changed. None when the whole frame
-/// is to be perceived: regions disabled, another view, no pose and plane kept, a refine of
-/// a model perceived whole, or a region over `max_share` of the image.
+/// of the same view), `since` what: what `previous` perceived from fewer frames, and when
+/// they show a change, also what changed. None when the whole frame is to be perceived:
+/// regions disabled, another view, no pose and plane kept, a refine of a model perceived
+/// whole, or a region over `max_share` of the image.
 pub fn region_to_perceive(
     previous: &Snapshot,
     last: &Frame,
-    refine: bool,
+    since: Since,
     perception: &PerceptionParams,
     params: &ModelParams,
 ) -> Option<Vec<bool>> {
@@ -1157,15 +1162,20 @@ pub fn region_to_perceive(
         return None;
     }
     let unrefined = previous.perceived.unrefined.as_ref();
-    let changed = if refine {
-        unrefined?.clone()
-    } else {
-        let change = changed_tiles(previous, last, perception, params);
-        let mut changed = changed_pixels(previous, last, &change, perception, params);
-        if let Some(u) = unrefined {
-            changed.iter_mut().zip(u).for_each(|(c, &u)| *c |= u);
+    let changed = match since {
+        Since::Refining => unrefined?.clone(),
+        Since::Changed(change) => {
+            let mut changed = change::changed_pixels(
+                &depths(previous, last),
+                &perception.noise,
+                &params.change,
+                change,
+            );
+            if let Some(u) = unrefined {
+                changed.iter_mut().zip(u).for_each(|(c, &u)| *c |= u);
+            }
+            changed
         }
-        changed
     };
     let width = last.header.width as usize;
     let region = region::grow(&previous.perceived.labels, &changed, width, p.margin_px);

@@ -144,7 +144,6 @@ pub fn differences(
     }
     let height = frame.len() / width;
     let differs = Differs::new(noise, fx, change);
-    let object = is_object;
     let n = top_label(labels) as usize + 1;
     // Per label: its pixels with a depth in both, those of them that differ, and by how
     // much farther they are in all.
@@ -157,7 +156,7 @@ pub fn differences(
         if raw == 0 || z.is_nan() || z <= 0.0 {
             continue;
         }
-        if object(l) {
+        if is_object(l) {
             seen[l as usize] += 1;
         }
         let now = raw as f32 * depth_scale_m;
@@ -166,7 +165,7 @@ pub fn differences(
         }
         pixels.push(i);
         nearer += usize::from(now < z);
-        if object(l) {
+        if is_object(l) {
             differ[l as usize] += 1;
             farther[l as usize] += (now - z) as f64;
         } else {
@@ -187,7 +186,7 @@ pub fn differences(
         })
         .map(|l| l as u32)
         .collect();
-    let is_gone = |l: u32| object(l) && (l as usize) < n && gone.binary_search(&l).is_ok();
+    let is_gone = |l: u32| is_object(l) && (l as usize) < n && gone.binary_search(&l).is_ok();
     let on = gone.iter().map(|&l| differ[l as usize]).sum();
     let m = params.margin_px as isize;
     let near_gone = |i: usize| {

@@ -89,15 +89,14 @@ fn main() {
     let fx = header.intrinsics.fx as f64;
     let change_params = ChangeParams::default();
     let check = |frame: &[u16]| {
-        change::compare(
-            &analysis.depth_m,
+        let depths = change::Depths {
+            model_m: &analysis.depth_m,
             frame,
-            header.depth_scale_m,
-            header.width as usize,
+            depth_scale_m: header.depth_scale_m,
+            width: header.width as usize,
             fx,
-            &params.noise,
-            &change_params,
-        )
+        };
+        change::compare(&depths, &params.noise, &change_params)
     };
     // The frames of the same state never change the model; the first after the removal does.
     let unchanged = &before[before.len() - 1].depth;
@@ -204,8 +203,10 @@ fn main() {
         "object removed: its region perceived again",
         median_ms(repeat.min(5), || {
             let t0 = Instant::now();
+            let change = model::change_of(&before_model, &removed_frame, &params, &defaults);
+            let since = model::Since::Changed(&change);
             let region =
-                model::region_to_perceive(&before_model, &removed_frame, false, &params, &defaults)
+                model::region_to_perceive(&before_model, &removed_frame, since, &params, &defaults)
                     .expect("a region, not the whole frame");
             share = region.iter().filter(|&&r| r).count() as f64 / region.len() as f64;
             let prior = before_model
@@ -401,7 +402,9 @@ fn main() {
         });
         let mut share = None;
         let regional = median_ms(repeat.min(3), || {
-            let region = model::region_to_perceive(&current, &frame, false, &params, &reuse);
+            let change = model::change_of(&current, &frame, &params, &reuse);
+            let since = model::Since::Changed(&change);
+            let region = model::region_to_perceive(&current, &frame, since, &params, &reuse);
             share = region
                 .as_ref()
                 .map(|r| r.iter().filter(|&&x| x).count() as f64 / r.len() as f64);

@@ -86,17 +86,16 @@ pub fn removal_sequence(
                 let model_m = perception::analyze(others, &header, &rays, params)
                     .map_err(|e| e.to_string())?
                     .depth_m;
-                stiction_service::change::compare(
-                    &model_m,
-                    last,
-                    header.depth_scale_m,
-                    header.width as usize,
+                let depths = stiction_service::change::Depths {
+                    model_m: &model_m,
+                    frame: last,
+                    depth_scale_m: header.depth_scale_m,
+                    width: header.width as usize,
                     fx,
-                    &params.noise,
-                    &model.change,
-                )
-                .changed
-                .len()
+                };
+                stiction_service::change::compare(&depths, &params.noise, &model.change)
+                    .changed
+                    .len()
             }
             _ => 0,
         };
@@ -121,7 +120,9 @@ pub fn removal_sequence(
             .map_err(|e| e.to_string())?;
         let whole_time = t0.elapsed();
         let t0 = Instant::now();
-        let region = model::region_to_perceive(&snapshot, &frame, false, params, model);
+        let change = model::change_of(&snapshot, &frame, params, model);
+        let since = model::Since::Changed(&change);
+        let region = model::region_to_perceive(&snapshot, &frame, since, params, model);
         let regional = match (&region, snapshot.perceived.prior(&snapshot.depth_m)) {
             (Some(region), Some(p)) => perception::region::reanalyze(
                 &[&frame.depth],

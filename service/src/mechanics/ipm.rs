@@ -21,8 +21,8 @@
 //! caller solves with clarabel instead.
 //!
 //! S is dense, so this pays only up to [`MAX_BODIES`] bodies: per solve it took 0.45–0.5 of
-//! clarabel's time at 1–3 bodies, 0.55–0.6 at 7–13, and about as long at 30 (the wall of
-//! the mechanics bench). Its efforts agree with clarabel's to 3e-5 (relative), and the
+//! clarabel's time at 1–3 bodies and 0.55–0.62 at 7–13, but 2.2 times it at 30 (the wall of
+//! the mechanics bench, measured before S's assembly and factorisation were made cheaper). Its efforts agree with clarabel's to 3e-5 (relative), and the
 //! supporting normals to 4e-3.
 
 use nalgebra::{Matrix3, SMatrix, Vector3};

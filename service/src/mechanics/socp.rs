@@ -88,10 +88,10 @@ pub struct Problem {
     /// applies (not relaxed, every μ > 0); clarabel solves where it does not converge.
     structured: Option<Structured>,
     /// Solves done by [`ipm`], and those it left to clarabel.
-    pub(super) fast_solves: usize,
-    pub(super) fallbacks: usize,
+    fast_solves: usize,
+    fallbacks: usize,
     /// Iterations of the structured solves.
-    pub(super) fast_iterations: usize,
+    fast_iterations: usize,
 }
 
 impl std::fmt::Debug for Problem {

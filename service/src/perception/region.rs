@@ -141,17 +141,21 @@ pub fn reanalyze(
         .smoothing_radius
         .max(seg.step.max(1) + seg.normal_radius)
         + 2;
-    let Some(bounds) = Bounds::of(region, width, pad) else {
-        laps.lap("fuse");
-        let cloud = super::in_world(
-            prior.depth_m.to_vec(),
+    // The composed depth in the world frame, in the prior's pose.
+    let in_world = |depth_m: Vec<f32>, laps: &mut Laps| {
+        super::in_world(
+            depth_m,
             header,
             rays,
             params,
             Some(prior.world_from_camera),
             view,
-            &mut laps,
-        )?;
+            laps,
+        )
+    };
+    let Some(bounds) = Bounds::of(region, width, pad) else {
+        laps.lap("fuse");
+        let cloud = in_world(prior.depth_m.to_vec(), &mut laps)?;
         let segmentation = renumbered(prior.labels.to_vec(), vec![false; n]);
         return Ok(finish(
             cloud,
@@ -191,15 +195,7 @@ pub fn reanalyze(
         }
     }
     laps.lap("smooth");
-    let cloud = super::in_world(
-        depth_m,
-        header,
-        rays,
-        params,
-        Some(prior.world_from_camera),
-        view,
-        &mut laps,
-    )?;
+    let cloud = in_world(depth_m, &mut laps)?;
     let Cloud {
         depth_m, points, ..
     } = &cloud;
@@ -236,7 +232,7 @@ pub fn reanalyze(
     }
     // A segment the region's edge cut down below the smallest object is dropped.
     let mut area = vec![0.0f64; (offset + sub.count) as usize + 1];
-    let new = |l: u32| l > offset && l != NONE;
+    let new = |l: u32| l > offset && is_object(l);
     for (i, _) in bounds.pixels() {
         if new(labels[i]) {
             area[labels[i] as usize] += (depth_m[i] as f64 / view.fx).powi(2);
