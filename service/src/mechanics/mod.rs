@@ -284,17 +284,38 @@ mod tests {
 
     #[test]
     fn the_structured_solver_agrees_with_clarabel_where_it_applies() {
-        // The stacked boxes pulled at the centre of mass and at a grasp point, and with the
-        // top box's normals bounded (as a far body's load is).
+        // The stacked boxes pulled at the centre of mass and at a grasp point, with the top
+        // box's normals bounded, and a box pressed by a bounded load (as a far body's is).
         let mut bounded = stacked();
         for c in bounded.contacts.iter_mut().filter(|c| c.a == 1) {
             c.max_normal_n = Some(20.0);
         }
+        // The box held down from above by a far load of at most 30 N (as a neighbourhood
+        // replaces a body beyond its hops): lifting it takes its weight and that load.
+        let mut pressed = single();
+        pressed.contacts.push(Contact {
+            a: 0,
+            b: Other::Fixed,
+            point: [0.0, 0.0, 0.2],
+            normal: [0.0, 0.0, -1.0],
+            mu: MU,
+            max_normal_n: Some(30.0),
+        });
+        close(newtons(&pressed, 0, [0.0, 0.0, 1.0]), 10.0 * G + 30.0);
+        // Just off vertical the bound binds too, and the structured method answers there
+        // (straight up, where every contact is at its limit at once, it is left to clarabel).
+        let near_up = manifold::fibonacci(64)[0];
+        let mut p = Problem::new(&pressed, 0, Rows::ForceTorque, None, 1000.0).unwrap();
+        let lift = p.along(near_up).unwrap().effort.newtons.unwrap();
+        let free = newtons(&single(), 0, near_up);
+        assert!(lift > free + 10.0, "{lift} N pressed, {free} N free");
+        assert_eq!(p.solves_by_method(), (1, 0));
         let cases = [
             (single(), 0, None),
             (stacked(), 0, None),
             (stacked(), 1, Some([0.05, 0.0, 0.35])),
             (bounded, 0, Some([0.1, 0.1, 0.2])),
+            (pressed, 0, None),
         ];
         for (case, (model, target, at)) in cases.into_iter().enumerate() {
             let mut fast = Problem::new(&model, target, Rows::ForceTorque, at, 1000.0).unwrap();
