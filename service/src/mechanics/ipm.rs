@@ -20,10 +20,13 @@
 //! positive definite (a body whose contacts cannot hold all its rows), it says so and the
 //! caller solves with clarabel instead.
 //!
+//! Each solve allocates its buffers once; an iteration allocates nothing, and each
+//! elimination runs block by block over the contacts.
+//!
 //! S is dense, so this pays only up to [`MAX_BODIES`] bodies: per solve it took 0.45–0.5 of
 //! clarabel's time at 1–3 bodies and 0.55–0.62 at 7–13, but 2.2 times it at 30 (the wall of
-//! the mechanics bench, measured before S's assembly and factorisation were made cheaper). Its efforts agree with clarabel's to 3e-5 (relative), and the
-//! supporting normals to 4e-3.
+//! the mechanics bench, measured before S's assembly and factorisation were made cheaper).
+//! Its efforts agree with clarabel's to 3e-5 (relative), and the supporting normals to 4e-3.
 
 use nalgebra::{Matrix3, SMatrix, Vector3};
 
@@ -106,21 +109,17 @@ impl Cone {
         self.dot(self).sqrt()
     }
 
-    fn map2(
-        &self,
-        o: &Cone,
-        f: impl Fn(f64, f64) -> f64,
-        g: impl Fn(&Vector3<f64>, &Vector3<f64>) -> Vector3<f64>,
-    ) -> Cone {
-        Cone {
-            l: [f(self.l[0], o.l[0]), f(self.l[1], o.l[1])],
-            b: self.b.iter().zip(&o.b).map(|(&a, &b)| f(a, b)).collect(),
-            q: self.q.iter().zip(&o.q).map(|(a, b)| g(a, b)).collect(),
-        }
+    fn copy_from(&mut self, o: &Cone) {
+        self.l = o.l;
+        self.b.copy_from_slice(&o.b);
+        self.q.copy_from_slice(&o.q);
     }
 
-    fn scaled(&self, t: f64) -> Cone {
-        self.map2(self, |a, _| t * a, |a, _| t * a)
+    fn scale(&mut self, t: f64) {
+        self.l[0] *= t;
+        self.l[1] *= t;
+        self.b.iter_mut().for_each(|v| *v *= t);
+        self.q.iter_mut().for_each(|v| *v *= t);
     }
 
     fn axpy(&mut self, alpha: f64, o: &Cone) {
@@ -134,34 +133,36 @@ impl Cone {
         }
     }
 
-    /// The Jordan product x ∘ y.
-    fn product(&self, o: &Cone) -> Cone {
-        self.map2(
-            o,
-            |a, b| a * b,
-            |x, y| {
-                Vector3::new(
+    /// self += alpha · (x ∘ y), the Jordan product.
+    fn add_product(&mut self, alpha: f64, x: &Cone, y: &Cone) {
+        self.l[0] += alpha * x.l[0] * y.l[0];
+        self.l[1] += alpha * x.l[1] * y.l[1];
+        for ((o, a), b) in self.b.iter_mut().zip(&x.b).zip(&y.b) {
+            *o += alpha * a * b;
+        }
+        for ((o, x), y) in self.q.iter_mut().zip(&x.q).zip(&y.q) {
+            *o += alpha
+                * Vector3::new(
                     x.dot(y),
                     x[0] * y[1] + y[0] * x[1],
                     x[0] * y[2] + y[0] * x[2],
-                )
-            },
-        )
+                );
+        }
     }
 
-    /// u with self ∘ u = d (self in the cone's interior).
-    fn divide(&self, d: &Cone) -> Cone {
-        self.map2(
-            d,
-            |a, b| b / a,
-            |l, d| {
-                let det = l[0] * l[0] - l[1] * l[1] - l[2] * l[2];
-                let l1d1 = l[1] * d[1] + l[2] * d[2];
-                let u0 = (l[0] * d[0] - l1d1) / det;
-                // u1 = (d1 − u0 λ1) / λ0
-                Vector3::new(u0, (d[1] - u0 * l[1]) / l[0], (d[2] - u0 * l[2]) / l[0])
-            },
-        )
+    /// out = u with self ∘ u = d (self in the cone's interior).
+    fn divide_into(&self, d: &Cone, out: &mut Cone) {
+        out.l = [d.l[0] / self.l[0], d.l[1] / self.l[1]];
+        for ((o, a), b) in out.b.iter_mut().zip(&self.b).zip(&d.b) {
+            *o = b / a;
+        }
+        for ((o, l), d) in out.q.iter_mut().zip(&self.q).zip(&d.q) {
+            let det = l[0] * l[0] - l[1] * l[1] - l[2] * l[2];
+            let l1d1 = l[1] * d[1] + l[2] * d[2];
+            let u0 = (l[0] * d[0] - l1d1) / det;
+            // u1 = (d1 − u0 λ1) / λ0
+            *o = Vector3::new(u0, (d[1] - u0 * l[1]) / l[0], (d[2] - u0 * l[2]) / l[0]);
+        }
     }
 
     /// The identity element times `t`, added.
@@ -226,14 +227,17 @@ impl Cone {
     }
 }
 
-/// The Nesterov–Todd scaling at (s, z): W (symmetric) with W z = W⁻¹ s = λ.
+/// The Nesterov–Todd scaling at (s, z): W (symmetric) with W z = W⁻¹ s = λ, and W²
+/// and W⁻² (the elimination's).
 #[derive(Debug, Clone, Default)]
 struct Scaling {
     /// Nonnegative parts: w = √(s/z).
     l: [f64; 2],
     b: Vec<f64>,
-    /// Friction cones: W and W⁻¹.
-    q: Vec<(Matrix3<f64>, Matrix3<f64>)>,
+    /// Friction cones: W, W² and W⁻².
+    q: Vec<Matrix3<f64>>,
+    q2: Vec<Matrix3<f64>>,
+    qi2: Vec<Matrix3<f64>>,
     /// λ = W z.
     lambda: Cone,
 }
@@ -245,20 +249,21 @@ impl Scaling {
         Self {
             l: [1.0; 2],
             b: vec![1.0; nb],
-            q: vec![(Matrix3::identity(), Matrix3::identity()); nq],
+            q: vec![Matrix3::identity(); nq],
+            q2: vec![Matrix3::identity(); nq],
+            qi2: vec![Matrix3::identity(); nq],
             lambda,
         }
     }
 
-    /// At (s, z), both in the interior; `None` when they are not.
-    fn at(s: &Cone, z: &Cone) -> Option<Self> {
-        let mut q = Vec::with_capacity(s.q.len());
+    /// Moves to (s, z), both in the interior; false (and unusable) when they are not.
+    fn update(&mut self, s: &Cone, z: &Cone) -> bool {
         let j = Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0));
-        for (s, z) in s.q.iter().zip(&z.q) {
+        for (k, (s, z)) in s.q.iter().zip(&z.q).enumerate() {
             let sjs = s[0] * s[0] - s[1] * s[1] - s[2] * s[2];
             let zjz = z[0] * z[0] - z[1] * z[1] - z[2] * z[2];
             if !(sjs > 0.0 && zjz > 0.0 && s[0] > 0.0 && z[0] > 0.0) {
-                return None;
+                return false;
             }
             let (sn, zn) = (s / sjs.sqrt(), z / zjz.sqrt());
             let gamma = ((1.0 + sn.dot(&zn)) / 2.0).sqrt();
@@ -269,53 +274,63 @@ impl Scaling {
             let jv = j * v;
             let wm = (2.0 * v * v.transpose() - j) * beta;
             let wi = (2.0 * jv * jv.transpose() - j) / beta;
-            q.push((wm, wi));
+            self.q[k] = wm;
+            self.q2[k] = wm * wm;
+            self.qi2[k] = wi * wi;
         }
         let sqrt_ratio = |s: f64, z: f64| (s > 0.0 && z > 0.0).then(|| (s / z).sqrt());
-        let l = [sqrt_ratio(s.l[0], z.l[0])?, sqrt_ratio(s.l[1], z.l[1])?];
-        let b =
-            s.b.iter()
-                .zip(&z.b)
-                .map(|(&s, &z)| sqrt_ratio(s, z))
-                .collect::<Option<Vec<f64>>>()?;
-        let mut scaling = Self {
-            l,
-            b,
-            q,
-            lambda: Cone::default(),
-        };
-        scaling.lambda = scaling.apply(z, 1);
-        Some(scaling)
+        for i in 0..2 {
+            let Some(w) = sqrt_ratio(s.l[i], z.l[i]) else {
+                return false;
+            };
+            self.l[i] = w;
+        }
+        for (w, (&s, &z)) in self.b.iter_mut().zip(s.b.iter().zip(&z.b)) {
+            let Some(v) = sqrt_ratio(s, z) else {
+                return false;
+            };
+            *w = v;
+        }
+        let mut lambda = std::mem::take(&mut self.lambda);
+        self.times(z, &mut lambda);
+        self.lambda = lambda;
+        true
     }
 
-    /// W^power v, for power in {−2, −1, 1, 2}.
-    fn apply(&self, v: &Cone, power: i32) -> Cone {
-        let nonnegative = |x: f64, w: f64| match power {
-            1 => x * w,
-            -1 => x / w,
-            2 => x * w * w,
-            _ => x / (w * w),
-        };
-        Cone {
-            l: [
-                nonnegative(v.l[0], self.l[0]),
-                nonnegative(v.l[1], self.l[1]),
-            ],
-            b: v.b
-                .iter()
-                .zip(&self.b)
-                .map(|(&x, &w)| nonnegative(x, w))
-                .collect(),
-            q: v.q
-                .iter()
-                .zip(&self.q)
-                .map(|(x, (w, wi))| match power {
-                    1 => w * x,
-                    -1 => wi * x,
-                    2 => w * (w * x),
-                    _ => wi * (wi * x),
-                })
-                .collect(),
+    /// out = W v.
+    fn times(&self, v: &Cone, out: &mut Cone) {
+        out.l = [v.l[0] * self.l[0], v.l[1] * self.l[1]];
+        for ((o, x), w) in out.b.iter_mut().zip(&v.b).zip(&self.b) {
+            *o = x * w;
+        }
+        for ((o, x), w) in out.q.iter_mut().zip(&v.q).zip(&self.q) {
+            *o = w * x;
+        }
+    }
+
+    /// v ← W⁻² v.
+    fn inverse_squared_in_place(&self, v: &mut Cone) {
+        v.l[0] /= self.l[0] * self.l[0];
+        v.l[1] /= self.l[1] * self.l[1];
+        for (x, w) in v.b.iter_mut().zip(&self.b) {
+            *x /= w * w;
+        }
+        for (x, w) in v.q.iter_mut().zip(&self.qi2) {
+            *x = w * *x;
+        }
+    }
+
+    /// out += alpha · W^(±2) v (`inverse`: W⁻²).
+    fn add_squared(&self, alpha: f64, v: &Cone, inverse: bool, out: &mut Cone) {
+        let sq = |x: f64, w: f64| if inverse { x / (w * w) } else { x * w * w };
+        out.l[0] += alpha * sq(v.l[0], self.l[0]);
+        out.l[1] += alpha * sq(v.l[1], self.l[1]);
+        for ((o, &x), &w) in out.b.iter_mut().zip(&v.b).zip(&self.b) {
+            *o += alpha * sq(x, w);
+        }
+        let m = if inverse { &self.qi2 } else { &self.q2 };
+        for ((o, x), w) in out.q.iter_mut().zip(&v.q).zip(m) {
+            *o += alpha * (w * x);
         }
     }
 }
@@ -328,11 +343,28 @@ struct Primal {
 }
 
 impl Primal {
+    fn zeros(nq: usize) -> Self {
+        Self {
+            lambda: 0.0,
+            f: vec![Vector3::zeros(); nq],
+        }
+    }
+
     fn axpy(&mut self, alpha: f64, o: &Primal) {
         self.lambda += alpha * o.lambda;
         for (a, b) in self.f.iter_mut().zip(&o.f) {
             *a += alpha * b;
         }
+    }
+
+    fn copy_from(&mut self, o: &Primal) {
+        self.lambda = o.lambda;
+        self.f.copy_from_slice(&o.f);
+    }
+
+    fn scale(&mut self, t: f64) {
+        self.lambda *= t;
+        self.f.iter_mut().for_each(|v| *v *= t);
     }
 
     fn norm(&self) -> f64 {
@@ -390,81 +422,70 @@ impl Structured {
         self.g.len()
     }
 
-    /// E x.
-    fn e(&self, x: &Primal) -> Vec<f64> {
+    /// out += alpha · E x.
+    fn add_e(&self, alpha: f64, x: &Primal, out: &mut [f64]) {
         let per = self.per;
-        let mut out = vec![0.0; self.rows()];
         let t0 = per * self.target;
         for r in 0..per {
-            out[t0 + r] += self.column[r] * x.lambda;
+            out[t0 + r] += alpha * self.column[r] * x.lambda;
         }
         for (c, f) in self.contacts.iter().zip(&x.f) {
             let va = c.on_a * f;
             for r in 0..per {
-                out[per * c.a + r] += va[r];
+                out[per * c.a + r] += alpha * va[r];
             }
             if let Some((b, on_b)) = &c.b {
                 let vb = on_b * f;
                 for r in 0..per {
-                    out[per * b + r] += vb[r];
+                    out[per * b + r] += alpha * vb[r];
                 }
             }
         }
-        out
     }
 
-    /// Eᵀ y.
-    fn et(&self, y: &[f64]) -> Primal {
+    /// The rows of body `i` in `y`, padded to 6.
+    fn rows_of(&self, y: &[f64], i: usize) -> SMatrix<f64, 6, 1> {
         let per = self.per;
-        let t0 = per * self.target;
-        let lambda = (0..per).map(|r| self.column[r] * y[t0 + r]).sum();
-        let rows = |i: usize| {
-            let mut v = SMatrix::<f64, 6, 1>::zeros();
-            v.as_mut_slice()[..per].copy_from_slice(&y[per * i..per * i + per]);
-            v
-        };
-        let f = self
-            .contacts
-            .iter()
-            .map(|c| {
-                let mut v = c.on_a.transpose() * rows(c.a);
-                if let Some((b, on_b)) = &c.b {
-                    v += on_b.transpose() * rows(*b);
-                }
-                v
-            })
-            .collect();
-        Primal { lambda, f }
+        let mut v = SMatrix::<f64, 6, 1>::zeros();
+        v.as_mut_slice()[..per].copy_from_slice(&y[per * i..per * i + per]);
+        v
     }
 
-    /// G x.
-    fn gx(&self, x: &Primal) -> Cone {
-        Cone {
-            l: [-x.lambda, x.lambda],
-            b: self.bounded.iter().map(|&k| x.f[k][0]).collect(),
-            q: self
-                .contacts
-                .iter()
-                .zip(&x.f)
-                .map(|(c, f)| Vector3::new(-c.mu * f[0], -f[1], -f[2]))
-                .collect(),
+    /// Eᵀ y at λ, and at contact k.
+    fn et_lambda(&self, y: &[f64]) -> f64 {
+        let t0 = self.per * self.target;
+        (0..self.per).map(|r| self.column[r] * y[t0 + r]).sum()
+    }
+
+    fn et_contact(&self, y: &[f64], c: &ContactColumns) -> Vector3<f64> {
+        let mut v = c.on_a.transpose() * self.rows_of(y, c.a);
+        if let Some((b, on_b)) = &c.b {
+            v += on_b.transpose() * self.rows_of(y, *b);
         }
+        v
     }
 
-    /// Gᵀ z.
-    fn gt(&self, z: &Cone) -> Primal {
-        let mut f: Vec<Vector3<f64>> = self
-            .contacts
-            .iter()
-            .zip(&z.q)
-            .map(|(c, q)| Vector3::new(-c.mu * q[0], -q[1], -q[2]))
-            .collect();
+    /// out += alpha · (Eᵀ y + Gᵀ z).
+    fn add_et_gt(&self, alpha: f64, y: &[f64], z: &Cone, out: &mut Primal) {
+        out.lambda += alpha * (self.et_lambda(y) + z.l[1] - z.l[0]);
+        for ((o, c), q) in out.f.iter_mut().zip(&self.contacts).zip(&z.q) {
+            let g = Vector3::new(-c.mu * q[0], -q[1], -q[2]);
+            *o += alpha * (self.et_contact(y, c) + g);
+        }
         for (&k, &zb) in self.bounded.iter().zip(&z.b) {
-            f[k][0] += zb;
+            out.f[k][0] += alpha * zb;
         }
-        Primal {
-            lambda: z.l[1] - z.l[0],
-            f,
+    }
+
+    /// out += alpha · G x.
+    fn add_gx(&self, alpha: f64, x: &Primal, out: &mut Cone) {
+        out.l[0] -= alpha * x.lambda;
+        out.l[1] += alpha * x.lambda;
+        for (o, &k) in out.b.iter_mut().zip(&self.bounded) {
+            *o += alpha * x.f[k][0];
+        }
+        for ((o, c), f) in out.q.iter_mut().zip(&self.contacts).zip(&x.f) {
+            *o += alpha * Vector3::new(-c.mu * f[0], -f[1], -f[2]);
         }
     }
 
@@ -482,33 +503,46 @@ impl Structured {
 
     /// Solves along the current column.
     pub fn solve(&self) -> Result<Solution, Failure> {
-        let (nb, nq) = (self.bounded.len(), self.contacts.len());
+        let (nb, nq, n) = (self.bounded.len(), self.contacts.len(), self.rows());
         let degree = (2 + nb + nq) as f64;
         let h = self.h();
         let g_norm = self.g.iter().map(|v| v * v).sum::<f64>().sqrt().max(1.0);
         let h_norm = h.norm().max(1.0);
+        let mut work = Work::new(nb, nq, n);
+        let mut kkt = Kkt::new(self);
         // The initial point (CVXOPT): the least-squares primal and dual points, shifted into
         // the cone.
-        let identity = Scaling::identity(nb, nq);
-        let kkt = Kkt::factor(self, &identity)?;
-        let zero_primal = Primal {
-            lambda: 0.0,
-            f: vec![Vector3::zeros(); nq],
-        };
-        let (x, _, z0) = kkt.reduced(self, &identity, &zero_primal, &self.g, &h, 0);
-        let mut s = z0.scaled(-1.0);
-        let c = Primal {
-            lambda: 1.0,
-            f: vec![Vector3::zeros(); nq],
-        };
-        // −c = (1, 0…): the dual point.
-        let (_, y, mut z) = kkt.reduced(
+        let mut scaling = Scaling::identity(nb, nq);
+        kkt.factor(self, &scaling)?;
+        let mut x = Primal::zeros(nq);
+        let mut s = Cone::zeros(nb, nq);
+        let mut y = vec![0.0; n];
+        let mut z = Cone::zeros(nb, nq);
+        let zero_x = Primal::zeros(nq);
+        let zero_z = Cone::zeros(nb, nq);
+        let zero_y = vec![0.0; n];
+        let r = &mut work.refine;
+        kkt.reduced(
             self,
-            &identity,
-            &c,
-            &vec![0.0; self.rows()],
-            &Cone::zeros(nb, nq),
+            &scaling,
+            (&zero_x, &self.g, &h),
             0,
+            r,
+            (&mut x, &mut y, &mut s),
+        );
+        s.scale(-1.0);
+        // −c = (1, 0…): the dual point.
+        let mut c = Primal::zeros(nq);
+        c.lambda = 1.0;
+        let mut unused = Primal::zeros(nq);
+        let r = &mut work.refine;
+        kkt.reduced(
+            self,
+            &scaling,
+            (&c, &zero_y, &zero_z),
+            0,
+            r,
+            (&mut unused, &mut y, &mut z),
         );
         let shift = |v: &mut Cone| {
             let t = v.outside();
@@ -518,17 +552,23 @@ impl Structured {
         };
         shift(&mut s);
         shift(&mut z);
-        let (mut x, mut y) = (x, y);
         let mut best: Option<(f64, Solution)> = None;
+        let (mut rx, mut ry, mut rz) = (Primal::zeros(nq), vec![0.0; n], Cone::zeros(nb, nq));
+        let (mut ds, mut d_s) = (Cone::zeros(nb, nq), Cone::zeros(nb, nq));
+        let mut aff = Step::zeros(nb, nq, n);
+        let mut step = Step::zeros(nb, nq, n);
         for iteration in 0..MAX_ITERATIONS {
             // Residuals: rx = c + Eᵀy + Gᵀz (c = −e_λ), ry = E x − g, rz = G x + s − h.
-            let mut rx = self.et(&y);
-            rx.axpy(1.0, &self.gt(&z));
-            rx.lambda -= 1.0;
-            let ry: Vec<f64> = self.e(&x).iter().zip(&self.g).map(|(a, b)| a - b).collect();
-            let mut rz = self.gx(&x);
-            rz.axpy(1.0, &s);
+            rx.lambda = -1.0;
+            rx.f.fill(Vector3::zeros());
+            self.add_et_gt(1.0, &y, &z, &mut rx);
+            for (r, g) in ry.iter_mut().zip(&self.g) {
+                *r = -g;
+            }
+            self.add_e(1.0, &x, &mut ry);
+            rz.copy_from(&s);
             rz.axpy(-1.0, &h);
+            self.add_gx(1.0, &x, &mut rz);
             let gap = s.dot(&z);
             let mu = gap / degree;
             let primal =
@@ -561,34 +601,49 @@ impl Structured {
             } else if let Some((_, solution)) = best {
                 return Ok(solution);
             }
-            let Some(scaling) = Scaling::at(&s, &z) else {
+            if !scaling.update(&s, &z) {
                 return best.map(|(_, s)| s).ok_or(Failure::NotConverged);
-            };
-            let kkt = match Kkt::factor(self, &scaling) {
-                Ok(kkt) => kkt,
-                Err(e) => return best.map(|(_, s)| s).ok_or(e),
-            };
-            let neg = |p: &Primal| Primal {
-                lambda: -p.lambda,
-                f: p.f.iter().map(|v| -v).collect(),
-            };
-            let bx = neg(&rx);
-            let by: Vec<f64> = ry.iter().map(|v| -v).collect();
-            let bz = rz.scaled(-1.0);
+            }
+            if let Err(e) = kkt.factor(self, &scaling) {
+                return best.map(|(_, s)| s).ok_or(e);
+            }
+            // The right-hand sides are the negated residuals: (−rx, −ry, −rz).
+            rx.scale(-1.0);
+            ry.iter_mut().for_each(|v| *v = -*v);
+            rz.scale(-1.0);
             let lambda = &scaling.lambda;
-            let ds_aff = lambda.product(lambda).scaled(-1.0);
+            // ds_aff = −λ ∘ λ.
+            d_s.copy_from(&zero_z);
+            d_s.add_product(-1.0, lambda, lambda);
             // The predictor only sets σ and the corrector: it is not refined.
-            let aff = kkt.newton(self, &scaling, &bx, &by, &bz, &ds_aff, 0);
+            kkt.newton(
+                self,
+                &scaling,
+                (&rx, &ry, &rz),
+                &d_s,
+                0,
+                &mut work,
+                &mut aff,
+            );
             let alpha_aff = s.step(&aff.ds).min(z.step(&aff.dz)).min(1.0);
             let sigma = (1.0 - alpha_aff).powi(3);
             // The corrector: (W⁻¹ ds_a) ∘ (W dz_a), with W⁻¹ ds_a = λ⋄(ds term) − W dz_a.
-            let wdz = scaling.apply(&aff.dz, 1);
-            let mut wids = lambda.divide(&ds_aff);
-            wids.axpy(-1.0, &wdz);
-            let mut ds = ds_aff;
-            ds.axpy(-1.0, &wids.product(&wdz));
+            let (wdz, wids) = (&mut work.newton.u, &mut work.newton.wu);
+            scaling.times(&aff.dz, wdz);
+            lambda.divide_into(&d_s, wids);
+            wids.axpy(-1.0, wdz);
+            ds.copy_from(&d_s);
+            ds.add_product(-1.0, wids, wdz);
             ds.add_identity(sigma * mu);
-            let step = kkt.newton(self, &scaling, &bx, &by, &bz, &ds, REFINEMENTS);
+            kkt.newton(
+                self,
+                &scaling,
+                (&rx, &ry, &rz),
+                &ds,
+                REFINEMENTS,
+                &mut work,
+                &mut step,
+            );
             let alpha = (0.99 * s.step(&step.ds).min(z.step(&step.dz))).min(1.0);
             x.axpy(alpha, &step.dx);
             for (a, b) in y.iter_mut().zip(&step.dy) {
@@ -603,7 +658,6 @@ impl Structured {
         best.map(|(_, s)| s).ok_or(Failure::NotConverged)
     }
 }
-
 /// A Newton direction.
 struct Step {
     dx: Primal,
@@ -611,6 +665,65 @@ struct Step {
     dz: Cone,
     ds: Cone,
 }
+
+impl Step {
+    fn zeros(nb: usize, nq: usize, n: usize) -> Self {
+        Self {
+            dx: Primal::zeros(nq),
+            dy: vec![0.0; n],
+            dz: Cone::zeros(nb, nq),
+            ds: Cone::zeros(nb, nq),
+        }
+    }
+}
+
+/// The buffers of one solve's Newton steps, allocated once: nothing is allocated per
+/// iteration.
+struct Work {
+    newton: NewtonWork,
+    refine: RefineWork,
+}
+
+/// [`Kkt::newton`]'s: λ ⋄ d_s, W (λ ⋄ d_s), and the third block's right-hand side.
+struct NewtonWork {
+    u: Cone,
+    wu: Cone,
+    r3: Cone,
+}
+
+/// [`Kkt::reduced`]'s: the residuals of a solve and their correction.
+struct RefineWork {
+    ex: Primal,
+    ey: Vec<f64>,
+    ez: Cone,
+    cx: Primal,
+    cy: Vec<f64>,
+    cz: Cone,
+}
+
+impl Work {
+    fn new(nb: usize, nq: usize, n: usize) -> Self {
+        Self {
+            newton: NewtonWork {
+                u: Cone::zeros(nb, nq),
+                wu: Cone::zeros(nb, nq),
+                r3: Cone::zeros(nb, nq),
+            },
+            refine: RefineWork {
+                ex: Primal::zeros(nq),
+                ey: vec![0.0; n],
+                ez: Cone::zeros(nb, nq),
+                cx: Primal::zeros(nq),
+                cy: vec![0.0; n],
+                cz: Cone::zeros(nb, nq),
+            },
+        }
+    }
+}
+
+/// The three block right-hand sides of a reduced solve, and its three outputs.
+type Rhs<'a> = (&'a Primal, &'a [f64], &'a Cone);
+type Out<'a> = (&'a mut Primal, &'a mut [f64], &'a mut Cone);
 
 /// The factored Newton system at one scaling: H⁻¹ per block and the Cholesky factor of S.
 struct Kkt {
@@ -623,27 +736,36 @@ struct Kkt {
 }
 
 impl Kkt {
-    fn factor(p: &Structured, w: &Scaling) -> Result<Self, Failure> {
-        let per = p.per;
+    fn new(p: &Structured) -> Self {
         let n = p.rows();
+        Self {
+            h_lambda: 0.0,
+            h_inv: vec![Matrix3::zeros(); p.contacts.len()],
+            chol: vec![0.0; n * n],
+            n,
+        }
+    }
+
+    fn factor(&mut self, p: &Structured, w: &Scaling) -> Result<(), Failure> {
+        let (per, n) = (p.per, self.n);
         // H = Gᵀ W⁻² G, block by block.
-        let h_lambda = 1.0 / (w.l[0] * w.l[0]) + 1.0 / (w.l[1] * w.l[1]);
-        let mut h_inv = Vec::with_capacity(p.contacts.len());
+        self.h_lambda = 1.0 / (w.l[0] * w.l[0]) + 1.0 / (w.l[1] * w.l[1]);
         let mut bounded = p.bounded.iter().zip(&w.b).peekable();
-        for (k, (c, (wm, _))) in p.contacts.iter().zip(&w.q).enumerate() {
+        for (k, (c, w2)) in p.contacts.iter().zip(&w.q2).enumerate() {
             // H_k = D W⁻² D with D = diag(μ, 1, 1), so H_k⁻¹ = D⁻¹ W² D⁻¹ without inverting
             // (W² is well computed where W⁻² is not).
             let di = Matrix3::from_diagonal(&Vector3::new(1.0 / c.mu, 1.0, 1.0));
-            let mut hi = di * (wm * wm) * di;
+            let mut hi = di * w2 * di;
             if let Some((_, wb)) = bounded.next_if(|(j, _)| **j == k) {
                 // The bound adds e₀e₀ᵀ / w_b²: Sherman–Morrison.
                 let col = hi.column(0).into_owned();
                 hi -= col * col.transpose() / (wb * wb + hi[(0, 0)]);
             }
-            h_inv.push(hi);
+            self.h_inv[k] = hi;
         }
         // S = E H⁻¹ Eᵀ, its lower triangle (all the factorisation reads).
-        let mut s = vec![0.0; n * n];
+        let s = &mut self.chol;
+        s.fill(0.0);
         let mut add = |i: usize, j: usize, m: &SMatrix<f64, 6, 6>| {
             for r in 0..per {
                 for col in 0..per {
@@ -652,8 +774,8 @@ impl Kkt {
             }
         };
         let col = SMatrix::<f64, 6, 1>::from_column_slice(&p.column);
-        add(p.target, p.target, &(col * col.transpose() / h_lambda));
-        for (c, hi) in p.contacts.iter().zip(&h_inv) {
+        add(p.target, p.target, &(col * col.transpose() / self.h_lambda));
+        for (c, hi) in p.contacts.iter().zip(&self.h_inv) {
             let ma = c.on_a * hi;
             add(c.a, c.a, &(ma * c.on_a.transpose()));
             if let Some((b, on_b)) = &c.b {
@@ -683,22 +805,11 @@ impl Kkt {
                 row_i[j] = (row_i[j] - dot(&row_i[..j], row_j)) / d;
             }
         }
-        Ok(Self {
-            h_lambda,
-            h_inv,
-            chol: s,
-            n,
-        })
+        Ok(())
     }
 
-    fn h_solve(&self, r: &Primal) -> Primal {
-        Primal {
-            lambda: r.lambda / self.h_lambda,
-            f: self.h_inv.iter().zip(&r.f).map(|(h, v)| h * v).collect(),
-        }
-    }
-
-    fn s_solve(&self, mut b: Vec<f64>) -> Vec<f64> {
+    /// b ← S⁻¹ b.
+    fn s_solve(&self, b: &mut [f64]) {
         let (n, l) = (self.n, &self.chol);
         for i in 0..n {
             let mut v = b[i];
@@ -714,60 +825,73 @@ impl Kkt {
             }
             b[i] = v / l[i * n + i];
         }
-        b
     }
 
     /// Solves  Eᵀdy + Gᵀdz = bx,  E dx = by,  G dx − W² dz = r3  for (dx, dy, dz), refined
-    /// by [`REFINEMENTS`] steps on the residual of the whole system (near the solution W²
+    /// by `refinements` steps on the residual of the whole system (near the solution W²
     /// spans many orders of magnitude, and one elimination loses digits).
     fn reduced(
         &self,
         p: &Structured,
         w: &Scaling,
-        bx: &Primal,
-        by: &[f64],
-        r3: &Cone,
+        (bx, by, r3): Rhs,
         refinements: usize,
-    ) -> (Primal, Vec<f64>, Cone) {
-        let (mut dx, mut dy, mut dz) = self.eliminate(p, w, bx, by, r3);
+        work: &mut RefineWork,
+        (dx, dy, dz): Out,
+    ) {
+        self.eliminate(p, w, (bx, by, r3), (dx, dy, dz));
         for _ in 0..refinements {
             // The residuals of the three block rows.
-            let mut ex = bx.clone();
-            ex.axpy(-1.0, &p.et(&dy));
-            ex.axpy(-1.0, &p.gt(&dz));
-            let ey: Vec<f64> = p.e(&dx).iter().zip(by).map(|(a, b)| b - a).collect();
-            let mut ez = r3.clone();
-            ez.axpy(-1.0, &p.gx(&dx));
-            ez.axpy(1.0, &w.apply(&dz, 2));
-            let (cx, cy, cz) = self.eliminate(p, w, &ex, &ey, &ez);
-            dx.axpy(1.0, &cx);
-            for (a, b) in dy.iter_mut().zip(&cy) {
+            work.ex.copy_from(bx);
+            p.add_et_gt(-1.0, dy, dz, &mut work.ex);
+            work.ey.copy_from_slice(by);
+            p.add_e(-1.0, dx, &mut work.ey);
+            work.ez.copy_from(r3);
+            p.add_gx(-1.0, dx, &mut work.ez);
+            w.add_squared(1.0, dz, false, &mut work.ez);
+            let (cx, cy, cz) = (&mut work.cx, &mut work.cy, &mut work.cz);
+            self.eliminate(p, w, (&work.ex, &work.ey, &work.ez), (cx, cy, cz));
+            dx.axpy(1.0, &work.cx);
+            for (a, b) in dy.iter_mut().zip(&work.cy) {
                 *a += b;
             }
-            dz.axpy(1.0, &cz);
+            dz.axpy(1.0, &work.cz);
         }
-        (dx, dy, dz)
     }
 
-    fn eliminate(
-        &self,
-        p: &Structured,
-        w: &Scaling,
-        bx: &Primal,
-        by: &[f64],
-        r3: &Cone,
-    ) -> (Primal, Vec<f64>, Cone) {
-        let mut r1 = p.gt(&w.apply(r3, -2));
-        r1.axpy(1.0, bx);
-        let t = self.h_solve(&r1);
-        let rhs: Vec<f64> = p.e(&t).iter().zip(by).map(|(a, b)| a - b).collect();
-        let dy = self.s_solve(rhs);
-        let mut dx = t;
-        dx.axpy(-1.0, &self.h_solve(&p.et(&dy)));
-        let mut gdx = p.gx(&dx);
-        gdx.axpy(-1.0, r3);
-        let dz = w.apply(&gdx, -2);
-        (dx, dy, dz)
+    /// One elimination: t = H⁻¹ (Gᵀ W⁻² r3 + bx), dy = S⁻¹ (E t − by),
+    /// dx = t − H⁻¹ Eᵀ dy, dz = W⁻² (G dx − r3); block by block, into the outputs.
+    fn eliminate(&self, p: &Structured, w: &Scaling, (bx, by, r3): Rhs, (dx, dy, dz): Out) {
+        let w2 = |v: f64| v * v;
+        dx.lambda = (bx.lambda + r3.l[1] / w2(w.l[1]) - r3.l[0] / w2(w.l[0])) / self.h_lambda;
+        for (((t, c), (b, q)), wi2) in
+            dx.f.iter_mut()
+                .zip(&p.contacts)
+                .zip(bx.f.iter().zip(&r3.q))
+                .zip(&w.qi2)
+        {
+            let wq = wi2 * q;
+            *t = b + Vector3::new(-c.mu * wq[0], -wq[1], -wq[2]);
+        }
+        for ((&k, &rb), &wb) in p.bounded.iter().zip(&r3.b).zip(&w.b) {
+            dx.f[k][0] += rb / w2(wb);
+        }
+        for (t, hi) in dx.f.iter_mut().zip(&self.h_inv) {
+            *t = hi * *t;
+        }
+        for (d, b) in dy.iter_mut().zip(by) {
+            *d = -b;
+        }
+        p.add_e(1.0, dx, dy);
+        self.s_solve(dy);
+        dx.lambda -= p.et_lambda(dy) / self.h_lambda;
+        for ((t, c), hi) in dx.f.iter_mut().zip(&p.contacts).zip(&self.h_inv) {
+            *t -= hi * p.et_contact(dy, c);
+        }
+        dz.copy_from(r3);
+        dz.scale(-1.0);
+        p.add_gx(1.0, dx, dz);
+        w.inverse_squared_in_place(dz);
     }
 
     /// The Newton step: also  G dx + ds = bz,  W⁻¹ ds + W dz = λ ⋄ d_s.
@@ -776,19 +900,21 @@ impl Kkt {
         &self,
         p: &Structured,
         w: &Scaling,
-        bx: &Primal,
-        by: &[f64],
-        bz: &Cone,
+        (bx, by, bz): Rhs,
         d_s: &Cone,
         refinements: usize,
-    ) -> Step {
-        let wu = w.apply(&w.lambda.divide(d_s), 1);
-        let mut r3 = bz.clone();
-        r3.axpy(-1.0, &wu);
-        let (dx, dy, dz) = self.reduced(p, w, bx, by, &r3, refinements);
-        let mut ds = wu;
-        ds.axpy(-1.0, &w.apply(&dz, 2));
-        Step { dx, dy, dz, ds }
+        work: &mut Work,
+        step: &mut Step,
+    ) {
+        let nw = &mut work.newton;
+        w.lambda.divide_into(d_s, &mut nw.u);
+        w.times(&nw.u, &mut nw.wu);
+        nw.r3.copy_from(bz);
+        nw.r3.axpy(-1.0, &nw.wu);
+        let out = (&mut step.dx, step.dy.as_mut_slice(), &mut step.dz);
+        self.reduced(p, w, (bx, by, &nw.r3), refinements, &mut work.refine, out);
+        step.ds.copy_from(&nw.wu);
+        w.add_squared(-1.0, &step.dz, false, &mut step.ds);
     }
 }
 
@@ -808,15 +934,23 @@ mod tests {
             b: vec![0.2],
             q: vec![Vector3::new(0.7, -0.5, 0.1), Vector3::new(3.0, 2.9, 0.0)],
         };
-        let w = Scaling::at(&s, &z).unwrap();
-        let a = w.apply(&z, 1);
-        let b = w.apply(&s, -1);
-        let mut d = a.clone();
-        d.axpy(-1.0, &b);
-        assert!(d.norm() < 1e-12, "{a:?} {b:?}");
-        let back = w.apply(&w.apply(&s, 2), -2);
-        let mut e = back.clone();
+        let mut w = Scaling::identity(1, 2);
+        assert!(w.update(&s, &z));
+        // W z = W⁻¹ s, that is W² z = s.
+        let mut d = Cone::zeros(1, 2);
+        w.add_squared(1.0, &z, false, &mut d);
+        d.axpy(-1.0, &s);
+        assert!(d.norm() < 1e-12, "{d:?}");
+        // W⁻² undoes W².
+        let mut e = Cone::zeros(1, 2);
+        w.add_squared(1.0, &s, false, &mut e);
+        w.inverse_squared_in_place(&mut e);
         e.axpy(-1.0, &s);
         assert!(e.norm() < 1e-12);
+        // λ = W z.
+        let mut l = Cone::zeros(1, 2);
+        w.times(&z, &mut l);
+        l.axpy(-1.0, &w.lambda);
+        assert!(l.norm() < 1e-12);
     }
 }
