@@ -408,8 +408,9 @@ pub struct Perceived {
     /// Per pixel of the frame, the object seen there (its label) or
     /// [`crate::perception::segment::NONE`] / [`crate::perception::segment::GROUND`].
     pub labels: Vec<u32>,
-    /// Per pixel, the surface normal (world frame; NaN off the objects).
-    pub normals: Vec<[f32; 3]>,
+    /// Per pixel, the surface normal (world frame; NaN off the objects). Shared: a model
+    /// without a removed object keeps them (4.9 MB at 848×480, copied in 1 ms).
+    pub normals: Arc<[[f32; 3]]>,
     /// The pose and the support plane they were found with (none for a model built
     /// otherwise, as in tests).
     pub scene: Option<(Transform, Plane)>,
@@ -456,11 +457,13 @@ impl Perceived {
                 .filter(|c| kept(c.object) && !matches!(c.with, With::Object(m) if !kept(m)))
                 .cloned()
                 .collect(),
-            labels: self
-                .labels
-                .iter()
-                .map(|&l| if kept(l) { l } else { segment::NONE })
-                .collect(),
+            labels: {
+                let mut labels = self.labels.clone();
+                for l in labels.iter_mut().filter(|l| gone.contains(l)) {
+                    *l = segment::NONE;
+                }
+                labels
+            },
             normals: self.normals.clone(),
             scene: self.scene,
             unrefined: self.unrefined.clone(),
@@ -474,7 +477,7 @@ impl From<Analysis> for Perceived {
             objects: a.objects,
             contacts: a.contacts,
             labels: a.segmentation.labels,
-            normals: a.normals,
+            normals: a.normals.into(),
             scene: Some((a.world_from_camera, a.ground)),
             unrefined: None,
         }

@@ -6,7 +6,8 @@
 //! builds from the first frame after the removal (`[model] quick_frames = 1`): perception of
 //! that frame, ids against the model before, and mechanics where the neighbourhood changed;
 //! the same with only the region that changed perceived again ([model.region]); and the
-//! model without the object, no perception ([model.removal]).
+//! model without the object, no perception ([model.removal]); along the sequence, that
+//! model also with a thread per core, the daemon's default ([mechanics] threads = 0).
 //!
 //!     cargo bench -p stiction-tests --bench updates
 //!     (options after `--`: --repeat R timed runs per case, default 7; --seed S, default 4;
@@ -304,6 +305,11 @@ fn main() {
         },
         ..reuse
     };
+    let every_core = MechanicsParams {
+        threads: 0,
+        ..mechanics
+    };
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let analyse = |k: usize| {
         let depth: Vec<&[u16]> = of_step(k).iter().map(|f| f.depth.as_slice()).collect();
         perception::analyze(&depth, &header, &rays, &params).unwrap()
@@ -328,13 +334,13 @@ fn main() {
         repeat.min(3)
     );
     println!(
-        "{:>8} {:>8} | {:>12} {:>13} | {:>10} | {:>24} | {:>26}",
+        "{:>8} {:>8} | {:>12} {:>13} | {:>10} | {:>32} | {:>26}",
         "removal",
         "objects",
         "every object",
         "changed only",
         "taken over",
-        "without it: ms, solved",
+        format!("without it: ms ({cores} cores), solved"),
         "1st frame perceived: whole, region ms (share)"
     );
     let (mut all_ms, mut changed_ms, mut taken, mut total) = (0.0, 0.0, 0, 0);
@@ -382,7 +388,14 @@ fn main() {
                     solved = b.objects.len() - b.reused;
                     std::hint::black_box(b);
                 });
-                format!("{ms:.1}, {solved}/{}", edited.objects.len())
+                // The daemon's default: a thread per core.
+                let (all_cores, _, _) = median_ms(repeat.min(3), || {
+                    std::hint::black_box(model::build(&edited, &next, &every_core, &reuse));
+                });
+                format!(
+                    "{ms:.1} ({all_cores:.1}), {solved}/{}",
+                    edited.objects.len()
+                )
             }
             None => format!(
                 "no ({} of {} differ on it)",
@@ -429,7 +442,7 @@ fn main() {
             share.map_or("whole".into(), |x| format!("{:.1} %", 100.0 * x))
         );
         println!(
-            "{k:>8} {:>8} | {:>12.1} {:>13.1} | {:>10} | {without:>24} | {perceived:>26}",
+            "{k:>8} {:>8} | {:>12.1} {:>13.1} | {:>10} | {without:>32} | {perceived:>26}",
             a.objects.len(),
             every.0,
             changed.0,

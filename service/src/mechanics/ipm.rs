@@ -51,6 +51,9 @@ const LOOSE: f64 = 5.0;
 /// Iterative refinements of each corrector's Newton solve (without, up to 9 of 64 solves
 /// did not converge).
 const REFINEMENTS: usize = 1;
+/// The share of the way to the cone's boundary each step goes (0.995 and 0.999 took more
+/// iterations on the bench's objects).
+const STEP_FRACTION: f64 = 0.99;
 
 /// One contact: its columns in the rows of the body its normal points into (`a`) and of the
 /// other body (`b`, when it is in the model).
@@ -644,7 +647,7 @@ impl Structured {
                 &mut work,
                 &mut step,
             );
-            let alpha = (0.99 * s.step(&step.ds).min(z.step(&step.dz))).min(1.0);
+            let alpha = (STEP_FRACTION * s.step(&step.ds).min(z.step(&step.dz))).min(1.0);
             x.axpy(alpha, &step.dx);
             for (a, b) in y.iter_mut().zip(&step.dy) {
                 *a += alpha * b;
