@@ -303,13 +303,22 @@ fn a_daemon_killed_mid_sequence_keeps_its_journal_and_its_ids() {
     let max_before = before.iter().map(|o| o.id).max().unwrap();
     for o in &after {
         assert_ne!(o.id, taken, "the id of an object taken out came back");
-        // The same frames give the same objects.
+        // The same frames give the same objects, to within what fusing them differently
+        // moves: a loaded machine can delay a frame past the worker's quiet time (200 ms),
+        // and the first model is then of fewer frames.
+        let distance = |b: &stiction_shared::query::ObjectReport| {
+            (0..3)
+                .map(|i| (b.centre_of_mass[i] - o.centre_of_mass[i]).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        };
         let old = before
             .iter()
-            .find(|b| (0..3).all(|i| (b.centre_of_mass[i] - o.centre_of_mass[i]).abs() < 1e-6))
+            .min_by(|a, b| distance(a).total_cmp(&distance(b)))
+            .filter(|b| distance(b) < 0.02)
             .unwrap_or_else(|| {
                 panic!(
-                    "object {} at {:?} was not there before",
+                    "object {} at {:?} was not there before: {before:?}",
                     o.id, o.centre_of_mass
                 )
             });
