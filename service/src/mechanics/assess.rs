@@ -34,7 +34,7 @@ impl ModelKind {
 #[serde(rename_all = "lowercase")]
 pub enum Solver {
     /// The interior-point method specialised to these problems where it applies (a
-    /// neighbourhood of at most 16 bodies that stands, every contact with friction), clarabel
+    /// neighbourhood of at most 24 bodies that stands, every contact with friction), clarabel
     /// elsewhere and wherever it does not converge. The efforts agree with clarabel's to 3e-5.
     Structured,
     /// clarabel for every problem.

@@ -23,9 +23,11 @@
 //! Each solve allocates its buffers once; an iteration allocates nothing, and each
 //! elimination runs block by block over the contacts.
 //!
-//! S is dense, so this pays only up to [`MAX_BODIES`] bodies: per solve it took 0.45–0.5 of
-//! clarabel's time at 1–3 bodies and 0.55–0.62 at 7–13, but 2.2 times it at 30 (the wall of
-//! the mechanics bench, measured before S's assembly and factorisation were made cheaper).
+//! S is dense, so this pays only up to [`MAX_BODIES`] bodies. One object's least effort
+//! (36 solves) takes 0.33–0.36 of clarabel's time with 1–3 bodies (the mechanics bench);
+//! per solve it took 0.55–0.62 of clarabel's at 7–13 bodies but 2.2 times it at 30 (the
+//! wall of the bench, measured before S's assembly and factorisation were made cheaper, and
+//! before an iteration stopped allocating).
 //! Its efforts agree with clarabel's to 3e-5 (relative), and the supporting normals to 4e-3.
 
 use nalgebra::{Matrix3, SMatrix, Vector3};
@@ -34,7 +36,9 @@ use nalgebra::{Matrix3, SMatrix, Vector3};
 type Block = SMatrix<f64, 6, 3>;
 
 /// The most bodies a problem solved this way has (beyond, clarabel's sparse factors win).
-pub const MAX_BODIES: usize = 16;
+/// With 24 (was 16) the bench's 30-object wall at hops 3, whose neighbourhoods have up to
+/// 19 bodies, took 2.32 s against 2.82 s, and clarabel's answers to 2e-5.
+pub const MAX_BODIES: usize = 24;
 /// Iterations before giving up.
 pub const MAX_ITERATIONS: usize = 40;
 /// Relative tolerances: on the equilibrium and cone residuals, on the dual residual, and on

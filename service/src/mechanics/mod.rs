@@ -20,7 +20,7 @@
 //!
 //! - [`socp`]: the problem, built once per object and re-aimed by its λ column;
 //! - `ipm`: the structured solver (block-diagonal cone Hessian, dense Schur complement on
-//!   the equilibrium rows) for neighbourhoods of up to 16 bodies;
+//!   the equilibrium rows) for neighbourhoods of up to 24 bodies;
 //! - [`manifold`]: sampled on a Fibonacci sphere, its minimum refined along the duals;
 //! - [`paper`]: the seed paper's model, and its closed-form support function;
 //! - [`assess`]: mass intervals, wrist torque, end-effector limits, the ranking.

@@ -57,3 +57,29 @@ fn a_pile_assessed_on_several_threads_gets_the_same_answers_as_on_one() {
         assert_eq!(many.assessments, one.assessments, "{threads} threads");
     }
 }
+
+#[test]
+fn the_structured_solver_agrees_with_clarabel_on_a_neighbourhood_of_eighteen_bodies() {
+    use stiction_service::mechanics::{Problem, Rows, manifold::fibonacci};
+    // The bench's wall of 30 objects: object 4 within 3 contacts has 18 bodies, beyond the
+    // 16 the structured solver took before; it now takes up to 24.
+    let wall = mechanics_eval::wall(3, 10);
+    let (local, target, _) = wall.neighbourhood(4, 3);
+    assert_eq!(local.bodies.len(), 18);
+    let problem = || Problem::new(&local, target, Rows::ForceTorque, None, 2000.0).unwrap();
+    let (mut structured, mut clarabel) = (problem(), problem());
+    clarabel.clarabel_only();
+    for d in fibonacci(16) {
+        let (a, b) = (structured.along(d).unwrap(), clarabel.along(d).unwrap());
+        let (a, b) = (a.effort.newtons, b.effort.newtons);
+        match (a, b) {
+            (Some(a), Some(b)) => assert!((a - b).abs() <= 5e-5 * b, "along {d:?}: {a} N, {b} N"),
+            _ => assert_eq!(a, b, "along {d:?}"),
+        }
+    }
+    let (fast, fallbacks) = structured.solves_by_method();
+    assert!(
+        fast >= 14 && fallbacks <= 2,
+        "{fast} structured, {fallbacks} clarabel"
+    );
+}
