@@ -7,7 +7,8 @@
 //! that frame, ids against the model before, and mechanics where the neighbourhood changed;
 //! the same with only the region that changed perceived again ([model.region]); and the
 //! model without the object, no perception ([model.removal]); along the sequence, that
-//! model also with a thread per core, the daemon's default ([mechanics] threads = 0).
+//! whole update (the difference judged, the model without the object, its mechanics) on one
+//! core and on a thread per core, the daemon's default ([mechanics] threads = 0).
 //!
 //!     cargo bench -p stiction-tests --bench updates
 //!     (options after `--`: --repeat R timed runs per case, default 7; --seed S, default 4;
@@ -334,13 +335,13 @@ fn main() {
         repeat.min(3)
     );
     println!(
-        "{:>8} {:>8} | {:>12} {:>13} | {:>10} | {:>32} | {:>26}",
+        "{:>8} {:>8} | {:>12} {:>13} | {:>10} | {:>39} | {:>26}",
         "removal",
         "objects",
         "every object",
         "changed only",
         "taken over",
-        format!("without it: ms ({cores} cores), solved"),
+        format!("without it, whole: ms ({cores} cores), solved"),
         "1st frame perceived: whole, region ms (share)"
     );
     let (mut all_ms, mut changed_ms, mut taken, mut total) = (0.0, 0.0, 0, 0);
@@ -367,35 +368,44 @@ fn main() {
         let built = model::build(&p, &next, &mechanics, &reuse);
         // The model without the object taken out, from the first frame after it.
         let first = &of_step(k)[0].depth;
-        let judged = stiction_service::removal::differences(
-            &current.depth_m,
-            &current.perceived.labels,
-            &current.perceived.objects,
-            first,
-            header.depth_scale_m,
-            header.width as usize,
-            fx,
-            &params.noise,
-            &change_params,
-            &reuse.removal,
-        );
+        let judge = || {
+            stiction_service::removal::differences(
+                &current.depth_m,
+                &current.perceived.labels,
+                &current.perceived.objects,
+                first,
+                header.depth_scale_m,
+                header.width as usize,
+                fx,
+                &params.noise,
+                &change_params,
+                &reuse.removal,
+            )
+        };
+        let judged = judge();
         let without = match judged.removal(&reuse.removal) {
-            Some(gone) => {
-                let edited = current.perceived.without(&gone);
-                let mut solved = 0;
-                let (ms, _, _) = median_ms(repeat.min(3), || {
-                    let b = model::build(&edited, &next, &mechanics, &reuse);
-                    solved = b.objects.len() - b.reused;
+            Some(_) => {
+                // The whole update, as the daemon's worker makes it: the difference judged,
+                // the model without the object, its mechanics, the depth after.
+                let mut solved = (0, 0);
+                let update = |mechanics: &MechanicsParams, solved: &mut (usize, usize)| {
+                    let judged = judge();
+                    let gone = judged.removal(&reuse.removal).expect("found above");
+                    let edited = current.perceived.without(&gone);
+                    let b = model::build(&edited, &next, mechanics, &reuse);
+                    *solved = (b.objects.len() - b.reused, b.objects.len());
+                    std::hint::black_box(judged.depth_after(
+                        &current.depth_m,
+                        first,
+                        header.depth_scale_m,
+                    ));
                     std::hint::black_box(b);
-                });
+                };
+                let (ms, _, _) = median_ms(repeat.min(3), || update(&mechanics, &mut solved));
                 // The daemon's default: a thread per core.
-                let (all_cores, _, _) = median_ms(repeat.min(3), || {
-                    std::hint::black_box(model::build(&edited, &next, &every_core, &reuse));
-                });
-                format!(
-                    "{ms:.1} ({all_cores:.1}), {solved}/{}",
-                    edited.objects.len()
-                )
+                let (all_cores, _, _) =
+                    median_ms(repeat.min(3), || update(&every_core, &mut solved));
+                format!("{ms:.1} ({all_cores:.1}), {}/{}", solved.0, solved.1)
             }
             None => format!(
                 "no ({} of {} differ on it)",
@@ -442,7 +452,7 @@ fn main() {
             share.map_or("whole".into(), |x| format!("{:.1} %", 100.0 * x))
         );
         println!(
-            "{k:>8} {:>8} | {:>12.1} {:>13.1} | {:>10} | {without:>32} | {perceived:>26}",
+            "{k:>8} {:>8} | {:>12.1} {:>13.1} | {:>10} | {without:>39} | {perceived:>26}",
             a.objects.len(),
             every.0,
             changed.0,
