@@ -240,12 +240,13 @@ fn main() {
     );
     // What the daemon does instead when the frame shows one object taken out and nothing
     // else ([model.removal]): the model without it, no perception.
-    let judge = || {
+    // How `frame` differs from the model `m` ([model.removal] at its defaults).
+    let judge_of = |m: &Snapshot, frame: &[u16]| {
         stiction_service::removal::differences(
-            &before_model.depth_m,
-            &before_model.perceived.labels,
-            &before_model.perceived.objects,
-            removed,
+            &m.depth_m,
+            &m.perceived.labels,
+            &m.perceived.objects,
+            frame,
             header.depth_scale_m,
             header.width as usize,
             fx,
@@ -254,6 +255,7 @@ fn main() {
             &defaults.removal,
         )
     };
+    let judge = || judge_of(&before_model, removed);
     match judge().removal(&defaults.removal) {
         Some(_) => {
             let mut build_ms = Duration::ZERO;
@@ -368,20 +370,7 @@ fn main() {
         let built = model::build(&p, &next, &mechanics, &reuse);
         // The model without the object taken out, from the first frame after it.
         let first = &of_step(k)[0].depth;
-        let judge = || {
-            stiction_service::removal::differences(
-                &current.depth_m,
-                &current.perceived.labels,
-                &current.perceived.objects,
-                first,
-                header.depth_scale_m,
-                header.width as usize,
-                fx,
-                &params.noise,
-                &change_params,
-                &reuse.removal,
-            )
-        };
+        let judge = || judge_of(&current, first);
         let judged = judge();
         let without = match judged.removal(&reuse.removal) {
             Some(_) => {
