@@ -20,8 +20,8 @@
 //! positive definite (a body whose contacts cannot hold all its rows), it says so and the
 //! caller solves with clarabel instead.
 //!
-//! Each solve allocates its buffers once; an iteration allocates nothing, and each
-//! elimination runs block by block over the contacts.
+//! A problem's buffers are allocated by its first solve and kept for the next (a solve
+//! allocates nothing), and each elimination runs block by block over the contacts.
 //!
 //! S is dense, so this pays only up to [`MAX_BODIES`] bodies. One object's least effort
 //! (36 solves) takes 0.33–0.36 of clarabel's time with 1–3 bodies (the mechanics bench);
@@ -392,6 +392,8 @@ pub struct Structured {
     cap: f64,
     /// The equilibrium rows' right-hand side.
     pub g: Vec<f64>,
+    /// The buffers of the solves, made by the first.
+    buffers: Option<Box<Buffers>>,
 }
 
 impl Structured {
@@ -416,6 +418,7 @@ impl Structured {
             column: [0.0; 6],
             cap,
             g,
+            buffers: None,
         }
     }
 
@@ -508,48 +511,67 @@ impl Structured {
         }
     }
 
-    /// Solves along the current column.
-    pub fn solve(&self) -> Result<Solution, Failure> {
-        let (nb, nq, n) = (self.bounded.len(), self.contacts.len(), self.rows());
+    /// Solves along the current column. The buffers of the first solve are kept for the
+    /// next ones (a solve then allocates nothing).
+    pub fn solve(&mut self) -> Result<Solution, Failure> {
+        let mut buffers = self
+            .buffers
+            .take()
+            .unwrap_or_else(|| Box::new(Buffers::new(self)));
+        let solution = self.solve_with(&mut buffers);
+        self.buffers = Some(buffers);
+        solution
+    }
+
+    fn solve_with(&self, b: &mut Buffers) -> Result<Solution, Failure> {
+        let (nb, nq) = (self.bounded.len(), self.contacts.len());
         let degree = (2 + nb + nq) as f64;
-        let h = self.h();
+        let Buffers {
+            work,
+            kkt,
+            identity,
+            scaling,
+            h,
+            zeros,
+            c,
+            x,
+            y,
+            s,
+            z,
+            unused,
+            rx,
+            ry,
+            rz,
+            ds,
+            d_s,
+            aff,
+            step,
+        } = b;
         let g_norm = self.g.iter().map(|v| v * v).sum::<f64>().sqrt().max(1.0);
         let h_norm = h.norm().max(1.0);
-        let mut work = Work::new(nb, nq, n);
-        let mut kkt = Kkt::new(self);
         // The initial point (CVXOPT): the least-squares primal and dual points, shifted into
         // the cone.
-        let mut scaling = Scaling::identity(nb, nq);
-        kkt.factor(self, &scaling)?;
-        let mut x = Primal::zeros(nq);
-        let mut s = Cone::zeros(nb, nq);
-        let mut y = vec![0.0; n];
-        let mut z = Cone::zeros(nb, nq);
-        let zero_x = Primal::zeros(nq);
-        let zero_z = Cone::zeros(nb, nq);
-        let zero_y = vec![0.0; n];
-        let r = &mut work.refine;
+        kkt.factor(self, identity)?;
+        let (zero_x, zero_y, zero_z) = (&zeros.dx, zeros.dy.as_slice(), &zeros.dz);
+        let out = (&mut *x, y.as_mut_slice(), &mut *s);
         kkt.reduced(
             self,
-            &scaling,
-            (&zero_x, &self.g, &h),
+            identity,
+            (zero_x, &self.g, h),
             0,
-            r,
-            (&mut x, &mut y, &mut s),
+            &mut work.refine,
+            out,
         );
         s.scale(-1.0);
         // −c = (1, 0…): the dual point.
-        let mut c = Primal::zeros(nq);
-        c.lambda = 1.0;
-        let mut unused = Primal::zeros(nq);
-        let r = &mut work.refine;
+        let out = (&mut *unused, y.as_mut_slice(), &mut *z);
         kkt.reduced(
             self,
-            &scaling,
-            (&c, &zero_y, &zero_z),
+            identity,
+            (c, zero_y, zero_z),
             0,
-            r,
-            (&mut unused, &mut y, &mut z),
+            &mut work.refine,
+            out,
         );
         let shift = |v: &mut Cone| {
             let t = v.outside();
@@ -557,26 +579,22 @@ impl Structured {
                 v.add_identity(1.0 + t.max(0.0));
             }
         };
-        shift(&mut s);
-        shift(&mut z);
+        shift(s);
+        shift(z);
         let mut best: Option<(f64, Solution)> = None;
-        let (mut rx, mut ry, mut rz) = (Primal::zeros(nq), vec![0.0; n], Cone::zeros(nb, nq));
-        let (mut ds, mut d_s) = (Cone::zeros(nb, nq), Cone::zeros(nb, nq));
-        let mut aff = Step::zeros(nb, nq, n);
-        let mut step = Step::zeros(nb, nq, n);
         for iteration in 0..MAX_ITERATIONS {
             // Residuals: rx = c + Eᵀy + Gᵀz (c = −e_λ), ry = E x − g, rz = G x + s − h.
             rx.lambda = -1.0;
             rx.f.fill(Vector3::zeros());
-            self.add_et_gt(1.0, &y, &z, &mut rx);
+            self.add_et_gt(1.0, y, z, rx);
             for (r, g) in ry.iter_mut().zip(&self.g) {
                 *r = -g;
             }
-            self.add_e(1.0, &x, &mut ry);
-            rz.copy_from(&s);
-            rz.axpy(-1.0, &h);
-            self.add_gx(1.0, &x, &mut rz);
-            let gap = s.dot(&z);
+            self.add_e(1.0, x, ry);
+            rz.copy_from(s);
+            rz.axpy(-1.0, h);
+            self.add_gx(1.0, x, rz);
+            let gap = s.dot(z);
             let mu = gap / degree;
             let primal =
                 (ry.iter().map(|v| v * v).sum::<f64>().sqrt() / g_norm).max(rz.norm() / h_norm);
@@ -608,10 +626,10 @@ impl Structured {
             } else if let Some((_, solution)) = best {
                 return Ok(solution);
             }
-            if !scaling.update(&s, &z) {
+            if !scaling.update(s, z) {
                 return best.map(|(_, s)| s).ok_or(Failure::NotConverged);
             }
-            if let Err(e) = kkt.factor(self, &scaling) {
+            if let Err(e) = kkt.factor(self, scaling) {
                 return best.map(|(_, s)| s).ok_or(e);
             }
             // The right-hand sides are the negated residuals: (−rx, −ry, −rz).
@@ -620,37 +638,21 @@ impl Structured {
             rz.scale(-1.0);
             let lambda = &scaling.lambda;
             // ds_aff = −λ ∘ λ.
-            d_s.copy_from(&zero_z);
+            d_s.copy_from(zero_z);
             d_s.add_product(-1.0, lambda, lambda);
             // The predictor only sets σ and the corrector: it is not refined.
-            kkt.newton(
-                self,
-                &scaling,
-                (&rx, &ry, &rz),
-                &d_s,
-                0,
-                &mut work,
-                &mut aff,
-            );
+            kkt.newton(self, scaling, (rx, ry, rz), d_s, 0, work, aff);
             let alpha_aff = s.step(&aff.ds).min(z.step(&aff.dz)).min(1.0);
             let sigma = (1.0 - alpha_aff).powi(3);
             // The corrector: (W⁻¹ ds_a) ∘ (W dz_a), with W⁻¹ ds_a = λ⋄(ds term) − W dz_a.
             let (wdz, wids) = (&mut work.newton.u, &mut work.newton.wu);
             scaling.times(&aff.dz, wdz);
-            lambda.divide_into(&d_s, wids);
+            lambda.divide_into(d_s, wids);
             wids.axpy(-1.0, wdz);
-            ds.copy_from(&d_s);
+            ds.copy_from(d_s);
             ds.add_product(-1.0, wids, wdz);
             ds.add_identity(sigma * mu);
-            kkt.newton(
-                self,
-                &scaling,
-                (&rx, &ry, &rz),
-                &ds,
-                REFINEMENTS,
-                &mut work,
-                &mut step,
-            );
+            kkt.newton(self, scaling, (rx, ry, rz), ds, REFINEMENTS, work, step);
             let alpha = (STEP_FRACTION * s.step(&step.ds).min(z.step(&step.dz))).min(1.0);
             x.axpy(alpha, &step.dx);
             for (a, b) in y.iter_mut().zip(&step.dy) {
@@ -665,7 +667,68 @@ impl Structured {
         best.map(|(_, s)| s).ok_or(Failure::NotConverged)
     }
 }
+/// Everything a solve writes, and the constants it reads, sized for one problem.
+#[derive(Debug, Clone)]
+struct Buffers {
+    work: Work,
+    kkt: Kkt,
+    /// The identity scaling (the initial point's) and the current one.
+    identity: Scaling,
+    scaling: Scaling,
+    /// G x + s = h's right-hand side.
+    h: Cone,
+    /// Zero right-hand sides, and −c.
+    zeros: Step,
+    c: Primal,
+    /// The iterate, and the initial point's unused primal.
+    x: Primal,
+    y: Vec<f64>,
+    s: Cone,
+    z: Cone,
+    unused: Primal,
+    /// The residuals.
+    rx: Primal,
+    ry: Vec<f64>,
+    rz: Cone,
+    /// The complementarity right-hand sides of the predictor and the corrector.
+    ds: Cone,
+    d_s: Cone,
+    /// The predictor's and the corrector's steps.
+    aff: Step,
+    step: Step,
+}
+
+impl Buffers {
+    fn new(p: &Structured) -> Self {
+        let (nb, nq, n) = (p.bounded.len(), p.contacts.len(), p.rows());
+        let mut c = Primal::zeros(nq);
+        c.lambda = 1.0;
+        Self {
+            work: Work::new(nb, nq, n),
+            kkt: Kkt::new(p),
+            identity: Scaling::identity(nb, nq),
+            scaling: Scaling::identity(nb, nq),
+            h: p.h(),
+            zeros: Step::zeros(nb, nq, n),
+            c,
+            x: Primal::zeros(nq),
+            y: vec![0.0; n],
+            s: Cone::zeros(nb, nq),
+            z: Cone::zeros(nb, nq),
+            unused: Primal::zeros(nq),
+            rx: Primal::zeros(nq),
+            ry: vec![0.0; n],
+            rz: Cone::zeros(nb, nq),
+            ds: Cone::zeros(nb, nq),
+            d_s: Cone::zeros(nb, nq),
+            aff: Step::zeros(nb, nq, n),
+            step: Step::zeros(nb, nq, n),
+        }
+    }
+}
+
 /// A Newton direction.
+#[derive(Debug, Clone)]
 struct Step {
     dx: Primal,
     dy: Vec<f64>,
@@ -686,12 +749,14 @@ impl Step {
 
 /// The buffers of one solve's Newton steps, allocated once: nothing is allocated per
 /// iteration.
+#[derive(Debug, Clone)]
 struct Work {
     newton: NewtonWork,
     refine: RefineWork,
 }
 
 /// [`Kkt::newton`]'s: λ ⋄ d_s, W (λ ⋄ d_s), and the third block's right-hand side.
+#[derive(Debug, Clone)]
 struct NewtonWork {
     u: Cone,
     wu: Cone,
@@ -699,6 +764,7 @@ struct NewtonWork {
 }
 
 /// [`Kkt::reduced`]'s: the residuals of a solve and their correction.
+#[derive(Debug, Clone)]
 struct RefineWork {
     ex: Primal,
     ey: Vec<f64>,
@@ -733,6 +799,7 @@ type Rhs<'a> = (&'a Primal, &'a [f64], &'a Cone);
 type Out<'a> = (&'a mut Primal, &'a mut [f64], &'a mut Cone);
 
 /// The factored Newton system at one scaling: H⁻¹ per block and the Cholesky factor of S.
+#[derive(Debug, Clone)]
 struct Kkt {
     h_lambda: f64,
     /// H_k⁻¹ per contact.
