@@ -841,9 +841,12 @@ impl Kkt {
         let s = &mut self.chol;
         s.fill(0.0);
         let mut add = |i: usize, j: usize, m: &SMatrix<f64, 6, 6>| {
+            // Row r of the block is column r of mᵀ: contiguous, as the rows of S are.
+            let t = m.transpose();
             for r in 0..per {
-                for col in 0..per {
-                    s[(per * i + r) * n + per * j + col] += m[(r, col)];
+                let row = &mut s[(per * i + r) * n + per * j..][..per];
+                for (v, &x) in row.iter_mut().zip(&t.as_slice()[6 * r..6 * r + per]) {
+                    *v += x;
                 }
             }
         };
