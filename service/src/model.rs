@@ -908,13 +908,9 @@ fn work(
             let taken_out = match (&current, &change) {
                 (Some(c), Some(change)) if model.removal.enabled && !unchanged => {
                     let d = removal::differences(
-                        &c.depth_m,
+                        &depths(c, &frame),
                         &c.perceived.labels,
                         &c.perceived.objects,
-                        &frame.depth,
-                        frame.header.depth_scale_m,
-                        frame.header.width as usize,
-                        frame.header.intrinsics.fx as f64,
                         &perception.noise,
                         &model.change,
                         &model.removal,

@@ -13,7 +13,7 @@
 
 use serde::Deserialize;
 
-use crate::change::{ChangeParams, Differs};
+use crate::change::{ChangeParams, Depths, Differs};
 use crate::perception::NoiseModel;
 use crate::perception::objects::Object;
 use crate::perception::segment::{is_object, top_label};
@@ -121,24 +121,25 @@ impl Differences {
     }
 }
 
-/// How `frame` differs from the model: [`Differences::removal`] gives the objects taken
-/// out, if that is all it shows (usually one; an object perception split in segments is
-/// several). `model_m` is the model's depth (m, NaN = none), `labels` its objects' pixels
-/// and `objects` its objects; `frame` is in raw units of `depth_scale_m` (0 = none), all
-/// `width` wide, seen by a camera of focal length `fx`.
-#[allow(clippy::too_many_arguments)]
+/// How the frame of `depths` differs from the model's depth: [`Differences::removal`]
+/// gives the objects taken out, if that is all it shows (usually one; an object perception
+/// split in segments is several). `labels` are the model's objects' pixels and `objects` its
+/// objects.
 pub fn differences(
-    model_m: &[f32],
+    depths: &Depths,
     labels: &[u32],
     objects: &[Object],
-    frame: &[u16],
-    depth_scale_m: f32,
-    width: usize,
-    fx: f64,
     noise: &NoiseModel,
     change: &ChangeParams,
     params: &RemovalParams,
 ) -> Differences {
+    let &Depths {
+        model_m,
+        frame,
+        depth_scale_m,
+        width,
+        fx,
+    } = depths;
     if width == 0 || labels.len() != frame.len() || model_m.len() != frame.len() {
         return Differences::default();
     }
@@ -263,15 +264,22 @@ mod tests {
             .collect()
     }
 
+    /// The fixture's images, 40 wide, 1 mm per raw unit, seen at fx = 400 px.
+    fn depths<'a>(model_m: &'a [f32], frame: &'a [u16]) -> Depths<'a> {
+        Depths {
+            model_m,
+            frame,
+            depth_scale_m: 0.001,
+            width: 40,
+            fx: 400.0,
+        }
+    }
+
     fn judge(depth: &[f32], labels: &[u32], frame: &[u16]) -> Differences {
         differences(
-            depth,
+            &depths(depth, frame),
             labels,
             &objects(),
-            frame,
-            0.001,
-            40,
-            400.0,
             &NoiseModel::default(),
             &ChangeParams::default(),
             &RemovalParams::default(),
@@ -343,13 +351,9 @@ mod tests {
             ..Default::default()
         };
         let r = differences(
-            &depth,
+            &depths(&depth, &raw(&gone)),
             &labels,
             &objects(),
-            &raw(&gone),
-            0.001,
-            40,
-            400.0,
             &NoiseModel::default(),
             &ChangeParams::default(),
             &off,

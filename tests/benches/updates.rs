@@ -242,14 +242,17 @@ fn main() {
     // else ([model.removal]): the model without it, no perception.
     // How `frame` differs from the model `m` ([model.removal] at its defaults).
     let judge_of = |m: &Snapshot, frame: &[u16]| {
+        let depths = change::Depths {
+            model_m: &m.depth_m,
+            frame,
+            depth_scale_m: header.depth_scale_m,
+            width: header.width as usize,
+            fx,
+        };
         stiction_service::removal::differences(
-            &m.depth_m,
+            &depths,
             &m.perceived.labels,
             &m.perceived.objects,
-            frame,
-            header.depth_scale_m,
-            header.width as usize,
-            fx,
             &params.noise,
             &change_params,
             &defaults.removal,

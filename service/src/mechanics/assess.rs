@@ -54,23 +54,38 @@ impl Solver {
 impl std::str::FromStr for Solver {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "structured" => Ok(Solver::Structured),
-            "clarabel" => Ok(Solver::Clarabel),
-            other => Err(format!("unknown solver {other:?} (structured or clarabel)")),
-        }
+        named(
+            s,
+            [Solver::Structured, Solver::Clarabel],
+            Solver::name,
+            "solver",
+        )
     }
 }
 
 impl std::str::FromStr for ModelKind {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "pile" => Ok(ModelKind::Pile),
-            "paper" => Ok(ModelKind::Paper),
-            other => Err(format!("unknown model {other:?} (pile or paper)")),
-        }
+        named(
+            s,
+            [ModelKind::Pile, ModelKind::Paper],
+            ModelKind::name,
+            "model",
+        )
     }
+}
+
+/// The one of `all` whose `name` is `s`, or an error naming the choices.
+fn named<T: Copy, const N: usize>(
+    s: &str,
+    all: [T; N],
+    name: fn(T) -> &'static str,
+    what: &str,
+) -> Result<T, String> {
+    all.into_iter().find(|&t| name(t) == s).ok_or_else(|| {
+        let names: Vec<&str> = all.into_iter().map(name).collect();
+        format!("unknown {what} {s:?} ({})", names.join(" or "))
+    })
 }
 
 /// The end effector's limits.

@@ -544,6 +544,8 @@ impl Structured {
             rz,
             ds,
             d_s,
+            wdz,
+            wids,
             aff,
             step,
         } = b;
@@ -645,7 +647,6 @@ impl Structured {
             let alpha_aff = s.step(&aff.ds).min(z.step(&aff.dz)).min(1.0);
             let sigma = (1.0 - alpha_aff).powi(3);
             // The corrector: (W⁻¹ ds_a) ∘ (W dz_a), with W⁻¹ ds_a = λ⋄(ds term) − W dz_a.
-            let (wdz, wids) = (&mut work.newton.u, &mut work.newton.wu);
             scaling.times(&aff.dz, wdz);
             lambda.divide_into(d_s, wids);
             wids.axpy(-1.0, wdz);
@@ -690,9 +691,12 @@ struct Buffers {
     rx: Primal,
     ry: Vec<f64>,
     rz: Cone,
-    /// The complementarity right-hand sides of the predictor and the corrector.
+    /// The complementarity right-hand sides of the predictor and the corrector, and the
+    /// corrector's W dz_a and W⁻¹ ds_a.
     ds: Cone,
     d_s: Cone,
+    wdz: Cone,
+    wids: Cone,
     /// The predictor's and the corrector's steps.
     aff: Step,
     step: Step,
@@ -721,6 +725,8 @@ impl Buffers {
             rz: Cone::zeros(nb, nq),
             ds: Cone::zeros(nb, nq),
             d_s: Cone::zeros(nb, nq),
+            wdz: Cone::zeros(nb, nq),
+            wids: Cone::zeros(nb, nq),
             aff: Step::zeros(nb, nq, n),
             step: Step::zeros(nb, nq, n),
         }
