@@ -133,18 +133,12 @@ pub fn differences(
     change: &ChangeParams,
     params: &RemovalParams,
 ) -> Differences {
-    let &Depths {
-        model_m,
-        frame,
-        depth_scale_m,
-        width,
-        fx,
-    } = depths;
+    let (model_m, frame, width) = (depths.model_m, depths.frame, depths.width);
     if width == 0 || labels.len() != frame.len() || model_m.len() != frame.len() {
         return Differences::default();
     }
     let height = frame.len() / width;
-    let differs = Differs::new(noise, fx, change);
+    let differs = Differs::new(noise, depths.fx, change);
     let n = top_label(labels) as usize + 1;
     // Per label: its pixels with a depth in both, those of them that differ, and by how
     // much farther they are in all.
@@ -160,7 +154,7 @@ pub fn differences(
         if is_object(l) {
             seen[l as usize] += 1;
         }
-        let now = raw as f32 * depth_scale_m;
+        let now = raw as f32 * depths.depth_scale_m;
         if !differs.at(now, z) {
             continue;
         }
