@@ -261,6 +261,15 @@ mod tests {
         assert!(e.starts_with("test.toml: mechanics.cap_n: must be"), "{e}");
         let e = parse("[mechanics.search]\nsamples = 2\n").unwrap_err();
         assert!(e.starts_with("test.toml: mechanics.search.samples"), "{e}");
+        let e = parse("[mechanics.search]\nmethod = \"exact\"\n").unwrap_err();
+        assert!(e.contains("mechanics.search") && e.contains("exact"), "{e}");
+        let e = parse("[mechanics.search]\ntolerance = 0.0\n").unwrap_err();
+        assert!(e.starts_with("test.toml: mechanics.search.tolerance"), "{e}");
+        let e = parse("[mechanics.search]\nmax_solves = 8\n").unwrap_err();
+        assert!(
+            e.starts_with("test.toml: mechanics.search.max_solves: must be between samples (16)"),
+            "{e}"
+        );
         let e = parse("[perception.contacts]\nmax_points = 2\n").unwrap_err();
         assert!(
             e.starts_with("test.toml: perception.contacts.max_points"),

@@ -12,15 +12,18 @@
 //! every run does the same work. The pile is timed with the default neighbourhood (2 hops)
 //! and with 1, 3 and 64 (the whole pile).
 //!
-//! Then the search's trade-off: on the same pile, the least effort found with fewer
-//! sampled directions, against a dense search (512 directions, 6 refinements of 16 steps),
+//! Then the search's trade-off: on the same pile, the least effort found by the refined
+//! search with fewer sampled directions and by the certified one at a few tolerances,
+//! against a dense search (512 directions, 6 refinements of 16 steps),
 //! as the excess over it (median and worst over the 30 objects) next to the time per
 //! object. Then the whole pile as the daemon assesses it, on one thread and on every core.
 //! Last, the friction fit a reported breakaway costs (`stiction_service::refine`).
 
 use std::time::Instant;
 
-use stiction_service::mechanics::{self, MassIntervals, MechanicsParams, SearchParams, Solver};
+use stiction_service::mechanics::{
+    self, MassIntervals, MechanicsParams, Method, SearchParams, Solver,
+};
 use stiction_service::pile;
 use stiction_tests::mechanics_eval::{bench_models, wall};
 
@@ -54,9 +57,10 @@ fn main() {
     }
     let params = MechanicsParams::default();
     println!(
-        "least effort (pile model, {} samples, {} starts, mass interval), {repeat} runs; ms, \
+        "least effort (pile model, {} search, {} samples, mass interval), {repeat} runs; ms, \
          with the structured solver (the default) and with clarabel alone",
-        params.search.samples, params.search.starts
+        params.search.method.name(),
+        params.search.samples
     );
     println!(
         "{:>28} | {:>6} {:>8} | {:>8} {:>8} {:>8} | {:>8} {:>6} | {:>7}",
@@ -179,32 +183,57 @@ fn main() {
         (n, t0.elapsed().as_secs_f64() * 1e3 / all.len() as f64)
     };
     let (dense, _) = least(SearchParams {
+        method: Method::Refined,
         samples: 512,
         starts: 6,
         steps: 16,
+        ..SearchParams::default()
     });
     println!();
     println!(
         "the search on the 30-object pile against a dense one (512 directions, 6 × 16 refinements)"
     );
     println!(
-        "{:>8} {:>7} {:>6} | {:>12} {:>11} | {:>11}",
-        "samples", "starts", "steps", "excess med %", "excess max %", "ms / object"
+        "{:>9} {:>8} {:>7} {:>9} | {:>12} {:>11} | {:>11}",
+        "method", "samples", "starts", "tolerance", "excess med %", "excess max %", "ms / object"
     );
-    for (samples, starts, steps) in [(64, 3, 8), (32, 2, 8), (16, 2, 8), (8, 1, 8)] {
-        let (n, ms) = least(SearchParams {
-            samples,
-            starts,
-            steps,
-        });
+    let refined = |samples, starts| SearchParams {
+        method: Method::Refined,
+        samples,
+        starts,
+        ..SearchParams::default()
+    };
+    let certified = |samples, tolerance| SearchParams {
+        method: Method::Certified,
+        samples,
+        tolerance,
+        ..SearchParams::default()
+    };
+    for search in [
+        refined(64, 3),
+        refined(32, 2),
+        refined(16, 2),
+        refined(8, 1),
+        certified(16, 0.002),
+        certified(16, 0.01),
+        certified(16, 0.02),
+        certified(8, 0.01),
+    ] {
+        let (n, ms) = least(search);
         let mut excess: Vec<f64> = n
             .iter()
             .zip(&dense)
             .map(|(a, d)| 100.0 * (a - d) / d)
             .collect();
         excess.sort_by(f64::total_cmp);
+        let (starts, tolerance) = match search.method {
+            Method::Refined => (search.starts.to_string(), "-".to_string()),
+            Method::Certified => ("-".to_string(), search.tolerance.to_string()),
+        };
         println!(
-            "{samples:>8} {starts:>7} {steps:>6} | {:>12.2} {:>11.2} | {ms:>11.2}",
+            "{:>9} {:>8} {starts:>7} {tolerance:>9} | {:>12.2} {:>11.2} | {ms:>11.2}",
+            search.method.name(),
+            search.samples,
             excess[excess.len() / 2],
             excess[excess.len() - 1]
         );

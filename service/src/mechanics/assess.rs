@@ -76,7 +76,7 @@ impl std::str::FromStr for ModelKind {
 }
 
 /// The one of `all` whose `name` is `s`, or an error naming the choices.
-fn named<T: Copy, const N: usize>(
+pub(crate) fn named<T: Copy, const N: usize>(
     s: &str,
     all: [T; N],
     name: fn(T) -> &'static str,

@@ -1,4 +1,4 @@
-//! The manifold sampled on a Fibonacci sphere, and its exact minimum by refinement.
+//! The manifold sampled on a Fibonacci sphere, and its exact minimum.
 //!
 //! The set of pulls an object resists is convex, and its boundary along direction d is the
 //! effort ε(d). The smallest pull that frees the object is the point of that boundary
@@ -7,29 +7,87 @@
 //! most ε(d). Re-aiming along u therefore never climbs, and stops where the direction is
 //! its own normal: the nearest boundary point. The landscape over the sphere has several
 //! such points (a box has one per face), so the search starts from the best few samples.
+//!
+//! Two searches use this ([`Method`]):
+//! - **certified** (the default): the points found, ε(d)·d (or the cap where the object
+//!   holds beyond it), lie in the convex set of resisted pulls, so their convex hull does
+//!   too, and the distance L from the origin to the hull's nearest face is a lower bound on
+//!   the least effort; the best effort found, U, is an upper one. Each further solve goes
+//!   along the nearest face's normal: it either lands within the tolerance of L or adds a
+//!   point beyond that face (the expanding-polytope step of EPA). The search stops when
+//!   U ≤ L·(1 + tolerance), so the minimum is proven, and the best direction is polished by
+//!   re-aiming. Samples that do not enclose the origin, or a gap still open after
+//!   `max_solves`, fall back to the refined search from the samples solved.
+//! - **refined**: the best `starts` samples are re-aimed, with no proof that no other
+//!   basin is lower.
 
+use nalgebra::Vector3;
 use serde::Deserialize;
 
+use super::polytope::Polytope;
 use super::{Effort, Hit, MechanicsError, Problem};
 
-/// How the sphere is sampled and the minimum refined (`[mechanics.search]`).
+/// How the minimum is found (`[mechanics.search] method`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// Proven to within `tolerance` by an expanding polytope, then refined.
+    Certified,
+    /// The best samples refined, unproven.
+    Refined,
+}
+
+impl Method {
+    /// Its name in the config and the CLI.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Certified => "certified",
+            Method::Refined => "refined",
+        }
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        super::assess::named(
+            s,
+            [Method::Certified, Method::Refined],
+            Method::name,
+            "search method",
+        )
+    }
+}
+
+/// How the sphere is sampled and the minimum found (`[mechanics.search]`).
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SearchParams {
+    /// The search.
+    pub method: Method,
     /// Directions on the Fibonacci sphere.
     pub samples: usize,
-    /// The best this many samples start a refinement each.
+    /// The refined search: the best this many samples start a refinement each.
     pub starts: usize,
-    /// At most this many re-aims per start.
+    /// At most this many re-aims per refinement (and for the certified search's polish).
     pub steps: usize,
+    /// The certified search: the least effort found is at most this share above the
+    /// proven lower bound.
+    pub tolerance: f64,
+    /// The certified search: at most this many solves, samples included, before it falls
+    /// back to refining.
+    pub max_solves: usize,
 }
 
 impl Default for SearchParams {
     fn default() -> Self {
         Self {
-            samples: 32,
+            method: Method::Certified,
+            samples: 16,
             starts: 2,
             steps: 8,
+            tolerance: 0.01,
+            max_solves: 96,
         }
     }
 }
@@ -53,6 +111,21 @@ impl SearchParams {
             return Err((
                 "steps".into(),
                 format!("must be at most 100, got {}", self.steps),
+            ));
+        }
+        if !(self.tolerance.is_finite() && (1e-4..=1.0).contains(&self.tolerance)) {
+            return Err((
+                "tolerance".into(),
+                format!("must be between 0.0001 and 1, got {}", self.tolerance),
+            ));
+        }
+        if !(self.samples..=100_000).contains(&self.max_solves) {
+            return Err((
+                "max_solves".into(),
+                format!(
+                    "must be between samples ({}) and 100000, got {}",
+                    self.samples, self.max_solves
+                ),
             ));
         }
         Ok(())
@@ -154,10 +227,28 @@ pub fn search(problem: &mut Problem, params: &SearchParams) -> Result<Manifold, 
         });
         hits.push(hit);
     }
+    match params.method {
+        Method::Refined => refine_best(problem, samples, &hits, params),
+        Method::Certified => certify(problem, samples, hits, params),
+    }
+}
+
+/// The least effort of a sample, the cap's samples last.
+fn key(s: &Sample) -> f64 {
+    s.newtons.unwrap_or(f64::INFINITY)
+}
+
+/// The refined search from `samples` already solved (as `hits`): the best `starts` are
+/// re-aimed.
+fn refine_best(
+    problem: &mut Problem,
+    samples: Vec<Sample>,
+    hits: &[Hit],
+    params: &SearchParams,
+) -> Result<Manifold, MechanicsError> {
     let mut solves = samples.len();
     // The best samples, least first (at the cap last).
     let mut order: Vec<usize> = (0..samples.len()).collect();
-    let key = |s: &Sample| s.newtons.unwrap_or(f64::INFINITY);
     order.sort_by(|&a, &b| key(&samples[a]).total_cmp(&key(&samples[b])));
     let mut minimum = samples[order[0]];
     let mut effort = hits[order[0]].effort;
@@ -170,6 +261,70 @@ pub fn search(problem: &mut Problem, params: &SearchParams) -> Result<Manifold, 
         if key(&found) < key(&minimum) {
             minimum = found;
             effort = e;
+        }
+    }
+    Ok(Manifold {
+        samples,
+        minimum,
+        effort,
+        solves,
+    })
+}
+
+/// The certified search from `samples` already solved (see the module's docs).
+fn certify(
+    problem: &mut Problem,
+    mut samples: Vec<Sample>,
+    mut hits: Vec<Hit>,
+    params: &SearchParams,
+) -> Result<Manifold, MechanicsError> {
+    let cap = problem.cap_n();
+    let point = |s: &Sample| Vector3::from(s.direction) * s.newtons.unwrap_or(cap);
+    let points: Vec<Vector3<f64>> = samples.iter().map(point).collect();
+    let Some(mut hull) = Polytope::around_origin(&points) else {
+        tracing::debug!("certified search: the samples do not enclose the origin; refining");
+        return refine_best(problem, samples, &hits, params);
+    };
+    let mut best = (0..samples.len())
+        .min_by(|&a, &b| key(&samples[a]).total_cmp(&key(&samples[b])))
+        .expect("at least 4 samples");
+    loop {
+        let face = hull.nearest();
+        let lower = face.offset;
+        let upper = samples[best].newtons.unwrap_or(cap);
+        if upper <= lower * (1.0 + params.tolerance) {
+            break;
+        }
+        if samples.len() >= params.max_solves {
+            tracing::debug!(
+                lower,
+                upper,
+                "certified search: the gap is open after {} solves; refining",
+                samples.len()
+            );
+            return refine_best(problem, samples, &hits, params);
+        }
+        let d: [f64; 3] = face.normal.into();
+        let hit = problem.along(d)?;
+        let s = Sample {
+            direction: d,
+            newtons: hit.effort.newtons,
+        };
+        // A point not beyond the face means ε(d) ≤ lower: the gap closes on the next pass.
+        hull.add(point(&s));
+        samples.push(s);
+        hits.push(hit);
+        if key(&s) < key(&samples[best]) {
+            best = samples.len() - 1;
+        }
+    }
+    let mut solves = samples.len();
+    let (mut minimum, mut effort) = (samples[best], hits[best].effort);
+    if minimum.newtons.is_some() {
+        let (found, e, spent) = refine(problem, minimum.direction, hits[best], params.steps)?;
+        solves += spent;
+        if key(&found) < key(&minimum) {
+            (minimum, effort) = (found, e);
         }
     }
     Ok(Manifold {

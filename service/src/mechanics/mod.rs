@@ -34,12 +34,13 @@ pub mod assess;
 mod ipm;
 pub mod manifold;
 pub mod paper;
+pub mod polytope;
 pub mod socp;
 
 pub use assess::{
     Assessment, Limits, MassIntervals, MechanicsParams, ModelKind, Solver, assess, rank,
 };
-pub use manifold::{Manifold, Sample, SearchParams};
+pub use manifold::{Manifold, Method, Sample, SearchParams};
 pub use socp::{Hit, Problem, Rows, SLACK_COST};
 
 /// Gravity, m/s².
@@ -458,9 +459,9 @@ mod tests {
         let d = a.direction;
         let elevation = d[2].atan2((d[0] * d[0] + d[1] * d[1]).sqrt());
         assert!((elevation - MU.atan()).abs() < 0.02, "{d:?}");
-        // Every sample costs at least the minimum; the samples do not find it alone.
+        // Every sample costs at least the minimum; the Fibonacci samples come first.
         let samples = &a.manifold.samples;
-        assert_eq!(samples.len(), params().search.samples);
+        assert!(samples.len() >= params().search.samples);
         assert!(
             samples
                 .iter()
@@ -473,6 +474,62 @@ mod tests {
             top.newtons[1].unwrap(),
             MU * 5.0 * G / (1.0 + MU * MU).sqrt(),
         );
+    }
+
+    fn searching(method: Method) -> MechanicsParams {
+        MechanicsParams {
+            search: SearchParams {
+                method,
+                ..SearchParams::default()
+            },
+            ..params()
+        }
+    }
+
+    #[test]
+    fn both_searches_reproduce_the_analytic_minima() {
+        let slide = |kg: f64| MU * kg * G / (1.0 + MU * MU).sqrt();
+        let (m, st) = (single(), stacked());
+        for method in [Method::Certified, Method::Refined] {
+            let p = searching(method);
+            let least = |m: &Model, t: usize| {
+                assess(m, t, &MassIntervals::exact(m), None, &[], &p).unwrap()
+            };
+            // The lone box: its least directions form a circle at elevation atan μ.
+            close(least(&m, 0).newtons[1].unwrap(), slide(10.0));
+            // The top of the stack alone; the bottom carries the top along (the stack
+            // slides as one).
+            close(least(&st, 1).newtons[1].unwrap(), slide(5.0));
+            close(least(&st, 0).newtons[1].unwrap(), slide(15.0));
+        }
+    }
+
+    #[test]
+    fn no_direction_costs_less_than_the_certified_minimum() {
+        // The certificate: every effort is at least the lower bound, and the minimum found
+        // is within the tolerance above it.
+        let p = searching(Method::Certified);
+        let tolerance = p.search.tolerance;
+        let (m, st) = (single(), stacked());
+        for (model, target) in [(&m, 0), (&st, 0), (&st, 1)] {
+            let masses = MassIntervals::exact(model);
+            let grasp = Some([0.05, 0.0, model.bodies[target].centre_of_mass[2] + 0.05]);
+            for at in [None, grasp] {
+                let a = assess(model, target, &masses, at, &[], &p).unwrap();
+                let found = a.newtons[1].unwrap();
+                let mut problem = Problem::new(model, target, Rows::ForceTorque, at, 1000.0)
+                    .unwrap();
+                for d in manifold::fibonacci(400) {
+                    let Some(e) = problem.along(d).unwrap().effort.newtons else {
+                        continue;
+                    };
+                    assert!(
+                        e >= found / (1.0 + tolerance) * (1.0 - 1e-4),
+                        "body {target} at {at:?}: {e} N along {d:?} under the minimum {found} N"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

@@ -61,15 +61,22 @@ enum Command {
         /// tests take most of the time, and only the model changes between runs.
         #[arg(long)]
         truth_cache: Option<std::path::PathBuf>,
-        /// The manifold search: directions sampled on the sphere...
+        /// The manifold search: certified (proven to within --tolerance) or refined.
+        #[arg(long, default_value = "certified")]
+        search: stiction_service::mechanics::Method,
+        /// Directions sampled on the sphere...
         #[arg(long, default_value_t = stiction_service::mechanics::SearchParams::default().samples)]
         samples: usize,
-        /// ...the best of which start a refinement each...
+        /// ...with the refined search, the best of which start a refinement each...
         #[arg(long, default_value_t = stiction_service::mechanics::SearchParams::default().starts)]
         starts: usize,
         /// ...of at most this many re-aims.
         #[arg(long, default_value_t = stiction_service::mechanics::SearchParams::default().steps)]
         steps: usize,
+        /// The certified search's tolerance: the least effort found is at most this share
+        /// above its proven lower bound.
+        #[arg(long, default_value_t = stiction_service::mechanics::SearchParams::default().tolerance)]
+        tolerance: f64,
         /// The solver: structured or clarabel.
         #[arg(long, default_value = "structured")]
         solver: stiction_service::mechanics::Solver,
@@ -191,9 +198,11 @@ fn main() -> ExitCode {
             model,
             hops,
             truth_cache,
+            search,
             samples,
             starts,
             steps,
+            tolerance,
             solver,
         } => {
             let params = stiction_service::mechanics::MechanicsParams {
@@ -202,9 +211,12 @@ fn main() -> ExitCode {
                 cap_n,
                 solver,
                 search: stiction_service::mechanics::SearchParams {
+                    method: search,
                     samples,
                     starts,
                     steps,
+                    tolerance,
+                    ..Default::default()
                 },
                 ..Default::default()
             };
