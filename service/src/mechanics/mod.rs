@@ -517,8 +517,8 @@ mod tests {
             for at in [None, grasp] {
                 let a = assess(model, target, &masses, at, &[], &p).unwrap();
                 let found = a.newtons[1].unwrap();
-                let mut problem = Problem::new(model, target, Rows::ForceTorque, at, 1000.0)
-                    .unwrap();
+                let mut problem =
+                    Problem::new(model, target, Rows::ForceTorque, at, 1000.0).unwrap();
                 for d in manifold::fibonacci(400) {
                     let Some(e) = problem.along(d).unwrap().effort.newtons else {
                         continue;

@@ -97,7 +97,8 @@ impl Polytope {
         let [a, b, c] = corners.map(|i| self.points[i]);
         let n = (b - a).cross(&(c - a));
         let area2 = n.norm();
-        if !(area2 > self.eps * self.eps) {
+        // (NaN, from points not finite, is no face either.)
+        if area2.is_nan() || area2 <= self.eps * self.eps {
             return None;
         }
         let normal = n / area2;
@@ -257,7 +258,10 @@ mod tests {
         all.push(out);
         holds_all(&h, &all);
         assert!(h.faces().iter().all(|f| f.offset > 0.0));
-        assert!(h.nearest().offset >= before.offset - 1e-12, "it never shrinks");
+        assert!(
+            h.nearest().offset >= before.offset - 1e-12,
+            "it never shrinks"
+        );
     }
 
     #[test]

@@ -83,3 +83,45 @@ fn the_structured_solver_agrees_with_clarabel_on_a_neighbourhood_of_eighteen_bod
         "{fast} structured, {fallbacks} clarabel"
     );
 }
+
+#[test]
+fn the_certified_search_finds_what_a_dense_search_does_on_the_wall() {
+    use stiction_service::mechanics::{self, MassIntervals, MechanicsParams, Method, SearchParams};
+
+    // Five objects of the mechanics bench's wall (three layers of ten), from the corner to
+    // the middle of the top layer and below it: their least efforts by the certified search
+    // (the default) and by a dense refined search.
+    let wall = mechanics_eval::wall(3, 10);
+    let masses = MassIntervals::exact(&wall);
+    let certified = MechanicsParams::default();
+    assert_eq!(certified.search.method, Method::Certified);
+    let dense = MechanicsParams {
+        search: SearchParams {
+            method: Method::Refined,
+            samples: 256,
+            starts: 4,
+            steps: 16,
+            ..SearchParams::default()
+        },
+        ..certified
+    };
+    let (mut fast, mut slow) = (0, 0);
+    for target in [0, 4, 9, 14, 25] {
+        let a = mechanics::assess(&wall, target, &masses, None, &[], &certified).unwrap();
+        let d = mechanics::assess(&wall, target, &masses, None, &[], &dense).unwrap();
+        let (n, dn) = (a.newtons[1].unwrap(), d.newtons[1].unwrap());
+        println!(
+            "object {target}: certified {n:.3} N in {} solves, dense {dn:.3} N in {}",
+            a.manifold.solves, d.manifold.solves
+        );
+        // Proven to within its tolerance of the least effort, and never below what exists
+        // (beyond the solvers' precision).
+        assert!(
+            n <= dn * (1.0 + certified.search.tolerance) && n >= dn * (1.0 - 1e-4),
+            "object {target}: certified {n} N, dense {dn} N"
+        );
+        fast += a.manifold.solves;
+        slow += d.manifold.solves;
+    }
+    assert!(4 * fast < slow, "{fast} solves against {slow}");
+}
