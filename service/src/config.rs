@@ -231,6 +231,13 @@ mod tests {
             e,
             "test.toml: perception.segment.step: must be between 1 and 20, got 0"
         );
+        for (key, bad) in [("merge_rise", "1.5"), ("parts_round_share", "-0.1")] {
+            let e = parse(&format!("[perception.segment]\n{key} = {bad}\n")).unwrap_err();
+            assert_eq!(
+                e,
+                format!("test.toml: perception.segment.{key}: must be between 0 and 1, got {bad}")
+            );
+        }
         let e = parse("[perception.objects]\ndensity_kg_m3 = [700.0, 400.0, 900.0]\n").unwrap_err();
         assert!(
             e.starts_with("test.toml: perception.objects.density_kg_m3: must be"),
@@ -264,7 +271,10 @@ mod tests {
         let e = parse("[mechanics.search]\nmethod = \"exact\"\n").unwrap_err();
         assert!(e.contains("mechanics.search") && e.contains("exact"), "{e}");
         let e = parse("[mechanics.search]\ntolerance = 0.0\n").unwrap_err();
-        assert!(e.starts_with("test.toml: mechanics.search.tolerance"), "{e}");
+        assert!(
+            e.starts_with("test.toml: mechanics.search.tolerance"),
+            "{e}"
+        );
         let e = parse("[mechanics.search]\nmax_solves = 8\n").unwrap_err();
         assert!(
             e.starts_with("test.toml: mechanics.search.max_solves: must be between samples (16)"),

@@ -304,7 +304,6 @@ pub fn scene(
             &clean.labels,
             &clean.depth_m,
             camera.fx,
-            params.segment.min_area_m2,
         )
     };
     let true_edges: Vec<Edge<u16>> = stiction_sim::pile::contacts(scene)

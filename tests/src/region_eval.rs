@@ -147,15 +147,8 @@ pub fn removal_sequence(
             .iter()
             .map(|&d| d as f64 * header.depth_scale_m as f64)
             .collect();
-        let scored = |a: &Analysis| {
-            score::segmentation(
-                &a.segmentation.labels,
-                &truth,
-                &depth_m,
-                fx,
-                params.segment.min_area_m2,
-            )
-        };
+        let scored =
+            |a: &Analysis| score::segmentation(&a.segmentation.labels, &truth, &depth_m, fx);
         if let Some(dir) = images {
             let w = header.width as usize;
             // The region's edge drawn over the regional labels.

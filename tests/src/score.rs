@@ -53,18 +53,22 @@ impl SegmentationScore {
     }
 }
 
+/// A true object counts as visible, and so is to be found, when the surface it shows is at
+/// least this, m². Fixed, so that no segmentation parameter moves what it is scored
+/// against (it is the segmentation's `min_area_m2` until that rose to 0.007).
+pub const VISIBLE_M2: f64 = 0.0015;
+
 /// Scores `predicted` labels against `truth` labels. A true object counts as visible when
-/// the surface it shows is at least `min_area_m2` (each pixel at depth z shows (z/fx)²,
-/// `depth_m` is the true depth), the rule the segmentation itself drops fragments by.
-/// Pixels the truth calls ground or no-hit count for neither side's objects, so an object
-/// that takes in a rim of ground loses IoU for it.
+/// the surface it shows is at least [`VISIBLE_M2`] (each pixel at depth z shows (z/fx)²,
+/// `depth_m` is the true depth). Pixels the truth calls ground or no-hit count for neither
+/// side's objects, so an object that takes in a rim of ground loses IoU for it.
 pub fn segmentation(
     predicted: &[u32],
     truth: &[u16],
     depth_m: &[f64],
     fx: f64,
-    min_area_m2: f64,
 ) -> SegmentationScore {
+    let min_area_m2 = VISIBLE_M2;
     let mut true_area: HashMap<u16, f64> = HashMap::new();
     let mut true_pixels: HashMap<u16, usize> = HashMap::new();
     let mut predicted_pixels: HashMap<u32, usize> = HashMap::new();

@@ -410,6 +410,49 @@ pub(super) struct Part {
     width: f64,
 }
 
+/// A normal whose horizontal component across a part's axis lies in this range slopes
+/// across it, as on a round object's flanks (a flat one's top is near 0, its sides near 1).
+const ROUND_ACROSS: std::ops::RangeInclusive<f32> = 0.25..=0.85;
+
+/// Whether each region of `parts` is round: more than `share` of its pixels have a normal
+/// sloping across its axis ([`ROUND_ACROSS`]). A part whose axis is near vertical has no
+/// across, and is flat.
+fn round_parts(
+    labels: &[u32],
+    parts: &[Option<Part>],
+    normals: &[[f32; 3]],
+    share: f64,
+) -> Vec<bool> {
+    let across: Vec<Option<[f32; 3]>> = parts
+        .iter()
+        .map(|p| {
+            let a = p.as_ref()?.axis;
+            // Horizontal, square to the axis.
+            let h = nalgebra::Vector3::new(-a.y, a.x, 0.0);
+            let len = h.norm();
+            (len > 0.3).then(|| [(h.x / len) as f32, (h.y / len) as f32, 0.0])
+        })
+        .collect();
+    let mut sloped = vec![0usize; parts.len()];
+    let mut pixels = vec![0usize; parts.len()];
+    for (&l, n) in labels.iter().zip(normals) {
+        if !is_object(l) || n[0].is_nan() {
+            continue;
+        }
+        let Some(c) = across.get(l as usize).copied().flatten() else {
+            continue;
+        };
+        pixels[l as usize] += 1;
+        let h = (n[0] * c[0] + n[1] * c[1]).abs();
+        sloped[l as usize] += ROUND_ACROSS.contains(&h) as usize;
+    }
+    sloped
+        .iter()
+        .zip(&pixels)
+        .map(|(&s, &n)| n > 0 && s as f64 > share * n as f64)
+        .collect()
+}
+
 pub(super) fn parts(labels: &[u32], count: u32, points: &[[f32; 3]]) -> Vec<Option<Part>> {
     use nalgebra::{Matrix3, Vector3};
     let n = count as usize + 1;
@@ -495,10 +538,12 @@ pub(super) fn merge_parts(
     mut seg: Segmentation,
     depth: &[f32],
     points: &[[f32; 3]],
+    normals: &[[f32; 3]],
     view: &View,
     params: &SegmentParams,
 ) -> Segmentation {
     let parts = parts(&seg.labels, seg.count, points);
+    let round = round_parts(&seg.labels, &parts, normals, params.parts_round_share);
     let tol = params.parts_end_m;
     // Whether each region's (min, max) end along its axis disappears behind another region.
     let regions = Regions::new(&seg, depth, points, view, params);
@@ -538,7 +583,7 @@ pub(super) fn merge_parts(
             let Some(pb) = pb.filter(slender) else {
                 continue;
             };
-            if pa.axis.dot(&pb.axis).abs() < cos_parallel {
+            if pa.axis.dot(&pb.axis).abs() < cos_parallel || round[a] != round[b] {
                 continue;
             }
             // b's extent along a's axis, from a's centroid, and whether those ends are hidden.

@@ -175,6 +175,7 @@ impl PerceptionParams {
         )?;
         within("segment.min_area_m2", s.min_area_m2, 0.0, 10.0)?;
         within("segment.merge_concavity", s.merge_concavity, -2.0, 2.0)?;
+        within("segment.merge_rise", s.merge_rise, 0.0, 1.0)?;
         within(
             "segment.merge_min_pairs",
             s.merge_min_pairs as f64,
@@ -196,6 +197,7 @@ impl PerceptionParams {
             100.0,
         )?;
         within("segment.parts_exact_deg", s.parts_exact_deg, 0.0, 90.0)?;
+        within("segment.parts_round_share", s.parts_round_share, 0.0, 1.0)?;
         within("segment.absorb_area_m2", s.absorb_area_m2, 0.0, 10.0)?;
         within("segment.absorb_gap_m", s.absorb_gap_m, 0.0, 1.0)?;
         within("segment.bridge_max_gap_m", s.bridge_max_gap_m, 0.0, 10.0)?;

@@ -20,13 +20,16 @@
 //!    growing outward pixel by pixel; what no region reaches is left unlabelled.
 //! 7. Regions whose common boundary is, on average over all its pixel pairs, not concave
 //!    are merged: a crease test between two pixels can be fooled by noise, the mean over a
-//!    boundary hardly.
+//!    boundary hardly. Unless the boundary steps down to a parallel surface (its mean
+//!    *rise*, see [`SegmentParams::merge_rise`], is high): a plank on a pallet, a brick on a
+//!    board meet at no concave edge, their normals being parallel.
 //! 8. The two sides of an object crossed by a closer one are merged: regions that both
 //!    disappear behind the same occluder, continue each other's surface across it, and
 //!    between which the image shows only the occluder (a board over a barrier, a pipe
 //!    across a log).
 //! 9. The visible parts of a compound object (pallet boards, truss chords: parallel,
-//!    equally long, ends aligned or hidden, side by side) are merged.
+//!    equally long, ends aligned or hidden, side by side, all round or all flat) are
+//!    merged.
 //! 10. A small region nearly touching a larger neighbour in space joins it (a side seen
 //!     edge-on, cut off by its own steepness).
 //!
@@ -91,6 +94,11 @@ pub struct SegmentParams {
     /// Two regions whose boundary's mean concavity (LCCP's (n₁ − n₂)·(p₁ − p₂), per metre
     /// of distance: −1 across a right-angled crease) is above minus this are merged...
     pub merge_concavity: f64,
+    /// ...when their boundary has at least this many pixel pairs, and its mean rise (how
+    /// far one side lies off the other's surface, |(n₁ + n₂)·(p₁ − p₂)| / (|n₁ + n₂|
+    /// |p₁ − p₂|): 0 on one surface and across an edge, near 1 across a step down to a
+    /// parallel surface, which concavity cannot see) is at most this.
+    pub merge_rise: f64,
     /// ...when their boundary has at least this many pixel pairs.
     pub merge_min_pairs: u32,
     /// Parts of one compound (step 8) are parallel within this, degrees...
@@ -99,8 +107,13 @@ pub struct SegmentParams {
     pub parts_end_m: f64,
     /// ...are at most this far apart across, m...
     pub parts_max_gap_m: f64,
-    /// ...and at least this long (and three times longer than wide), m.
+    /// ...and at least this long (and three times longer than wide), m...
     pub parts_min_length_m: f64,
+    /// ...and alike: all round or all flat. A part is round when more than this share of
+    /// its pixels have a normal sloping across its axis (a horizontal component across it
+    /// between 0.25 and 0.85), as a log's or a pipe's do and a board's never (1: never
+    /// round, the rule off).
+    pub parts_round_share: f64,
     /// Parts parallel within this need not have their ends aligned, degrees.
     pub parts_exact_deg: f64,
     /// A region smaller than this (m² seen) joins a larger neighbour (step 9)...
@@ -128,17 +141,19 @@ impl Default for SegmentParams {
             ground_min_m: 0.01,
             jump_sigmas: 4.0,
             jump_slope: 3.0,
-            crease_deg: 20.0,
+            crease_deg: 10.0,
             crease_concavity: 0.0,
-            min_area_m2: 0.0015,
+            min_area_m2: 0.007,
             merge_concavity: 0.15,
+            merge_rise: 0.35,
             merge_min_pairs: 20,
             parts_parallel_deg: 6.0,
             parts_end_m: 0.05,
             parts_max_gap_m: 0.35,
             parts_min_length_m: 0.3,
+            parts_round_share: 0.3,
             parts_exact_deg: 1.5,
-            absorb_area_m2: 0.006,
+            absorb_area_m2: 0.014,
             absorb_gap_m: 0.03,
             bridge_max_gap_m: 0.5,
             bridge_deg: 12.0,
@@ -653,7 +668,7 @@ pub fn segment(
     }
     let convex = merge_convex(labels, count, depth, points, normals, view, params);
     let bridged = merge::bridge_occlusions(convex, depth, points, view, params);
-    let parts = merge::merge_parts(bridged, depth, points, view, params);
+    let parts = merge::merge_parts(bridged, depth, points, normals, view, params);
     let mut seg = merge::absorb_small(parts, depth, points, view, params);
     seg.creases = crease;
     seg
@@ -671,8 +686,8 @@ fn merge_convex(
     view: &View,
     params: &SegmentParams,
 ) -> Segmentation {
-    // Per pair of regions (smaller label first): Σ concavity, pair count.
-    let mut boundary: rustc_hash::FxHashMap<(u32, u32), (f64, u32)> = Default::default();
+    // Per pair of regions (smaller label first): Σ concavity, Σ rise, pair count.
+    let mut boundary: rustc_hash::FxHashMap<(u32, u32), (f64, f64, u32)> = Default::default();
     let is_object = |l: u32| l != NONE && l != GROUND;
     step_pairs(
         depth,
@@ -686,13 +701,18 @@ fn merge_convex(
             if a != b {
                 let entry = boundary.entry((a.min(b), a.max(b))).or_default();
                 entry.0 += pair.concavity as f64;
-                entry.1 += 1;
+                entry.1 += rise(&pair, points, normals) as f64;
+                entry.2 += 1;
             }
         },
     );
     let mut sets = UnionFind::new(count as usize + 1);
-    for (&(a, b), &(sum, n)) in &boundary {
-        if n >= params.merge_min_pairs && sum / n as f64 >= -params.merge_concavity {
+    for (&(a, b), &(concavity, rise, n)) in &boundary {
+        let n_f = n as f64;
+        if n >= params.merge_min_pairs
+            && concavity / n_f >= -params.merge_concavity
+            && rise / n_f <= params.merge_rise
+        {
             sets.union(a, b);
         }
     }
@@ -701,6 +721,22 @@ fn merge_convex(
         labels,
         count: merged,
         creases: Vec::new(),
+    }
+}
+
+/// How far the pixels of `pair` lie off each other's surface:
+/// |(n₁ + n₂)·(p₁ − p₂)| / (|n₁ + n₂| |p₁ − p₂|), about 0 on one surface and across a convex
+/// or a concave edge (the mean normal is square to the line between them), near 1 across a
+/// step down to a parallel surface (a plank on a pallet, a brick on a board).
+fn rise(pair: &StepPair, points: &[[f32; 3]], normals: &[[f32; 3]]) -> f32 {
+    let (ni, nj) = (normals[pair.i], normals[pair.j]);
+    let mean = [ni[0] + nj[0], ni[1] + nj[1], ni[2] + nj[2]];
+    let d = sub(points[pair.i], points[pair.j]);
+    let scale = (dot(mean, mean) * dot(d, d)).sqrt();
+    if scale > 0.0 {
+        dot(mean, d).abs() / scale
+    } else {
+        0.0
     }
 }
 

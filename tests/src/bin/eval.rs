@@ -110,6 +110,9 @@ enum Command {
         /// So is one seen over less than this area, m² ([mechanics] min_seen_m2).
         #[arg(long, default_value_t = stiction_service::mechanics::MechanicsParams::default().min_seen_m2)]
         min_seen_m2: f64,
+        /// Perception parameters, as for `perception`.
+        #[arg(long, default_value = "")]
+        params: String,
     },
     /// A removal sequence through a real daemon (built binaries needed): after each object
     /// is taken out, is it gone, do the others keep their ids, and how much do their
@@ -236,7 +239,11 @@ fn main() -> ExitCode {
             verbose,
             max_hidden,
             min_seen_m2,
+            params: perception_params,
         } => {
+            let Some(perception_params) = perception_params_of(&perception_params) else {
+                return ExitCode::from(2);
+            };
             let params = stiction_service::mechanics::MechanicsParams {
                 hops,
                 cap_n,
@@ -247,6 +254,7 @@ fn main() -> ExitCode {
             end_to_end(
                 &set,
                 frames,
+                &perception_params,
                 &params,
                 true_density,
                 truth_cache.as_deref(),
@@ -281,12 +289,8 @@ fn main() -> ExitCode {
             params,
             verbose,
         } => {
-            let params: PerceptionParams = match toml::from_str(&params.replace(';', "\n")) {
-                Ok(p) => p,
-                Err(e) => {
-                    eprintln!("--params: {e}");
-                    return ExitCode::from(2);
-                }
+            let Some(params) = perception_params_of(&params) else {
+                return ExitCode::from(2);
             };
             perception(
                 set.first_seed,
@@ -624,9 +628,27 @@ fn mechanics(
     ExitCode::SUCCESS
 }
 
+/// `--params`: perception parameters as TOML (`;` for newlines), parsed and checked; the
+/// error, named, is printed.
+fn perception_params_of(text: &str) -> Option<PerceptionParams> {
+    let params: PerceptionParams = match toml::from_str(&text.replace(';', "\n")) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("--params: {e}");
+            return None;
+        }
+    };
+    if let Err((key, why)) = params.check() {
+        eprintln!("--params: {key}: {why}");
+        return None;
+    }
+    Some(params)
+}
+
 fn end_to_end(
     set: &PileSet,
     frames: usize,
+    perception: &PerceptionParams,
     params: &stiction_service::mechanics::MechanicsParams,
     true_density: bool,
     cache: Option<&std::path::Path>,
@@ -670,13 +692,7 @@ fn end_to_end(
                 continue;
             }
         };
-        let e = match eval::pile(
-            &catalogue,
-            seed,
-            set.objects,
-            frames,
-            &PerceptionParams::default(),
-        ) {
+        let e = match eval::pile(&catalogue, seed, set.objects, frames, perception) {
             Ok(e) => e,
             Err(err) => {
                 println!("{seed:>5} rejected: {err}");

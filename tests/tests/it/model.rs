@@ -132,9 +132,12 @@ fn the_daemon_models_a_replayed_pile_and_answers_as_analyze_does() {
                 .unwrap()
                 .body;
             assert_eq!(one.id, b.object);
-            assert_eq!(
-                one.manifold.len(),
-                stiction_service::mechanics::SearchParams::default().samples
+            // The Fibonacci samples, then the certified search's solves.
+            let search = stiction_service::mechanics::SearchParams::default();
+            assert!(
+                (search.samples..=search.max_solves).contains(&one.manifold.len()),
+                "{} samples",
+                one.manifold.len()
             );
             let least = one
                 .manifold
@@ -487,7 +490,8 @@ fn measured_extractions_refine_the_density_and_friction_of_the_models_to_come() 
     let params = RefineParams::default();
     let density = f.density_observed.expect("the weight observes the density");
     assert!((density - 2.0).abs() < 1e-9, "{f:?}");
-    assert_eq!(f.density_scale, [1.0, params.posterior(&[2.0])]);
+    // The posterior of that observation (2 to rounding: its last bit moves the posterior's).
+    assert_eq!(f.density_scale, [1.0, params.posterior(&[density])]);
     // The friction fit runs off the query thread; the report says so.
     assert!(f.friction_pending, "{f:?}");
     assert_eq!(f.friction_scale, 1.0);

@@ -44,6 +44,96 @@ fn a_stack_and_a_log_are_three_objects_in_one_noisy_frame_and_in_fused_frames() 
     }
 }
 
+/// A log lying on the ground parallel to a board of its length, a hand apart.
+fn log_beside_board() -> Scene {
+    let mut scene = Scene::new(0.5);
+    let log = Item {
+        kind: "log".into(),
+        shape: ShapeKind::Cylinder,
+        material: "pine".into(),
+        size: [0.8, 0.07, 0.0],
+        density_kg_m3: 500.0,
+        friction: 0.5,
+    };
+    scene.add(&log, at(0.0, -0.15, 0.071));
+    scene.add(&block(6.0, [0.8, 0.16, 0.05]), at(0.0, 0.1, 0.026));
+    scene.settle(0.5, 5.0).expect("the scene settles");
+    scene
+}
+
+#[test]
+fn a_log_lying_parallel_beside_a_board_is_two_objects() {
+    // Parallel, equally long, side by side: a compound's parts to every rule but one, that
+    // the parts of a compound are all round or all flat.
+    let scene = log_beside_board();
+    let e = eval::scene(&scene, 7, 5, &PerceptionParams::default()).unwrap();
+    for (name, score) in [("single", &e.score.single), ("fused", &e.score.fused)] {
+        assert_eq!(score.truth, 2, "{name}: {score:?}");
+        assert_eq!(score.predicted, 2, "{name}: {score:?}");
+        assert_eq!(score.true_positives(), 2, "{name}: {score:?}");
+    }
+    // Without that rule they are one.
+    let mut off = PerceptionParams::default();
+    off.segment.parts_round_share = 1.0;
+    let e = eval::scene(&scene, 7, 5, &off).unwrap();
+    for (name, score) in [("single", &e.score.single), ("fused", &e.score.fused)] {
+        assert_eq!(score.predicted, 1, "{name}, the rule off: {score:?}");
+    }
+}
+
+#[test]
+fn the_bundled_recording_shows_its_four_objects_the_brick_apart_from_the_lumber_it_lies_on() {
+    use std::time::Duration;
+    use stiction_tests::run_ok;
+
+    // The demo's librealsense recording: a block and a log on the ground, a length of
+    // lumber, and a brick lying on the lumber.
+    let dir = tempfile::tempdir().unwrap();
+    let recording =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../client/assets/demo.bag");
+    let objects = |segment: &str| -> Vec<serde_json::Value> {
+        let config = dir.path().join("stictiond.toml");
+        std::fs::write(&config, format!("[perception.segment]\n{segment}\n")).unwrap();
+        let out = run_ok(
+            "stiction",
+            &[
+                "--config",
+                config.to_str().unwrap(),
+                "analyze",
+                recording.to_str().unwrap(),
+                "--frames",
+                "5",
+                "--json",
+            ],
+            Duration::from_secs(60),
+        );
+        let model: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        model["objects"].as_array().unwrap().clone()
+    };
+    let kind = |o: &serde_json::Value| o["shape"]["kind"].as_str().unwrap().to_string();
+    let all = objects("");
+    assert_eq!(all.len(), 4, "{all:#?}");
+    assert_eq!(all.iter().filter(|o| kind(o) == "cylinder").count(), 1);
+    // The brick rests on another object, and on nothing else.
+    let on_object = |o: &serde_json::Value| {
+        let c = o["contacts"].as_array().unwrap();
+        c.iter()
+            .all(|c| c["with"].is_u64() && c["kind"] == "support")
+            && !c.is_empty()
+    };
+    assert_eq!(all.iter().filter(|o| on_object(o)).count(), 1, "{all:#?}");
+    // Its boundary with the lumber is a step down to a parallel surface, no concave crease:
+    // without the rise test the two merge.
+    let merged = objects("merge_rise = 1.0");
+    assert_eq!(merged.len(), 3, "{merged:#?}");
+    assert!(!merged.iter().any(on_object), "{merged:#?}");
+    // The log lies exactly parallel to the lumber: without the round/flat rule it becomes
+    // one of the lumber's parts, and no cylinder is left.
+    let merged = objects("parts_round_share = 1.0");
+    assert_eq!(merged.len(), 3, "{merged:#?}");
+    assert!(!merged.iter().any(|o| kind(o) == "cylinder"), "{merged:#?}");
+}
+
 #[test]
 fn analyze_prints_the_model_and_writes_the_labels_of_a_simulated_capture() {
     use std::time::Duration;
@@ -238,9 +328,11 @@ fn the_best_extraction_is_never_a_sliver_whose_true_effort_dwarfs_the_claim() {
     use stiction_sim::catalogue::Catalogue;
     use stiction_tests::mechanics_eval::{best_of, gripped};
 
-    // In simulated piles 3 and 4 the object the model found cheapest, before objects only
-    // partly seen were kept from the best, was a sliver (a 0.1 kg segment claimed at
-    // 0.1 N) of an object the hold tests find far harder to pull.
+    // In simulated piles 9 and 24 the object the model finds cheapest when objects only
+    // partly seen are not kept from the best is a sliver of an object the hold tests find
+    // far harder to pull (claimed at 3.6 and 0.3 N, taking 176 and 87 N). Found by a scan of
+    // piles 1-40 once the segmentation's larger min_area_m2 had removed the slivers of
+    // piles 3 and 4 that this test used before.
     let catalogue = Catalogue::builtin();
     let guarded = MechanicsParams {
         cap_n: 500.0,
@@ -251,7 +343,7 @@ fn the_best_extraction_is_never_a_sliver_whose_true_effort_dwarfs_the_claim() {
         min_seen_m2: 0.0,
         ..guarded
     };
-    for seed in [3, 4] {
+    for seed in [9, 24] {
         let generated = stiction_sim::pile::generate(&catalogue, seed, 10).unwrap();
         let e = eval::scene(&generated.scene, seed, 5, &PerceptionParams::default()).unwrap();
         // The true least effort over the test directions of the object a gripper sent to

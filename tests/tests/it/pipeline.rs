@@ -168,9 +168,9 @@ fn the_demo_runs_end_to_end() {
     // The cycle through the daemon: asked, taken out, journaled.
     assert!(stdout.contains("model 1: object "), "{stdout}");
     assert!(stdout.contains("journal entry 1: object "), "{stdout}");
-    // The objects of the bundled pile (a block, a log, a lumber with a brick) and the best
-    // extraction.
-    assert!(stdout.contains("3 object(s)"), "{stdout}");
+    // The objects of the bundled pile (a block, a log, a lumber and the brick on it) and the
+    // best extraction.
+    assert!(stdout.contains("4 object(s)"), "{stdout}");
     assert!(stdout.contains("cylinder"), "{stdout}");
     assert!(stdout.contains("best: object"), "{stdout}");
     assert!(stdout.contains("demo complete"), "{stdout}");
