@@ -127,6 +127,10 @@ enum Command {
         /// for newlines).
         #[arg(long, default_value = "")]
         config: String,
+        /// Name every object that lost its id, and what the new model has on its true
+        /// object instead.
+        #[arg(long)]
+        verbose: bool,
     },
     /// Perception of a changed region against perception of the whole frame, along
     /// removal sequences: the first frame after each removal, both ways, scored against the
@@ -265,7 +269,8 @@ fn main() -> ExitCode {
             set,
             frames,
             config,
-        } => removal(&set, frames, &daemon_config(frames, &config)),
+            verbose,
+        } => removal(&set, frames, &daemon_config(frames, &config), verbose),
         Command::Refine {
             set,
             frames,
@@ -821,7 +826,7 @@ fn daemon_config(frames: usize, extra: &str) -> String {
     )
 }
 
-fn removal(set: &PileSet, frames: usize, config: &str) -> ExitCode {
+fn removal(set: &PileSet, frames: usize, config: &str, verbose: bool) -> ExitCode {
     use std::time::Duration;
     use stiction_client::FramePublisher;
     println!(
@@ -948,6 +953,22 @@ fn removal(set: &PileSet, frames: usize, config: &str) -> ExitCode {
                         if let (Some(a), Some(c)) = (n(b), n(o)) {
                             // Relative to at least 1 N: a relaxed object's effort can be ~0.
                             moved.push((c - a).abs() / a.max(1.0));
+                        }
+                    } else if verbose {
+                        let show = |o: &stiction_shared::query::ObjectReport| {
+                            format!(
+                                "id {} at {:.3?} extent {:.3?} axis {:.2?} ({:.1} kg)",
+                                o.id, o.centre_of_mass, o.extent, o.major_axis, o.mass_kg[1]
+                            )
+                        };
+                        println!("      lost {} (true {t})", show(b));
+                        for o in objects.iter().filter(|o| {
+                            stiction_tests::nearest_true(
+                                &seq.steps[step.step].ground_truth,
+                                o.centre_of_mass,
+                            ) == Some(t)
+                        }) {
+                            println!("        now {}", show(o));
                         }
                     }
                 }
