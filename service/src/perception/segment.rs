@@ -625,34 +625,41 @@ pub fn segment(
             *label = *id;
         }
     }
-    // Crease and fragment pixels join the region they continue, growing outward.
-    let mut frontier: Vec<usize> = (0..n).filter(|&i| object[i] && labels[i] == NONE).collect();
+    // Crease and fragment pixels join the region they continue, growing outward one pixel a
+    // round: each takes, of the regions its neighbours had before the round, the one nearest
+    // in depth within the jump. A pixel's chances change only when a neighbour is taken, so
+    // each round looks only at the waiting neighbours of the pixels taken in the last.
+    let beside = |i: usize| {
+        let (u, v) = (i % w, i / w);
+        [
+            (u > 0).then(|| i - 1),
+            (u + 1 < w).then(|| i + 1),
+            (v > 0).then(|| i - w),
+            (v + 1 < h).then(|| i + w),
+        ]
+    };
+    let mut frontier: Vec<usize> = (0..n)
+        .filter(|&i| {
+            object[i]
+                && labels[i] == NONE
+                && beside(i).into_iter().flatten().any(|j| is_object(labels[j]))
+        })
+        .collect();
+    let mut queued = vec![false; n];
+    let mut taken: Vec<(usize, u32)> = Vec::new();
     loop {
-        let mut taken = Vec::new();
+        taken.clear();
         for &i in &frontier {
-            let (u, v) = (i % w, i / w);
             let limit = jump.at(depth[i], 1);
             let mut best: Option<(f32, u32)> = None;
-            let mut consider = |j: usize| {
+            for j in beside(i).into_iter().flatten() {
                 let l = labels[j];
-                if l != NONE && l != GROUND {
+                if is_object(l) {
                     let d = (depth[j] - depth[i]).abs();
                     if d <= limit && best.is_none_or(|(bd, _)| d < bd) {
                         best = Some((d, l));
                     }
                 }
-            };
-            if u > 0 {
-                consider(i - 1);
-            }
-            if u + 1 < w {
-                consider(i + 1);
-            }
-            if v > 0 {
-                consider(i - w);
-            }
-            if v + 1 < h {
-                consider(i + w);
             }
             if let Some((_, l)) = best {
                 taken.push((i, l));
@@ -664,7 +671,18 @@ pub fn segment(
         for &(i, l) in &taken {
             labels[i] = l;
         }
-        frontier.retain(|&i| labels[i] == NONE);
+        frontier.clear();
+        for &(i, _) in &taken {
+            for j in beside(i).into_iter().flatten() {
+                if object[j] && labels[j] == NONE && !queued[j] {
+                    queued[j] = true;
+                    frontier.push(j);
+                }
+            }
+        }
+        for &j in &frontier {
+            queued[j] = false;
+        }
     }
     let convex = merge_convex(labels, count, depth, points, normals, view, params);
     let bridged = merge::bridge_occlusions(convex, depth, points, view, params);
