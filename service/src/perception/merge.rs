@@ -12,6 +12,7 @@ use nalgebra::{Matrix3, Vector3};
 
 use super::segment::{
     GROUND, Jump, NONE, SegmentParams, Segmentation, UnionFind, View, is_object, relabel,
+    relabel_map,
 };
 
 /// How far (pixels) across unlabelled pixels a boundary pixel's neighbour is looked for.
@@ -54,17 +55,20 @@ struct Regions<'a> {
     area: Vec<f64>,
 }
 
-impl<'a> Regions<'a> {
-    fn new(
-        seg: &'a Segmentation,
-        depth: &'a [f32],
-        points: &'a [[f32; 3]],
-        view: &'a View,
-        params: &'a SegmentParams,
-    ) -> Self {
+/// What [`Regions`] finds in the image, owned, so that it can be carried across a merge of
+/// regions instead of found again: merging changes no facing pair but those it makes
+/// internal.
+pub(super) struct Boundaries {
+    between: HashMap<(u32, u32), Vec<Facing>>,
+    bbox: Vec<(usize, usize, usize, usize)>,
+    area: Vec<f64>,
+}
+
+impl Boundaries {
+    /// Scans `labels` (objects 1..=count).
+    fn find(labels: &[u32], count: u32, depth: &[f32], view: &View) -> Self {
         let (w, h) = (view.width, view.height);
-        let labels = &seg.labels[..];
-        let n = seg.count as usize + 1;
+        let n = count as usize + 1;
         let mut between: HashMap<(u32, u32), Vec<Facing>> = HashMap::default();
         let mut bbox = vec![(usize::MAX, usize::MAX, 0, 0); n];
         let mut area = vec![0.0f64; n];
@@ -111,14 +115,90 @@ impl<'a> Regions<'a> {
             }
         }
         Self {
-            labels,
+            between,
+            bbox,
+            area,
+        }
+    }
+
+    /// The boundaries once old label `l` has become `new_id[l]` (of `count` regions): the
+    /// facing pairs of merged regions go, the others follow their regions (each list in
+    /// the order of the old pairs, whatever the hash map's), boxes and areas add up.
+    fn relabeled(self, new_id: &[u32], count: u32) -> Self {
+        let n = count as usize + 1;
+        let mut bbox = vec![(usize::MAX, usize::MAX, 0, 0); n];
+        let mut area = vec![0.0f64; n];
+        for (old, (b, a)) in self.bbox.iter().zip(&self.area).enumerate().skip(1) {
+            let x = &mut bbox[new_id[old] as usize];
+            *x = (x.0.min(b.0), x.1.min(b.1), x.2.max(b.2), x.3.max(b.3));
+            area[new_id[old] as usize] += a;
+        }
+        let mut old: Vec<((u32, u32), Vec<Facing>)> = self.between.into_iter().collect();
+        old.sort_unstable_by_key(|(k, _)| *k);
+        let mut between: HashMap<(u32, u32), Vec<Facing>> = HashMap::default();
+        for ((a, b), facing) in old {
+            let (na, nb) = (new_id[a as usize], new_id[b as usize]);
+            if na == nb {
+                continue;
+            }
+            let list = between.entry((na.min(nb), na.max(nb))).or_default();
+            if na < nb {
+                list.extend(facing);
+            } else {
+                list.extend(facing.into_iter().map(|f| Facing {
+                    i: f.j,
+                    j: f.i,
+                    k: f.k,
+                }));
+            }
+        }
+        Self {
+            between,
+            bbox,
+            area,
+        }
+    }
+}
+
+impl<'a> Regions<'a> {
+    fn new(
+        seg: &'a Segmentation,
+        depth: &'a [f32],
+        points: &'a [[f32; 3]],
+        view: &'a View,
+        params: &'a SegmentParams,
+    ) -> Self {
+        let found = Boundaries::find(&seg.labels, seg.count, depth, view);
+        Self::with(seg, found, depth, points, view, params)
+    }
+
+    /// Over boundaries already found for `seg`.
+    fn with(
+        seg: &'a Segmentation,
+        found: Boundaries,
+        depth: &'a [f32],
+        points: &'a [[f32; 3]],
+        view: &'a View,
+        params: &'a SegmentParams,
+    ) -> Self {
+        Self {
+            labels: &seg.labels,
             depth,
             points,
             view,
             params,
-            between,
-            bbox,
-            area,
+            between: found.between,
+            bbox: found.bbox,
+            area: found.area,
+        }
+    }
+
+    /// Its boundaries, to carry across a merge ([`Boundaries::relabeled`]).
+    fn into_boundaries(self) -> Boundaries {
+        Boundaries {
+            between: self.between,
+            bbox: self.bbox,
+            area: self.area,
         }
     }
 
@@ -195,18 +275,21 @@ impl<'a> Regions<'a> {
 ///   at most `bridge_deg` plus `bridge_plane_m`;
 /// * a slender region (three times longer than wide) has the other on its axis: two boards
 ///   lying side by side under a third are two boards.
+///
+/// Returns the merged segmentation and its boundaries.
 pub(super) fn bridge_occlusions(
     mut seg: Segmentation,
     depth: &[f32],
     points: &[[f32; 3]],
     view: &View,
     params: &SegmentParams,
-) -> Segmentation {
+) -> (Segmentation, Boundaries) {
+    let regions = Regions::new(&seg, depth, points, view, params);
     if params.bridge_max_gap_m <= 0.0 || seg.count < 2 {
-        return seg;
+        let found = regions.into_boundaries();
+        return (seg, found);
     }
     let w = view.width;
-    let regions = Regions::new(&seg, depth, points, view, params);
     // Per occluder, the regions behind it and their pixels beside it.
     let mut behind: std::collections::BTreeMap<u32, Vec<(u32, Vec<usize>)>> = Default::default();
     let mut pairs: Vec<(u32, u32)> = regions.between.keys().copied().collect();
@@ -300,9 +383,10 @@ pub(super) fn bridge_occlusions(
             }
         }
     }
-    drop(regions);
-    seg.count = relabel(&mut seg.labels, seg.count, |l| sets.find(l));
-    seg
+    let found = regions.into_boundaries();
+    let (count, new_id) = relabel_map(&mut seg.labels, seg.count, |l| sets.find(l));
+    seg.count = count;
+    (seg, found.relabeled(&new_id, count))
 }
 
 /// Whether the image line from pixel `i` of region `a` to pixel `j` of region `b` crosses
@@ -352,12 +436,13 @@ fn hidden_between(regions: &Regions, (a, i): (u32, usize), (b, j): (u32, usize))
 /// `absorb_gap_m`.
 pub(super) fn absorb_small(
     mut seg: Segmentation,
+    found: Boundaries,
     depth: &[f32],
     points: &[[f32; 3]],
     view: &View,
     params: &SegmentParams,
 ) -> Segmentation {
-    let regions = Regions::new(&seg, depth, points, view, params);
+    let regions = Regions::with(&seg, found, depth, points, view, params);
     let n = seg.count as usize + 1;
     let area = &regions.area;
     let mut into = vec![0u32; n];
@@ -536,17 +621,18 @@ impl Part {
 /// at all: loose debris is hardly ever that parallel.
 pub(super) fn merge_parts(
     mut seg: Segmentation,
+    found: Boundaries,
     depth: &[f32],
     points: &[[f32; 3]],
     normals: &[[f32; 3]],
     view: &View,
     params: &SegmentParams,
-) -> Segmentation {
+) -> (Segmentation, Boundaries) {
     let parts = parts(&seg.labels, seg.count, points);
     let round = round_parts(&seg.labels, &parts, normals, params.parts_round_share);
     let tol = params.parts_end_m;
     // Whether each region's (min, max) end along its axis disappears behind another region.
-    let regions = Regions::new(&seg, depth, points, view, params);
+    let regions = Regions::with(&seg, found, depth, points, view, params);
     let mut hidden_ends = vec![(false, false); seg.count as usize + 1];
     for &(a, b) in regions.between.keys() {
         for (back, front) in [(a, b), (b, a)] {
@@ -561,7 +647,7 @@ pub(super) fn merge_parts(
             }
         }
     }
-    drop(regions);
+    let found = regions.into_boundaries();
     let cos_parallel = params.parts_parallel_deg.to_radians().cos();
     let cos_exact = params.parts_exact_deg.to_radians().cos();
     let slender = |p: &Part| p.length() >= params.parts_min_length_m && p.slender(3.0);
@@ -606,6 +692,75 @@ pub(super) fn merge_parts(
             }
         }
     }
-    seg.count = relabel(&mut seg.labels, seg.count, |l| sets.find(l));
-    seg
+    let (count, new_id) = relabel_map(&mut seg.labels, seg.count, |l| sets.find(l));
+    seg.count = count;
+    (seg, found.relabeled(&new_id, count))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Boundaries with their lists sorted, to compare whatever the order found.
+    fn sorted(
+        b: &Boundaries,
+    ) -> (
+        Vec<((u32, u32), Vec<(usize, usize, u8)>)>,
+        &[(usize, usize, usize, usize)],
+    ) {
+        let mut between: Vec<_> = b
+            .between
+            .iter()
+            .map(|(&k, list)| {
+                let mut l: Vec<_> = list.iter().map(|f| (f.i, f.j, f.k)).collect();
+                l.sort_unstable();
+                (k, l)
+            })
+            .collect();
+        between.sort_unstable_by_key(|(k, _)| *k);
+        (between, &b.bbox)
+    }
+
+    #[test]
+    fn boundaries_carried_across_a_merge_are_those_found_after_it() {
+        // Five regions in a 24 × 10 image, with seams without data and ground between some.
+        let (w, h) = (24, 10);
+        let labels: Vec<u32> = (0..w * h)
+            .map(|i| {
+                let (u, v) = (i % w, i / w);
+                match (u, v) {
+                    (5 | 6, _) | (_, 4) => NONE,
+                    (11, _) => GROUND,
+                    (0..5, 0..4) => 3,
+                    (0..5, _) => 1,
+                    (7..11, _) => 2,
+                    (12..18, 0..4) => 5,
+                    _ => 4,
+                }
+            })
+            .collect();
+        let view = View {
+            width: w,
+            height: h,
+            fx: 600.0,
+            eye: [0.0; 3],
+            noise: Default::default(),
+            frames: 1,
+        };
+        let depth: Vec<f32> = (0..w * h).map(|i| 1.0 + 0.01 * (i % 7) as f32).collect();
+        let found = Boundaries::find(&labels, 5, &depth, &view);
+        assert!(found.between.contains_key(&(1, 2)) && found.between.contains_key(&(1, 3)));
+        // Regions 1 and 3 merge, and 4 and 5 (each group named by its first label).
+        let root = [0u32, 1, 2, 1, 4, 4];
+        let mut merged = labels.clone();
+        let (count, new_id) = relabel_map(&mut merged, 5, |l| root[l as usize]);
+        assert_eq!((count, &new_id[..]), (3, &[0, 1, 2, 1, 3, 3][..]));
+        let carried = found.relabeled(&new_id, count);
+        let fresh = Boundaries::find(&merged, count, &depth, &view);
+        assert_eq!(sorted(&carried), sorted(&fresh));
+        for (a, b) in carried.area.iter().zip(&fresh.area) {
+            assert!((a - b).abs() <= 1e-12 * b.max(1e-12), "{a} against {b}");
+        }
+        assert!(!carried.between.contains_key(&(1, 1)));
+    }
 }

@@ -642,7 +642,10 @@ pub fn segment(
         .filter(|&i| {
             object[i]
                 && labels[i] == NONE
-                && beside(i).into_iter().flatten().any(|j| is_object(labels[j]))
+                && beside(i)
+                    .into_iter()
+                    .flatten()
+                    .any(|j| is_object(labels[j]))
         })
         .collect();
     let mut queued = vec![false; n];
@@ -685,9 +688,11 @@ pub fn segment(
         }
     }
     let convex = merge_convex(labels, count, depth, points, normals, view, params);
-    let bridged = merge::bridge_occlusions(convex, depth, points, view, params);
-    let parts = merge::merge_parts(bridged, depth, points, normals, view, params);
-    let mut seg = merge::absorb_small(parts, depth, points, view, params);
+    // The three rules share the regions' boundaries, carried across each one's merges.
+    let (bridged, boundaries) = merge::bridge_occlusions(convex, depth, points, view, params);
+    let (parts, boundaries) =
+        merge::merge_parts(bridged, boundaries, depth, points, normals, view, params);
+    let mut seg = merge::absorb_small(parts, boundaries, depth, points, view, params);
     seg.creases = crease;
     seg
 }
@@ -761,7 +766,16 @@ fn rise(pair: &StepPair, points: &[[f32; 3]], normals: &[[f32; 3]]) -> f32 {
 /// Renumbers the objects of `labels` (1..=count) so that each takes the number of its
 /// group, `root(label)` naming the group, numbered 1.. in order of first label; returns the
 /// number of groups. Ground and no-data pixels stay as they are.
-pub(super) fn relabel(labels: &mut [u32], count: u32, mut root: impl FnMut(u32) -> u32) -> u32 {
+pub(super) fn relabel(labels: &mut [u32], count: u32, root: impl FnMut(u32) -> u32) -> u32 {
+    relabel_map(labels, count, root).0
+}
+
+/// [`relabel`], with each old label's new one (index 0, the ground, stays 0).
+pub(super) fn relabel_map(
+    labels: &mut [u32],
+    count: u32,
+    mut root: impl FnMut(u32) -> u32,
+) -> (u32, Vec<u32>) {
     let mut new_id = vec![0u32; count as usize + 1];
     let mut groups = 0;
     for l in 1..=count {
@@ -777,5 +791,5 @@ pub(super) fn relabel(labels: &mut [u32], count: u32, mut root: impl FnMut(u32) 
             *l = new_id[*l as usize];
         }
     }
-    groups
+    (groups, new_id)
 }
