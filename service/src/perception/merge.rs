@@ -701,13 +701,11 @@ pub(super) fn merge_parts(
 mod tests {
     use super::*;
 
-    /// Boundaries with their lists sorted, to compare whatever the order found.
-    fn sorted(
-        b: &Boundaries,
-    ) -> (
-        Vec<((u32, u32), Vec<(usize, usize, u8)>)>,
-        &[(usize, usize, usize, usize)],
-    ) {
+    /// Per pair of regions, its facing pixels (i, j, k).
+    type Pairs = Vec<((u32, u32), Vec<(usize, usize, u8)>)>;
+
+    /// Boundaries with their lists sorted, to compare whatever the order found, and boxes.
+    fn sorted(b: &Boundaries) -> (Pairs, &[(usize, usize, usize, usize)]) {
         let mut between: Vec<_> = b
             .between
             .iter()
