@@ -1,13 +1,20 @@
 //! Object identity: which object of a new model is which object known before it.
 //!
 //! Each object is represented by its box in the world frame: centred on its centre of
-//! mass, turned to its major horizontal axis, of its extent (major, minor, height). A new
-//! object may take a known object's id when their boxes overlap (the intersection over the
-//! union is at least [`IdentityParams::overlap`]), or when their centres of mass are within
-//! half the smaller horizontal width (at least [`IdentityParams::near_m`]). Pairs are taken
-//! best first, by the intersection over the union, then by distance; each id at most once,
-//! each new object at most one id. Every other new object gets a new id, and an id is never
-//! reused.
+//! mass, turned to its major horizontal axis, of its extent (major, minor, height); and,
+//! where both models perceived it, by its top as seen (its footprint: per 4 cm cell the
+//! height of its highest point seen there). A new object may take a known object's id when
+//! their boxes or their tops overlap (the intersection over the union is at least
+//! [`IdentityParams::overlap`]; two tops share a cell when their heights there are within
+//! [`TOP_M`]), or when their centres of mass are within half the smaller horizontal width
+//! (at least [`IdentityParams::near_m`]). Pairs are taken best first, by the larger of the
+//! two overlaps, then by distance; each id at most once, each new object at most one id.
+//! Every other new object gets a new id, and an id is never reused.
+//!
+//! The top is what survives a segmentation that cuts the same object differently: a part
+//! of an object seen as its own segment in one model and the whole object in the next
+//! have boxes of other axes and centres, but share the cells of that part. An object that
+//! lay under another shares no cell with it: its top is lower.
 //!
 //! Overlap, not the centre's distance alone, is what survives a camera move: a long object
 //! seen from another side shows another part of itself, its centre of mass shifts along it,
@@ -57,8 +64,11 @@ impl IdentityParams {
     }
 }
 
+/// Two tops share a footprint cell when their heights there differ by at most this, m.
+pub const TOP_M: f64 = 0.04;
+
 /// An object known before a model: its id may pass to the new object that is it.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Known {
     /// Its id.
     pub id: u64,
@@ -69,6 +79,30 @@ pub struct Known {
     /// Its major horizontal axis (unit), or `None` when not known (a registry written
     /// before axes were kept): then only the centre's distance counts.
     pub major_axis: Option<[f64; 2]>,
+    /// Its top as seen ([`Object::footprint`]); empty when not known (the registry keeps
+    /// none).
+    pub footprint: Vec<(i32, i32, f32)>,
+}
+
+/// The intersection over the union of two footprints (in cell order): the cells both
+/// have, at heights within [`TOP_M`], over the cells either has. 0 when either is empty.
+fn top_overlap(a: &[(i32, i32, f32)], b: &[(i32, i32, f32)]) -> f64 {
+    if a.is_empty() || b.is_empty() {
+        return 0.0;
+    }
+    let (mut x, mut y, mut shared) = (0, 0, 0usize);
+    while x < a.len() && y < b.len() {
+        match (a[x].0, a[x].1).cmp(&(b[y].0, b[y].1)) {
+            std::cmp::Ordering::Less => x += 1,
+            std::cmp::Ordering::Greater => y += 1,
+            std::cmp::Ordering::Equal => {
+                shared += usize::from(((a[x].2 - b[y].2).abs() as f64) <= TOP_M);
+                x += 1;
+                y += 1;
+            }
+        }
+    }
+    shared as f64 / (a.len() + b.len() - shared) as f64
 }
 
 /// An object's box: centre, major horizontal axis, half extents.
@@ -183,12 +217,13 @@ pub fn associate(
             let reach = (0.5 * o.box_size[0].min(o.box_size[1]))
                 .min(0.5 * p.extent[0].min(p.extent[1]))
                 .max(params.near_m);
-            let iou = p.major_axis.and_then(unit).map_or(0.0, |axis| {
+            let boxes = p.major_axis.and_then(unit).map_or(0.0, |axis| {
                 let old = box_of(p.centre_of_mass, p.extent, axis);
                 let both = new.intersection(&old);
                 let union = new.volume() + old.volume() - both;
                 if union > 0.0 { both / union } else { 0.0 }
             });
+            let iou = boxes.max(top_overlap(&o.footprint, &p.footprint));
             if iou >= params.overlap || d <= reach {
                 candidates.push((iou, d, o.label, p.id));
             }
@@ -263,5 +298,130 @@ mod tests {
         let across = box_of([0.0, 0.0, 0.05], [1.0, 0.2, 0.1], [0.0, 1.0]);
         let cross = plank.intersection(&across);
         assert!((cross - 0.2 * 0.2 * 0.1).abs() < 1e-12, "{cross}");
+    }
+
+    /// The footprint of a rectangle of cells [x0, x1) × [y0, y1) whose top is at `top`.
+    fn cells(x: std::ops::Range<i32>, y: std::ops::Range<i32>, top: f32) -> Vec<(i32, i32, f32)> {
+        x.flat_map(|i| y.clone().map(move |j| (i, j, top)))
+            .collect()
+    }
+
+    fn object(
+        label: u32,
+        centre: [f64; 3],
+        size: [f64; 3],
+        axis: [f64; 2],
+        footprint: Vec<(i32, i32, f32)>,
+    ) -> Object {
+        Object {
+            label,
+            pixels: 100,
+            centroid: centre,
+            axes: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            box_centre: centre,
+            box_axes: [axis, [-axis[1], axis[0]]],
+            box_size: size,
+            lowest_m: 0.0,
+            top_normal: [0.0, 0.0, 1.0],
+            roundness: 0.0,
+            shape: crate::perception::objects::Shape::Cuboid,
+            volume_m3: size.iter().product(),
+            centre_of_mass: centre,
+            mass_kg: [1.0; 3],
+            hidden: 0.0,
+            seen_m2: 0.01,
+            footprint,
+        }
+    }
+
+    fn known(o: &Object, id: u64, with_top: bool) -> Known {
+        Known {
+            id,
+            centre_of_mass: o.centre_of_mass,
+            extent: o.box_size,
+            major_axis: Some(o.box_axes[0]),
+            footprint: if with_top {
+                o.footprint.clone()
+            } else {
+                Vec::new()
+            },
+        }
+    }
+
+    #[test]
+    fn tops_overlap_where_they_share_cells_at_the_same_height() {
+        let a = cells(0..10, 0..4, 0.2);
+        assert_eq!(top_overlap(&a, &a), 1.0);
+        // Half of it: 20 cells of 40.
+        assert_eq!(top_overlap(&a, &cells(0..5, 0..4, 0.21)), 0.5);
+        // The same cells 10 cm lower: nothing shared.
+        assert_eq!(top_overlap(&a, &cells(0..10, 0..4, 0.1)), 0.0);
+        assert_eq!(top_overlap(&a, &[]), 0.0);
+    }
+
+    #[test]
+    fn a_part_seen_alone_keeps_its_id_when_the_whole_object_is_seen() {
+        // A narrow strip of a 0.72 × 0.28 m slab, its box along x, seen before; then the
+        // whole slab, whose box lies along y (cells of 4 cm: 7 × 18, the strip 18 × 3 of its
+        // cells at the same height).
+        let strip = object(
+            1,
+            [0.03, -0.17, 0.2],
+            [0.72, 0.12, 0.4],
+            [1.0, 0.0],
+            cells(-9..9, -5..-2, 0.3),
+        );
+        let slab = object(
+            1,
+            [0.04, -0.28, 0.12],
+            [0.72, 0.28, 0.32],
+            [0.0, 1.0],
+            cells(-9..9, -10..-3, 0.3),
+        );
+        let params = IdentityParams::default();
+        // By their boxes and centres alone, a new id.
+        let mut next = 10;
+        let ids = associate(
+            std::slice::from_ref(&slab),
+            &[known(&strip, 4, false)],
+            &mut next,
+            &params,
+        );
+        assert_eq!(ids, [(1, 10)]);
+        // By their tops, the strip's.
+        let ids = associate(
+            std::slice::from_ref(&slab),
+            &[known(&strip, 4, true)],
+            &mut next,
+            &params,
+        );
+        assert_eq!(ids, [(1, 4)]);
+    }
+
+    #[test]
+    fn an_object_that_lay_under_another_does_not_take_its_id_by_their_tops() {
+        // A board over a brick, the brick's top 6 cm below the board's over the same cells.
+        let board = object(
+            1,
+            [0.0, 0.0, 0.13],
+            [0.6, 0.12, 0.16],
+            [1.0, 0.0],
+            cells(-7..8, -1..2, 0.16),
+        );
+        let brick = object(
+            1,
+            [0.3, 0.0, 0.05],
+            [0.2, 0.1, 0.1],
+            [1.0, 0.0],
+            cells(5..10, -1..2, 0.1),
+        );
+        let mut next = 10;
+        let ids = associate(
+            std::slice::from_ref(&brick),
+            &[known(&board, 4, true)],
+            &mut next,
+            &IdentityParams::default(),
+        );
+        assert_eq!(ids, [(1, 10)]);
     }
 }

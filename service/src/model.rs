@@ -225,13 +225,21 @@ impl Snapshot {
 
     /// The known objects a model after this one gives ids from.
     pub fn known(&self) -> Vec<Known> {
+        // Object k is the report of perceived object k.
         self.objects
             .iter()
-            .map(|o| Known {
+            .enumerate()
+            .map(|(k, o)| Known {
                 id: o.id,
                 centre_of_mass: o.centre_of_mass,
                 extent: o.extent,
                 major_axis: Some([o.major_axis[0], o.major_axis[1]]),
+                footprint: self
+                    .perceived
+                    .objects
+                    .get(k)
+                    .map(|p| p.footprint.clone())
+                    .unwrap_or_default(),
             })
             .collect()
     }
@@ -1199,6 +1207,7 @@ fn known_now(previous: Option<&Snapshot>, registry: &[Registered], shared: &Shar
                 centre_of_mass: r.centre_of_mass,
                 extent: r.extent,
                 major_axis: r.major_axis,
+                footprint: Vec::new(),
             })
             .collect(),
     };

@@ -94,7 +94,14 @@ pub struct Object {
     pub hidden: f64,
     /// The area of its top seen from above, m²: the grid cells it was seen in.
     pub seen_m2: f64,
+    /// Its top as seen, for telling it again in another model ([`crate::identity`]): per
+    /// horizontal cell of [`FOOTPRINT_M`] (world x and y indices) the height of its highest
+    /// point seen there above the ground, m; in cell order.
+    pub footprint: Vec<(i32, i32, f32)>,
 }
+
+/// The side of a [`Object::footprint`] cell, m.
+pub const FOOTPRINT_M: f64 = 0.04;
 
 /// The primitive an object is fitted with (the CHIMP report: debris is mostly one or the
 /// other).
@@ -350,8 +357,16 @@ pub fn describe(
             .unwrap_or(std::cmp::Ordering::Equal)
     });
     let mut seen = vec![0usize; n];
-    for &(l, _, _) in cells.keys() {
+    let mut footprints: Vec<Vec<(i32, i32, f32)>> = vec![Vec::new(); n];
+    let coarse = |i: i32| ((i as f64 + 0.5) * cell / FOOTPRINT_M).floor() as i32;
+    for (&(l, i, j), &h) in &cells {
         seen[l as usize] += 1;
+        footprints[l as usize].push((coarse(i), coarse(j), h as f32));
+    }
+    for f in &mut footprints {
+        // Highest first within a cell, then one per cell.
+        f.sort_unstable_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)).then(b.2.total_cmp(&a.2)));
+        f.dedup_by_key(|c| (c.0, c.1));
     }
     let objects = (1..n)
         .filter(|&l| count[l] > 0)
@@ -403,6 +418,7 @@ pub fn describe(
                 mass_kg: [v * b0 * d0, v * d1, v * b1 * d2],
                 hidden: 0.0,
                 seen_m2: seen[l] as f64 * cell * cell,
+                footprint: std::mem::take(&mut footprints[l]),
             }
         })
         .collect();

@@ -925,6 +925,22 @@ fn removal(set: &PileSet, frames: usize, config: &str, verbose: bool) -> ExitCod
                 // Only a removal the model had placed (an object within 10 cm) is judged.
                 let placed = !removed_at.is_empty();
                 let gone = placed && !objects.iter().any(|o| removed_at.contains(&o.id));
+                if verbose && placed && !gone {
+                    for o in objects.iter().filter(|o| removed_at.contains(&o.id)) {
+                        println!(
+                            "      removed true {removed}'s id {} is at {:.3?} extent {:.3?} \
+                             ({:.1} kg), nearest true object {:?}",
+                            o.id,
+                            o.centre_of_mass,
+                            o.extent,
+                            o.mass_kg[1],
+                            stiction_tests::nearest_true(
+                                &seq.steps[step.step].ground_truth,
+                                o.centre_of_mass
+                            )
+                        );
+                    }
+                }
                 gone_all += usize::from(gone);
                 placed_all += usize::from(placed);
                 // Kept: objects of the old model on untouched true objects keep their ids.
