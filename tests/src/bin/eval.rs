@@ -891,12 +891,26 @@ fn removal(set: &PileSet, frames: usize, config: &str, verbose: bool) -> ExitCod
                 std::thread::sleep(Duration::from_millis(60));
                 seen_after.get_or_insert(k + 1);
             }
-            let Ok(answer) = client.wait_for_version(version, Duration::from_secs(60)) else {
-                println!("{seed:>5} {:>4} no new model", step.step);
-                break;
+            // The first model of this step's frames: a model newer than the last one read
+            // may still be of the step before, when the daemon lags (a loaded machine).
+            let first_of_step = sequence + 1 - step.frames.len() as u64;
+            let started = std::time::Instant::now();
+            let objects = loop {
+                let Some(left) = Duration::from_secs(60).checked_sub(started.elapsed()) else {
+                    break None;
+                };
+                let Ok(answer) = client.wait_for_version(version, left) else {
+                    break None;
+                };
+                version = answer.body;
+                match client.objects(Duration::from_secs(2)) {
+                    Ok(a) if a.header.frame_sequence >= first_of_step => break Some(a.body),
+                    Ok(a) => version = version.max(a.header.model_version),
+                    Err(_) => break None,
+                }
             };
-            version = answer.body;
-            let Ok(objects) = client.objects(Duration::from_secs(2)).map(|a| a.body) else {
+            let Some(objects) = objects else {
+                println!("{seed:>5} {:>4} no model of its frames", step.step);
                 break;
             };
             if let (Some(before), Some(removed)) = (&previous, step.removed) {
