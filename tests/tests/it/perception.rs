@@ -11,20 +11,24 @@ fn at(x: f32, y: f32, z: f32) -> rapier3d::prelude::Pose {
     rapier3d::prelude::Pose::from_translation(rapier3d::prelude::Vector::new(x, y, z))
 }
 
-/// A box with a smaller box resting on it, and a log on the ground beside them.
-fn stack_and_log() -> Scene {
-    let mut scene = Scene::new(0.5);
-    scene.add(&block(12.0, [0.45, 0.35, 0.2]), at(0.0, 0.0, 0.101));
-    scene.add(&block(4.0, [0.25, 0.2, 0.12]), at(0.03, 0.02, 0.262));
-    let log = Item {
+/// A pine log 0.8 m long, 14 cm across.
+fn log() -> Item {
+    Item {
         kind: "log".into(),
         shape: ShapeKind::Cylinder,
         material: "pine".into(),
         size: [0.8, 0.07, 0.0],
         density_kg_m3: 500.0,
         friction: 0.5,
-    };
-    scene.add(&log, at(0.0, 0.4, 0.071));
+    }
+}
+
+/// A box with a smaller box resting on it, and a log on the ground beside them.
+fn stack_and_log() -> Scene {
+    let mut scene = Scene::new(0.5);
+    scene.add(&block(12.0, [0.45, 0.35, 0.2]), at(0.0, 0.0, 0.101));
+    scene.add(&block(4.0, [0.25, 0.2, 0.12]), at(0.03, 0.02, 0.262));
+    scene.add(&log(), at(0.0, 0.4, 0.071));
     scene.settle(0.5, 5.0).expect("the scene settles");
     scene
 }
@@ -47,15 +51,7 @@ fn a_stack_and_a_log_are_three_objects_in_one_noisy_frame_and_in_fused_frames() 
 /// A log lying on the ground parallel to a board of its length, a hand apart.
 fn log_beside_board() -> Scene {
     let mut scene = Scene::new(0.5);
-    let log = Item {
-        kind: "log".into(),
-        shape: ShapeKind::Cylinder,
-        material: "pine".into(),
-        size: [0.8, 0.07, 0.0],
-        density_kg_m3: 500.0,
-        friction: 0.5,
-    };
-    scene.add(&log, at(0.0, -0.15, 0.071));
+    scene.add(&log(), at(0.0, -0.15, 0.071));
     scene.add(&block(6.0, [0.8, 0.16, 0.05]), at(0.0, 0.1, 0.026));
     scene.settle(0.5, 5.0).expect("the scene settles");
     scene
