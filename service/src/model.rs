@@ -1008,6 +1008,33 @@ fn work(
                 refining = false;
             }
             window_change = change;
+            // Frames gathered for a change must show one scene: a frame that differs from
+            // the last one gathered (the scene changed again while the window filled, on a
+            // daemon that missed frames between) starts the window over. Frames refining a
+            // model are each of its scene already.
+            let agrees = |last: &Frame| {
+                refining
+                    || same_view(&last.header, &frame.header) && {
+                        let h = &last.header;
+                        let scale = h.depth_scale_m;
+                        let last_m: Vec<f32> = last
+                            .depth
+                            .iter()
+                            .map(|&d| if d == 0 { f32::NAN } else { d as f32 * scale })
+                            .collect();
+                        let between = Depths {
+                            model_m: &last_m,
+                            frame: &frame.depth,
+                            depth_scale_m: frame.header.depth_scale_m,
+                            width: frame.header.width as usize,
+                            fx: frame.header.intrinsics.fx as f64,
+                        };
+                        compare(&between, &perception.noise, &model.change).none()
+                    }
+            };
+            if window.last().is_some_and(|last| !agrees(last)) {
+                window.clear();
+            }
             gather(&mut window, frame);
             let needed = if refining {
                 model.fuse_frames

@@ -466,6 +466,11 @@ impl Camera {
         }
     }
 
+    /// The sequence number the last frame shown was published with.
+    pub fn sequence(&self) -> u64 {
+        self.sequence
+    }
+
     /// Publishes `frame` as the next one, then waits 150 ms.
     pub fn show(&mut self, frame: &stiction_client::recording::RecordedFrame) {
         self.sequence += 1;

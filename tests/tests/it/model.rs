@@ -759,3 +759,53 @@ fn removal_modelled_at_once_then_refined(config: &str, quick_path: Quick) {
         "the refined model places none of {placed:?}"
     );
 }
+
+#[test]
+fn frames_gathered_for_a_model_are_never_of_two_scenes() {
+    // Models of two frames, removals perceived like any change: the frame after the first
+    // removal, then two after the second. A daemon that fused the first two (each differs
+    // from the model) would build a model of two scenes at once, in which an object taken
+    // out can still stand (seen under load in `stiction-eval removal`, pile 3).
+    let dir = tempfile::tempdir().unwrap();
+    let seq = stiction_tests::simulated_sequence(dir.path(), 3, 6, 2, true).unwrap();
+    let frames = stiction_tests::sequence_frames(dir.path(), &seq);
+    let of_step = |k: usize| -> Vec<_> {
+        frames
+            .iter()
+            .filter(|f| seq.steps[k].frames.contains(&f.header.sequence))
+            .collect()
+    };
+    let daemon = Daemon::start(
+        "scenes",
+        "[model]\nfuse_frames = 2\nquick_frames = 2\n[model.removal]\nenabled = false\n",
+    );
+    let client = daemon.client();
+    let mut camera = stiction_tests::Camera::new(&daemon, frames[0].depth.len());
+    let step0 = of_step(0);
+    let started = std::time::Instant::now();
+    for f in step0.iter().cycle() {
+        camera.show(f);
+        if daemon.status().model_frames == 2 || started.elapsed() > Duration::from_secs(60) {
+            break;
+        }
+    }
+    let v0 = daemon.status().model_version;
+    assert_eq!(daemon.status().model_frames, 2);
+    camera.show(of_step(1)[0]);
+    let (step2, shown) = (of_step(2), camera.sequence() + 1);
+    camera.show(step2[0]);
+    camera.show(step2[1]);
+    let first = client
+        .wait_for_version(v0, Duration::from_secs(60))
+        .unwrap();
+    let objects = client.objects(Duration::from_secs(2)).unwrap();
+    assert_eq!(objects.header.model_version, first.body, "one model since");
+    // The first model since is of the second removal's two frames, not of the frame
+    // before them fused with the first.
+    assert_eq!(
+        objects.header.frame_sequence,
+        shown + 1,
+        "the first model after frame {shown} of the second removal"
+    );
+    assert_eq!(daemon.status().model_frames, 2);
+}
