@@ -60,7 +60,7 @@ use crate::perception::plane::Plane;
 use crate::perception::region::{self, Prior};
 use crate::perception::segment;
 use crate::perception::world::Transform;
-use crate::perception::{self, Analysis, PerceptionParams};
+use crate::perception::{self, Analysis, NoiseModel, PerceptionParams};
 use crate::pile::{self, PileMechanics};
 use crate::refine::{RefineParams, Scales};
 use crate::removal::{self, RemovalParams};
@@ -1008,34 +1008,10 @@ fn work(
                 refining = false;
             }
             window_change = change;
-            // Frames gathered for a change must show one scene: a frame that differs from
-            // the last one gathered (the scene changed again while the window filled, on a
-            // daemon that missed frames between) starts the window over. Frames refining a
-            // model are each of its scene already.
-            let agrees = |last: &Frame| {
-                refining
-                    || same_view(&last.header, &frame.header) && {
-                        let h = &last.header;
-                        let scale = h.depth_scale_m;
-                        let last_m: Vec<f32> = last
-                            .depth
-                            .iter()
-                            .map(|&d| if d == 0 { f32::NAN } else { d as f32 * scale })
-                            .collect();
-                        let between = Depths {
-                            model_m: &last_m,
-                            frame: &frame.depth,
-                            depth_scale_m: frame.header.depth_scale_m,
-                            width: frame.header.width as usize,
-                            fx: frame.header.intrinsics.fx as f64,
-                        };
-                        compare(&between, &perception.noise, &model.change).none()
-                    }
-            };
-            if window.last().is_some_and(|last| !agrees(last)) {
-                window.clear();
-            }
-            gather(&mut window, frame);
+            // Frames gathered for a change must show one scene; those refining a model are
+            // each of its scene already.
+            let scene = (!refining).then_some((&perception.noise, &model.change));
+            gather(&mut window, frame, scene);
             let needed = if refining {
                 model.fuse_frames
             } else {
@@ -1294,16 +1270,39 @@ fn publish(
 /// model is built from those (a recording that ends, a camera that stops).
 pub const QUIET: Duration = Duration::from_millis(200);
 
-/// Adds `frame` to `window`, which it empties first if the frame is of another camera,
-/// size or pose (only those fuse).
-fn gather(window: &mut Vec<Frame>, frame: Frame) {
-    if window
-        .first()
-        .is_some_and(|first| !same_view(&first.header, &frame.header))
-    {
+/// Adds `frame` to `window`, the frames of one model. The window starts over with it when
+/// it is of another camera, size or pose (only those fuse), or, given the noise and the
+/// change test as `scene`, when it differs from the last frame gathered beyond the noise: the scene changed again while the window filled (a daemon that missed frames
+/// between would otherwise fuse the frame before a removal with the one after it).
+fn gather(window: &mut Vec<Frame>, frame: Frame, scene: Option<(&NoiseModel, &ChangeParams)>) {
+    let continues = window.last().is_none_or(|last| {
+        same_view(&last.header, &frame.header)
+            && scene.is_none_or(|(noise, params)| same_scene(last, &frame, noise, params))
+    });
+    if !continues {
         window.clear();
     }
     window.push(frame);
+}
+
+/// Whether `later` shows the scene of `earlier` (of the same view): no tile of it differs
+/// from `earlier` beyond the noise ([`compare`], frame against frame).
+fn same_scene(earlier: &Frame, later: &Frame, noise: &NoiseModel, params: &ChangeParams) -> bool {
+    let scale = earlier.header.depth_scale_m;
+    let earlier_m: Vec<f32> = earlier
+        .depth
+        .iter()
+        .map(|&d| if d == 0 { f32::NAN } else { d as f32 * scale })
+        .collect();
+    let h = &later.header;
+    let between = Depths {
+        model_m: &earlier_m,
+        frame: &later.depth,
+        depth_scale_m: h.depth_scale_m,
+        width: h.width as usize,
+        fx: h.intrinsics.fx as f64,
+    };
+    compare(&between, noise, params).none()
 }
 
 /// Whether two frames are of one camera, size, depth unit and pose.

@@ -440,6 +440,17 @@ pub fn sequence_frames(
         .collect()
 }
 
+/// The frames of `frames` that show `step`'s state, in order.
+pub fn step_frames<'a>(
+    frames: &'a [stiction_client::recording::RecordedFrame],
+    step: &stiction_sim::output::Step,
+) -> Vec<&'a stiction_client::recording::RecordedFrame> {
+    frames
+        .iter()
+        .filter(|f| step.frames.contains(&f.header.sequence))
+        .collect()
+}
+
 /// Shows recorded frames to a daemon as its camera would: numbered afresh from 1, and 150
 /// ms apart, slowly enough that the model's low-priority worker takes each one on a busy
 /// machine.

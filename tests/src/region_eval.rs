@@ -66,12 +66,7 @@ pub fn removal_sequence(
     let seq = crate::simulated_sequence(dir.path(), seed, objects, frames, true)
         .map_err(|e| e.to_string())?;
     let recorded = crate::sequence_frames(dir.path(), &seq);
-    let of_step = |k: usize| -> Vec<&stiction_client::recording::RecordedFrame> {
-        recorded
-            .iter()
-            .filter(|f| seq.steps[k].frames.contains(&f.header.sequence))
-            .collect()
-    };
+    let of_step = |k: usize| crate::step_frames(&recorded, &seq.steps[k]);
     let header = recorded.first().ok_or("no frames")?.header;
     let rays = RayTable::new(&header.intrinsics, header.width, header.height)
         .map_err(|e| e.to_string())?;

@@ -183,11 +183,6 @@ impl Polytope {
     pub fn faces(&self) -> &[Face] {
         &self.faces
     }
-
-    /// The points it was built from (some may be inside).
-    pub fn points(&self) -> &[Vector3<f64>] {
-        &self.points
-    }
 }
 
 #[cfg(test)]

@@ -879,11 +879,8 @@ fn removal(set: &PileSet, frames: usize, config: &str, verbose: bool) -> ExitCod
         let mut sequence = 0;
         for step in &seq.steps {
             let mut seen_after = None;
-            for (k, f) in recorded
-                .iter()
-                .filter(|f| step.frames.contains(&f.header.sequence))
-                .enumerate()
-            {
+            let shown = stiction_tests::step_frames(&recorded, step);
+            for (k, f) in shown.iter().enumerate() {
                 sequence += 1;
                 let mut header = f.header;
                 header.sequence = sequence;
@@ -893,7 +890,7 @@ fn removal(set: &PileSet, frames: usize, config: &str, verbose: bool) -> ExitCod
             }
             // The first model of this step's frames: a model newer than the last one read
             // may still be of the step before, when the daemon lags (a loaded machine).
-            let first_of_step = sequence + 1 - step.frames.len() as u64;
+            let first_of_step = sequence + 1 - shown.len() as u64;
             let started = std::time::Instant::now();
             let objects = loop {
                 let Some(left) = Duration::from_secs(60).checked_sub(started.elapsed()) else {

@@ -348,10 +348,7 @@ fn after_a_removal_an_object_whose_neighbourhood_is_unchanged_keeps_its_effort()
     // Each state of the pile (all of it, then with its objects taken out one by one) in
     // turn, each modelled before the next comes.
     for step in &seq.steps {
-        for f in frames
-            .iter()
-            .filter(|f| step.frames.contains(&f.header.sequence))
-        {
+        for f in stiction_tests::step_frames(&frames, step) {
             camera.show(f);
         }
         version = client
@@ -602,6 +599,23 @@ fn a_removal_perceived_in_the_whole_frame_is_modelled_from_its_first_frame_too()
     );
 }
 
+/// Shows `frames` round and round until the daemon's model is fused from `fused` of them
+/// (a frame counts only when it finds the worker idle), for a minute at most.
+fn show_until_fused(
+    camera: &mut stiction_tests::Camera,
+    daemon: &Daemon,
+    frames: &[&stiction_client::recording::RecordedFrame],
+    fused: u32,
+) {
+    let started = std::time::Instant::now();
+    for f in frames.iter().cycle() {
+        camera.show(f);
+        if daemon.status().model_frames == fused || started.elapsed() > Duration::from_secs(60) {
+            break;
+        }
+    }
+}
+
 /// How the model of the first frame after a removal is built.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Quick {
@@ -623,26 +637,13 @@ fn removal_modelled_at_once_then_refined(config: &str, quick_path: Quick) {
     let dir = tempfile::tempdir().unwrap();
     let seq = stiction_tests::simulated_sequence(dir.path(), 5, 6, 6, true).unwrap();
     let frames = stiction_tests::sequence_frames(dir.path(), &seq);
-    let of_step = |k: usize| -> Vec<_> {
-        frames
-            .iter()
-            .filter(|f| seq.steps[k].frames.contains(&f.header.sequence))
-            .collect()
-    };
+    let of_step = |k: usize| stiction_tests::step_frames(&frames, &seq.steps[k]);
     let daemon = Daemon::start("quick", config);
     let client = daemon.client();
     let mut camera = stiction_tests::Camera::new(&daemon, frames[0].depth.len());
-    let mut publish = |f: &stiction_client::recording::RecordedFrame| camera.show(f);
     // The whole pile: a quick model of its first frame, refined by the next five (the
     // frames come round again until five of them found the worker idle).
-    let step0 = of_step(0);
-    let started = std::time::Instant::now();
-    for f in step0.iter().cycle() {
-        publish(f);
-        if daemon.status().model_frames == 5 || started.elapsed() > Duration::from_secs(60) {
-            break;
-        }
-    }
+    show_until_fused(&mut camera, &daemon, &of_step(0), 5);
     let s = daemon.status();
     assert_eq!(s.model_frames, 5, "{s:?}");
     let v0 = s.model_version;
@@ -677,7 +678,7 @@ fn removal_modelled_at_once_then_refined(config: &str, quick_path: Quick) {
         let s = daemon.status();
         (s.removals_modelled, s.regions_modelled)
     };
-    publish(step1[0]);
+    camera.show(step1[0]);
     let quick = client
         .wait_for_version(v0, Duration::from_secs(60))
         .unwrap()
@@ -713,13 +714,7 @@ fn removal_modelled_at_once_then_refined(config: &str, quick_path: Quick) {
         return;
     }
     // Frames of the same scene refine it, and it stays gone.
-    let started = std::time::Instant::now();
-    for f in step1[1..].iter().cycle() {
-        publish(f);
-        if daemon.status().model_frames == 5 || started.elapsed() > Duration::from_secs(60) {
-            break;
-        }
-    }
+    show_until_fused(&mut camera, &daemon, &step1[1..], 5);
     let s = daemon.status();
     assert!(s.model_version > quick && s.model_frames == 5, "{s:?}");
     // The refining frames perceived only what the quick model changed.
@@ -769,26 +764,14 @@ fn frames_gathered_for_a_model_are_never_of_two_scenes() {
     let dir = tempfile::tempdir().unwrap();
     let seq = stiction_tests::simulated_sequence(dir.path(), 3, 6, 2, true).unwrap();
     let frames = stiction_tests::sequence_frames(dir.path(), &seq);
-    let of_step = |k: usize| -> Vec<_> {
-        frames
-            .iter()
-            .filter(|f| seq.steps[k].frames.contains(&f.header.sequence))
-            .collect()
-    };
+    let of_step = |k: usize| stiction_tests::step_frames(&frames, &seq.steps[k]);
     let daemon = Daemon::start(
         "scenes",
         "[model]\nfuse_frames = 2\nquick_frames = 2\n[model.removal]\nenabled = false\n",
     );
     let client = daemon.client();
     let mut camera = stiction_tests::Camera::new(&daemon, frames[0].depth.len());
-    let step0 = of_step(0);
-    let started = std::time::Instant::now();
-    for f in step0.iter().cycle() {
-        camera.show(f);
-        if daemon.status().model_frames == 2 || started.elapsed() > Duration::from_secs(60) {
-            break;
-        }
-    }
+    show_until_fused(&mut camera, &daemon, &of_step(0), 2);
     let v0 = daemon.status().model_version;
     assert_eq!(daemon.status().model_frames, 2);
     camera.show(of_step(1)[0]);
