@@ -248,6 +248,7 @@ impl Report {
                     "relaxed": e.relaxed,
                     "partly_seen": e.partly_seen,
                     "unbalanced": e.unbalanced.map(label),
+                    "held": e.held.iter().map(|&i| label(i)).collect::<Vec<_>>(),
                     "solves": e.manifold.solves,
                 });
                 if let Some(why) = no_effort_reason(e, cap_n) {
@@ -264,6 +265,13 @@ impl Report {
                          top seen): its size and what rests on it are unknown, an estimate only",
                         100.0 * o.hidden,
                         o.seen_m2
+                    ));
+                } else if !e.held.is_empty() {
+                    let held: Vec<String> = e.held.iter().map(|&i| label(i).to_string()).collect();
+                    out["effort_reason"] = json!(format!(
+                        "object(s) {} cannot stand as perceived and are assumed held in place \
+                         by something unseen",
+                        held.join(", ")
                     ));
                 }
                 out["along"] = json!(
@@ -371,6 +379,8 @@ impl Report {
                                 "!"
                             } else if e.partly_seen {
                                 "?"
+                            } else if !e.held.is_empty() {
+                                "~"
                             } else {
                                 ""
                             }
@@ -410,7 +420,8 @@ impl Report {
             .unwrap_or("-");
         out += &format!(
             "efforts: least over all directions at the min/expected/max mass ({model} model; \
-             ! = the pile as perceived cannot stand, relaxed; ? = only partly seen); limits {:.0} N, {:.1} N·m\n",
+             ! = the pile as perceived cannot stand, relaxed; ? = only partly seen; ~ = a neighbour \
+             that cannot stand as perceived is assumed held); limits {:.0} N, {:.1} N·m\n",
             m.limits.max_force_n, m.limits.max_torque_nm
         );
         for (k, e) in m.assessments.iter().enumerate() {

@@ -321,6 +321,7 @@ fn reports(
                         torque_nm: a.torque_nm,
                         relaxed: a.relaxed,
                         partly_seen: a.partly_seen,
+                        held: a.held.iter().map(|&i| id_of(mechanics.labels[i])).collect(),
                         assessed_in: assessed_in[k],
                     }),
                     None,
@@ -546,7 +547,15 @@ pub fn build(
                 return None;
             }
             let k = p.objects.iter().position(|o| o.id == body_ids[t])?;
-            let a = p.assessments[k].clone()?;
+            let mut a = p.assessments[k].clone()?;
+            // Its bodies by their index in this model (body k is object k in both).
+            let now = |j: usize| {
+                let id = p.objects.get(j)?.id;
+                body_ids.iter().position(|&b| b == id)
+            };
+            a.target = t;
+            a.unbalanced = a.unbalanced.and_then(now);
+            a.held = a.held.iter().filter_map(|&j| now(j)).collect();
             Some((a, p.objects[k].effort.as_ref()?.assessed_in))
         })
         .collect();

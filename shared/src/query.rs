@@ -330,6 +330,10 @@ pub struct EffortReport {
     /// Too little of the object is seen to trust its size and what rests on it (see
     /// [`ObjectReport::hidden`], [`ObjectReport::seen_m2`]): an estimate only, never feasible.
     pub partly_seen: bool,
+    /// Neighbours (ids) that could not stand as perceived and were assumed held in place
+    /// by something unseen; the effort is computed against them held (it can only be higher
+    /// than with them free), and ranks after those of objects with none.
+    pub held: Vec<u64>,
     /// The model version whose mechanics these are: the snapshot's own, or an earlier
     /// one's, taken over because nothing near the object has changed since.
     pub assessed_in: u64,

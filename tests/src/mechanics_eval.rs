@@ -2,9 +2,7 @@
 //! test directions from the true contacts, masses and centres of mass, next to the
 //! hold-test breakaway the physics engine measured.
 
-use stiction_service::mechanics::{
-    Body, Contact, MechanicsParams, Model, ModelKind, Other, Problem, Rows, Solver, paper,
-};
+use stiction_service::mechanics::{Body, Contact, Local, MechanicsParams, Model, Other};
 use stiction_sim::truth::Truth;
 
 /// One object and direction, both ways.
@@ -80,10 +78,12 @@ pub fn compare(truth: &Truth, params: &MechanicsParams) -> Vec<Compared> {
             let i = index(b.object);
             let built = problems[i].get_or_insert_with(|| problem(&model, i, params, truth.cap_n));
             let effort = match built {
-                Ok((p, _)) => p.along(b.direction).map(|h| h.effort).map_err(|_| ()),
+                Ok(local) => (local.problem)
+                    .along(b.direction)
+                    .map(|h| h.effort)
+                    .map_err(|_| ()),
                 Err(()) => Err(()),
             };
-            let kept = built.as_ref().map(|(_, k)| k.clone()).unwrap_or_default();
             Compared {
                 object: b.object,
                 direction: b.direction,
@@ -93,33 +93,22 @@ pub fn compare(truth: &Truth, params: &MechanicsParams) -> Vec<Compared> {
                     .as_ref()
                     .ok()
                     .and_then(|e| e.unbalanced)
-                    .map(|k| truth.objects[kept[k]].id),
+                    .zip(built.as_ref().ok())
+                    .map(|(k, local)| truth.objects[local.body(k)].id),
                 model_n: effort.map(|e| e.newtons),
             }
         })
         .collect()
 }
 
-/// An object's problem and the model index of each of its bodies, or `Err` when it
-/// cannot be built.
-type Built = Result<(Problem, Vec<usize>), ()>;
+/// An object's problem as `assess` builds it, or `Err` when it cannot be built.
+type Built = Result<Local, ()>;
 
-/// Object `target`'s problem under `params`, and the model index of each of its bodies.
+/// Object `target`'s problem under `params`, capped at `cap_n`.
 fn problem(model: &Model, target: usize, params: &MechanicsParams, cap_n: f64) -> Built {
-    let built = match params.model {
-        ModelKind::Pile => {
-            let (local, t, kept) = model.neighbourhood(target, params.hops);
-            Problem::new(&local, t, Rows::ForceTorque, None, cap_n).map(|p| (p, kept))
-        }
-        ModelKind::Paper => paper::model(model, target)
-            .and_then(|m| Problem::new(&m, 0, Rows::Force, None, cap_n))
-            .map(|p| (p, vec![target])),
-    };
-    let (mut p, kept) = built.map_err(|_| ())?;
-    if params.solver == Solver::Clarabel {
-        p.clarabel_only();
-    }
-    Ok((p, kept))
+    let masses: Vec<f64> = model.bodies.iter().map(|b| b.mass_kg).collect();
+    let params = MechanicsParams { cap_n, ..*params };
+    Local::new(model, target, &masses, None, &params).map_err(|_| ())
 }
 
 /// The four corners of a horizontal rectangle centred at (x, y) at height z, half sizes
@@ -287,6 +276,10 @@ pub struct Ranked {
     pub relaxed: bool,
     /// ...and feasible.
     pub feasible: bool,
+    /// Where its least expected effort points.
+    pub direction: [f64; 3],
+    /// Its contacts, seen from it (normals into it).
+    pub contacts: Vec<stiction_service::perception::contacts::ObjectContact>,
 }
 
 /// Perception and mechanics together against the hold tests, on one pile.
@@ -404,7 +397,7 @@ pub fn end_to_end(
         let mut built = problem(&model, k, params, truth.cap_n);
         for b in truth.breakaway.iter().filter(|b| b.object as u16 == id) {
             let got = match &mut built {
-                Ok((p, _)) => p
+                Ok(local) => (local.problem)
                     .along(b.direction)
                     .ok()
                     .map(|h| (h.effort.newtons, h.effort.relaxed)),
@@ -435,6 +428,12 @@ pub fn end_to_end(
                 size: (o.pixels, o.box_size),
                 relaxed: a.is_some_and(|a| a.relaxed),
                 feasible: a.is_some_and(|a| a.feasible(&params.limits)),
+                direction: a.map_or([f64::NAN; 3], |a| a.direction),
+                contacts: stiction_service::perception::contacts::seen_from(
+                    &analysis.contacts,
+                    o.label,
+                )
+                .collect(),
             }
         })
         .collect();

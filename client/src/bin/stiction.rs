@@ -222,6 +222,7 @@ fn report_json(o: &stiction_shared::query::ObjectReport) -> serde_json::Value {
             "torque_nm": e.torque_nm,
             "relaxed": e.relaxed,
             "partly_seen": e.partly_seen,
+            "held": e.held,
             "assessed_in": e.assessed_in,
         })
     });

@@ -137,6 +137,10 @@ pub struct MechanicsParams {
     pub threads: usize,
     /// The solver.
     pub solver: Solver,
+    /// A neighbour of the target that cannot stand as perceived (perception missed what
+    /// holds it) is held in place, and the target assessed against it, instead of relaxing
+    /// the whole neighbourhood. Holding a body can only raise the efforts of the others.
+    pub hold_unbalanced: bool,
 }
 
 impl Default for MechanicsParams {
@@ -152,6 +156,7 @@ impl Default for MechanicsParams {
             min_seen_m2: 0.015,
             threads: 0,
             solver: Solver::Structured,
+            hold_unbalanced: true,
         }
     }
 }
@@ -269,6 +274,9 @@ pub struct Assessment {
     pub relaxed: bool,
     /// Then, the body that needed the most slack.
     pub unbalanced: Option<usize>,
+    /// Neighbours that could not stand as perceived and were held in place instead
+    /// ([`MechanicsParams::hold_unbalanced`]), in the order they were found.
+    pub held: Vec<usize>,
     /// Too little of the object is in view to trust its size and what rests on it
     /// ([`MechanicsParams::max_hidden`], [`MechanicsParams::min_seen_m2`]); set by whoever
     /// knows what was seen ([`crate::pile`]), false otherwise.
@@ -314,6 +322,76 @@ fn problem(
     Ok(p)
 }
 
+/// Body `target`'s problem as [`assess`] solves it. The pile model keeps the target's
+/// neighbourhood ([`Model::neighbourhood`]); a neighbour there that cannot stand as
+/// perceived is held by something perception missed, so with
+/// [`MechanicsParams::hold_unbalanced`] it is held in place ([`Model::holding`]), one at a
+/// time while the target itself stands, instead of relaxing the whole neighbourhood.
+#[derive(Debug)]
+pub struct Local {
+    /// The problem, at the expected masses.
+    pub problem: Problem,
+    /// The bodies kept, in their new order (the whole model for the paper model).
+    pub model: Model,
+    /// The target's index in `model`.
+    pub target: usize,
+    /// Each of `model`'s bodies' index in the whole model.
+    pub kept: Vec<usize>,
+    /// The neighbours held in place, as indices in the whole model, in the order found.
+    pub held: Vec<usize>,
+}
+
+impl Local {
+    /// Builds it, with every body's `expected` mass (whole-model order).
+    pub fn new(
+        whole: &Model,
+        target: usize,
+        expected: &[f64],
+        at: Option<[f64; 3]>,
+        params: &MechanicsParams,
+    ) -> Result<Self, MechanicsError> {
+        let (mut model, mut target, mut kept) = match params.model {
+            ModelKind::Pile => whole.neighbourhood(target, params.hops),
+            ModelKind::Paper => (whole.clone(), target, (0..whole.bodies.len()).collect()),
+        };
+        let mut held = Vec::new();
+        loop {
+            let masses: Vec<f64> = kept.iter().map(|&i| expected[i]).collect();
+            let problem = problem(&model, target, params, &masses, at)?;
+            match problem.unbalanced_at_rest() {
+                Some(u)
+                    if params.hold_unbalanced && params.model == ModelKind::Pile && u != target =>
+                {
+                    held.push(kept.remove(u));
+                    model = model.holding(u);
+                    if u < target {
+                        target -= 1;
+                    }
+                }
+                _ => {
+                    return Ok(Self {
+                        problem,
+                        model,
+                        target,
+                        kept,
+                        held,
+                    });
+                }
+            }
+        }
+    }
+
+    /// The whole model's index of the problem's body `i` (the paper model's problem has the
+    /// target alone).
+    pub fn body(&self, i: usize) -> usize {
+        if self.problem.bodies() == self.kept.len() {
+            self.kept[i]
+        } else {
+            self.kept[self.target]
+        }
+    }
+}
+
 /// Assesses body `target` of `model`, pulled at `at` (its centre of mass when `None`;
 /// the paper model always pulls there), with `masses`, along `along` as well as at its
 /// minimum.
@@ -340,12 +418,14 @@ pub fn assess(
     } else {
         at
     };
-    // The pile model keeps the target's neighbourhood.
     let whole = target;
-    let (local, target, kept) = match params.model {
-        ModelKind::Pile => model.neighbourhood(target, params.hops),
-        ModelKind::Paper => (model.clone(), target, (0..nb).collect()),
-    };
+    let Local {
+        problem: mut expected,
+        model: local,
+        target,
+        kept,
+        held,
+    } = Local::new(model, target, &masses.expected, at, params)?;
     let pick = |m: &[f64]| -> Vec<f64> { kept.iter().map(|&i| m[i]).collect() };
     let masses = MassIntervals {
         low: pick(&masses.low),
@@ -353,7 +433,6 @@ pub fn assess(
         high: pick(&masses.high),
     };
     let model = &local;
-    let mut expected = problem(model, target, params, &masses.expected, at)?;
     let manifold = manifold::search(&mut expected, &params.search)?;
     let direction = manifold.minimum.direction;
     let mut along_samples = Vec::with_capacity(along.len());
@@ -403,6 +482,7 @@ pub fn assess(
         along: along_samples,
         relaxed: effort.relaxed,
         unbalanced: effort.unbalanced.map(|i| kept[i]),
+        held,
         partly_seen: false,
         manifold,
     })
@@ -422,28 +502,26 @@ fn common_factor(m: &[f64], expected: &[f64]) -> Option<f64> {
 }
 
 /// The `candidates` (each with its index) ranked for extraction, as their indices: feasible
-/// ones first, then those not relaxed, then those seen whole, each by least expected
-/// effort; objects held beyond the cap last. Equal ones keep their order.
+/// ones first, then those not relaxed, then those with no neighbour held
+/// ([`Assessment::held`]), then those seen whole, each by least expected effort; objects
+/// held beyond the cap last. Equal ones keep their order.
 pub fn rank<'a>(
     candidates: impl IntoIterator<Item = (usize, &'a Assessment)>,
     limits: &Limits,
 ) -> Vec<usize> {
-    let mut keyed: Vec<(usize, (bool, bool, bool, f64))> = candidates
+    // Doubts first (false before true), then the least expected effort.
+    let mut keyed: Vec<(usize, [bool; 4], f64)> = candidates
         .into_iter()
         .map(|(i, a)| {
-            let key = (
+            let doubts = [
                 !a.feasible(limits),
                 a.relaxed,
+                !a.held.is_empty(),
                 a.partly_seen,
-                a.newtons[1].unwrap_or(f64::INFINITY),
-            );
-            (i, key)
+            ];
+            (i, doubts, a.newtons[1].unwrap_or(f64::INFINITY))
         })
         .collect();
-    keyed.sort_by(|(_, a), (_, b)| {
-        (a.0, a.1, a.2)
-            .cmp(&(b.0, b.1, b.2))
-            .then(a.3.total_cmp(&b.3))
-    });
-    keyed.into_iter().map(|(i, _)| i).collect()
+    keyed.sort_by(|a, b| a.1.cmp(&b.1).then(a.2.total_cmp(&b.2)));
+    keyed.into_iter().map(|(i, ..)| i).collect()
 }

@@ -38,7 +38,7 @@ pub mod polytope;
 pub mod socp;
 
 pub use assess::{
-    Assessment, Limits, MassIntervals, MechanicsParams, ModelKind, Solver, assess, rank,
+    Assessment, Limits, Local, MassIntervals, MechanicsParams, ModelKind, Solver, assess, rank,
 };
 pub use manifold::{Manifold, Method, Sample, SearchParams};
 pub use socp::{Hit, Problem, Rows, SLACK_COST};
@@ -176,6 +176,64 @@ impl Model {
             new_index.get(target).copied().unwrap_or(0),
             kept,
         )
+    }
+
+    /// The model with body `held` held in place by something unseen: it is no longer a
+    /// body (every body after it moves down one index), and each of its contacts with
+    /// another body becomes that body's contact with something fixed. As a far body in
+    /// [`Model::neighbourhood`] does, it holds up what it supports, and presses on what it
+    /// rests or leans on with at most the weight it carries, shared over those points (held
+    /// fast, it would clamp them). Holding a body drops its equilibrium, so no effort of
+    /// another body is lower for it.
+    pub fn holding(&self, held: usize) -> Model {
+        let index = |j: usize| if j > held { j - 1 } else { j };
+        // Whether contact `c` is the held body resting or leaning on another one.
+        let presses = |c: &Contact| {
+            let into_other = match c.b {
+                Other::Body(j) if j == held => c.normal[2],
+                Other::Body(_) if c.a == held => -c.normal[2],
+                _ => return false,
+            };
+            into_other < SUPPORT_NORMAL_Z
+        };
+        let carried = paper::carried_weights(self)
+            .get(held)
+            .copied()
+            .unwrap_or(0.0);
+        let share = carried / self.contacts.iter().filter(|c| presses(c)).count().max(1) as f64;
+        // A contact of the held body, as the other body `a`'s with something fixed.
+        let fixed = |c: &Contact, a: usize, normal: [f64; 3]| Contact {
+            a: index(a),
+            b: Other::Fixed,
+            normal,
+            max_normal_n: if presses(c) {
+                Some(c.max_normal_n.map_or(share, |b| b.min(share)))
+            } else {
+                c.max_normal_n
+            },
+            ..*c
+        };
+        let contacts = (self.contacts.iter())
+            .filter_map(|c| match c.b {
+                Other::Body(j) if j == held => Some(fixed(c, c.a, c.normal)),
+                Other::Body(j) if c.a == held => Some(fixed(c, j, c.normal.map(|v| -v))),
+                _ if c.a == held => None,
+                Other::Body(j) => Some(Contact {
+                    a: index(c.a),
+                    b: Other::Body(index(j)),
+                    ..*c
+                }),
+                Other::Fixed => Some(Contact {
+                    a: index(c.a),
+                    ..*c
+                }),
+            })
+            .collect();
+        let bodies = (self.bodies.iter().enumerate())
+            .filter(|&(i, _)| i != held)
+            .map(|(_, b)| *b)
+            .collect();
+        Model { bodies, contacts }
     }
 }
 
@@ -712,6 +770,57 @@ mod tests {
         close(
             paper::support(&pm, u) / (0..3).map(|i| u[i] * a.direction[i]).sum::<f64>(),
             found,
+        );
+    }
+
+    #[test]
+    fn a_neighbour_that_cannot_stand_is_held_and_presses_with_at_most_its_weight() {
+        // Body 0: a 5 kg box whose centre (x = 0.3) is beyond where it rests on body 1 (x
+        // within ±0.15), the 10 kg box on the ground: it cannot stand as modelled.
+        let m = Model {
+            bodies: vec![
+                Body {
+                    mass_kg: 5.0,
+                    centre_of_mass: [0.3, 0.0, 0.275],
+                },
+                Body {
+                    mass_kg: 10.0,
+                    centre_of_mass: [0.0, 0.0, 0.1],
+                },
+            ],
+            contacts: [
+                corners(1, Other::Fixed, 0.0, 0.0, 0.0, 0.2, 0.2),
+                corners(0, Other::Body(1), 0.0, 0.0, 0.2, 0.15, 0.15),
+            ]
+            .concat(),
+        };
+        let exact = MassIntervals::exact(&m);
+        let along = [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]];
+        let a = assess(&m, 1, &exact, None, &along, &params()).unwrap();
+        assert!(!a.relaxed);
+        assert_eq!(a.held, vec![0]);
+        // Held, it presses down with up to its 5 kg weight: sideways its friction adds on
+        // both faces (as the restrained box on top), and a lift carries it.
+        close(a.along[0].newtons.unwrap(), MU * 15.0 * G + MU * 5.0 * G);
+        close(a.along[1].newtons.unwrap(), 15.0 * G);
+        // Not held, the whole neighbourhood is relaxed; the body that cannot stand is never
+        // held when it is the target.
+        let no_hold = MechanicsParams {
+            hold_unbalanced: false,
+            ..params()
+        };
+        let free = assess(&m, 1, &exact, None, &along, &no_hold).unwrap();
+        assert!(free.relaxed && free.held.is_empty());
+        let own = assess(&m, 0, &exact, None, &[], &params()).unwrap();
+        assert!(own.relaxed && own.held.is_empty());
+        // An object assessed with a neighbour held ranks after one with none.
+        let mut clean = a.clone();
+        clean.held.clear();
+        clean.newtons = clean.newtons.map(|n| n.map(|n| n * 2.0));
+        let both = [a.clone(), clean];
+        assert_eq!(
+            rank(both.iter().enumerate(), &Limits::default()),
+            vec![1, 0]
         );
     }
 

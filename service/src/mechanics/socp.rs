@@ -79,6 +79,8 @@ pub struct Problem {
     arm: Vector3<f64>,
     cap_n: f64,
     relaxed: bool,
+    /// When relaxed: the body that needs the most slack to stand without a pull.
+    unbalanced_at_rest: Option<usize>,
     per_body: usize,
     bodies: usize,
     slack0: usize,
@@ -195,7 +197,12 @@ impl Problem {
             Err(MechanicsError::CannotStand(_)) => {
                 // The pile cannot stand as modelled: relax it, say so, never answer
                 // silently.
-                Self::build(model, target, rows, at, cap_n, Some(SLACK_COST))
+                let mut relaxed = Self::build(model, target, rows, at, cap_n, Some(SLACK_COST))?;
+                relaxed.unbalanced_at_rest = relaxed
+                    .solve([0.0; 3])
+                    .ok()
+                    .and_then(|h| h.effort.unbalanced);
+                Ok(relaxed)
             }
             Err(e) => Err(e),
         }
@@ -204,6 +211,17 @@ impl Problem {
     /// Whether the pile could not stand as modelled, so every effort is relaxed.
     pub fn relaxed(&self) -> bool {
         self.relaxed
+    }
+
+    /// When the pile could not stand as modelled: the body that needs the most slack to
+    /// stand without a pull (`None` when it stands, or when the relaxed solve failed).
+    pub fn unbalanced_at_rest(&self) -> Option<usize> {
+        self.unbalanced_at_rest
+    }
+
+    /// Its bodies.
+    pub fn bodies(&self) -> usize {
+        self.bodies
     }
 
     /// The grasp point's offset from the target's centre of mass, m.
@@ -378,6 +396,7 @@ impl Problem {
             arm,
             cap_n,
             relaxed: relax.is_some(),
+            unbalanced_at_rest: None,
             per_body,
             bodies: nb,
             slack0,

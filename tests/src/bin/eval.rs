@@ -57,6 +57,10 @@ enum Command {
         /// The pile model's neighbourhood, in contacts from the target.
         #[arg(long, default_value_t = 2)]
         hops: usize,
+        /// Hold in place a neighbour that cannot stand as modelled ([mechanics]
+        /// hold_unbalanced), instead of relaxing the neighbourhood.
+        #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+        hold_unbalanced: bool,
         /// Keep each pile's truth here (seed-S-objects-N-cap-C.json) and reuse it: the hold
         /// tests take most of the time, and only the model changes between runs.
         #[arg(long)]
@@ -94,6 +98,10 @@ enum Command {
         /// The pile model's neighbourhood, in contacts from the target.
         #[arg(long, default_value_t = 2)]
         hops: usize,
+        /// Hold in place a neighbour that cannot stand as modelled ([mechanics]
+        /// hold_unbalanced), instead of relaxing the neighbourhood.
+        #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+        hold_unbalanced: bool,
         /// Give each matched object its true material's density (tests the geometry
         /// alone) instead of the config's density prior.
         #[arg(long)]
@@ -204,6 +212,7 @@ fn main() -> ExitCode {
             verbose,
             model,
             hops,
+            hold_unbalanced,
             truth_cache,
             search,
             samples,
@@ -215,6 +224,7 @@ fn main() -> ExitCode {
             let params = stiction_service::mechanics::MechanicsParams {
                 model,
                 hops,
+                hold_unbalanced,
                 cap_n,
                 solver,
                 search: stiction_service::mechanics::SearchParams {
@@ -238,6 +248,7 @@ fn main() -> ExitCode {
             frames,
             cap_n,
             hops,
+            hold_unbalanced,
             true_density,
             truth_cache,
             verbose,
@@ -250,6 +261,7 @@ fn main() -> ExitCode {
             };
             let params = stiction_service::mechanics::MechanicsParams {
                 hops,
+                hold_unbalanced,
                 cap_n,
                 max_hidden,
                 min_seen_m2,
@@ -752,6 +764,18 @@ fn end_to_end(
                     if top.relaxed { ", relaxed" } else { "" },
                     if top.feasible { ", feasible" } else { "" },
                 );
+                let [dx, dy, dz] = top.direction;
+                println!("          along [{dx:.2} {dy:.2} {dz:.2}]");
+                for c in &top.contacts {
+                    let [nx, ny, nz] = c.normal;
+                    println!(
+                        "          {} {:?}: normal [{nx:.2} {ny:.2} {nz:.2}], {} points, first {:.2?}",
+                        c.kind().name(),
+                        c.with,
+                        c.points.len(),
+                        c.points.first().copied().unwrap_or_default(),
+                    );
+                }
             }
             for line in e.edge_errors(&e.score.fused, &e.fused) {
                 println!("        contact: {line}");
