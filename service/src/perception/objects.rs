@@ -173,12 +173,18 @@ pub fn describe(
     let n = seg.count as usize + 1;
     let p64 = |p: &[f32; 3]| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
     // Heights above the ground, and the centroid and scatter of each object's points.
+    let cell = params.grid_m;
+    let grid_index = |v: f64| (v / cell).floor() as i32;
     let mut sum = vec![Vector3::zeros(); n];
     let mut count = vec![0usize; n];
+    let mut bounds = vec![[i32::MAX, i32::MAX, i32::MIN, i32::MIN]; n];
     for (&l, p) in seg.labels.iter().zip(points) {
         if l != NONE && l != GROUND {
             sum[l as usize] += p64(p);
             count[l as usize] += 1;
+            let (i, j) = (grid_index(p[0] as f64), grid_index(p[1] as f64));
+            let b = &mut bounds[l as usize];
+            *b = [b[0].min(i), b[1].min(j), b[2].max(i), b[3].max(j)];
         }
     }
     let centroid: Vec<Vector3<f64>> = (0..n).map(|l| sum[l] / count[l].max(1) as f64).collect();
@@ -204,12 +210,11 @@ pub fn describe(
         })
         .collect();
     // Extents along the horizontal axes, and the top height per grid cell.
-    let cell = params.grid_m;
     let mut lo = vec![[f64::INFINITY; 2]; n];
     let mut hi = vec![[f64::NEG_INFINITY; 2]; n];
     let mut top = vec![f64::NEG_INFINITY; n];
     let mut heights: Vec<Vec<f32>> = vec![Vec::new(); n];
-    let mut cells: rustc_hash::FxHashMap<(u32, i32, i32), f64> = Default::default();
+    let mut cells = Cells::new(&bounds);
     for (&l, p) in seg.labels.iter().zip(points) {
         if l == NONE || l == GROUND {
             continue;
@@ -224,8 +229,7 @@ pub fn describe(
         hi[li] = [hi[li][0].max(a), hi[li][1].max(b)];
         top[li] = top[li].max(h);
         heights[li].push(h as f32);
-        let key = (l, (q.x / cell).floor() as i32, (q.y / cell).floor() as i32);
-        let e = cells.entry(key).or_insert(f64::NEG_INFINITY);
+        let e = cells.top_mut(l, grid_index(q.x), grid_index(q.y));
         *e = e.max(h);
     }
     // What lies under a cell of object l: the highest other object whose box footprint
@@ -253,7 +257,7 @@ pub fn describe(
     // a log's ridge), within its seen heights.
     let centre_of = |i: i32| (i as f64 + 0.5) * cell;
     let mut upper: Vec<Vec<(f64, f64, f64)>> = vec![Vec::new(); n];
-    for (&(l, i, j), &h) in &cells {
+    for ((l, i, j), h) in cells.iter() {
         upper[l as usize].push((centre_of(i), centre_of(j), h));
     }
     let planes: Vec<Option<Vector3<f64>>> = upper
@@ -270,7 +274,7 @@ pub fn describe(
     let mut volume = vec![0.0f64; n];
     let mut moment = vec![Vector3::zeros(); n];
     let mut columns = Vec::with_capacity(cells.len());
-    for (&(l, i, j), &h) in &cells {
+    for ((l, i, j), h) in cells.iter() {
         let (x, y) = (centre_of(i), centre_of(j));
         let (below, below_is) = (1..n)
             .filter(|&m| m != l as usize && count[m] > 0 && covers(m, x, y))
@@ -301,12 +305,8 @@ pub fn describe(
             continue;
         };
         let m = m as usize;
-        let key = (
-            m as u32,
-            (c.xy[0] / cell).floor() as i32,
-            (c.xy[1] / cell).floor() as i32,
-        );
-        if cells.contains_key(&key) {
+        let (i, j) = (grid_index(c.xy[0]), grid_index(c.xy[1]));
+        if cells.get(m as u32, i, j).is_some() {
             continue;
         }
         let base = (bottom[m] - params.hidden_widths * minor(m)).max(0.0);
@@ -324,13 +324,13 @@ pub fn describe(
     };
     let slice = |a: f64| (a / (2.0 * cell)).floor() as i64;
     let mut ridge: rustc_hash::FxHashMap<(u32, i64), f64> = Default::default();
-    for (&(l, i, j), &h) in &cells {
+    for ((l, i, j), h) in cells.iter() {
         let (a, _) = frame(l as usize, centre_of(i), centre_of(j));
         let r = ridge.entry((l, slice(a))).or_insert(f64::NEG_INFINITY);
         *r = r.max(h);
     }
     let mut drops: Vec<Vec<f64>> = vec![Vec::new(); n];
-    for (&(l, i, j), &h) in &cells {
+    for ((l, i, j), h) in cells.iter() {
         let li = l as usize;
         let (a, b) = frame(li, centre_of(i), centre_of(j));
         let (b0, b1) = (lo[li][1], hi[li][1]);
@@ -359,7 +359,7 @@ pub fn describe(
     let mut seen = vec![0usize; n];
     let mut footprints: Vec<Vec<(i32, i32, f32)>> = vec![Vec::new(); n];
     let coarse = |i: i32| ((i as f64 + 0.5) * cell / FOOTPRINT_M).floor() as i32;
-    for (&(l, i, j), &h) in &cells {
+    for ((l, i, j), h) in cells.iter() {
         seen[l as usize] += 1;
         footprints[l as usize].push((coarse(i), coarse(j), h as f32));
     }
@@ -474,6 +474,68 @@ pub fn hidden_shares(
     (0..n)
         .map(|l| hidden[l] as f64 / outline[l].max(1) as f64)
         .collect()
+}
+
+/// Per object, the highest point seen in each grid cell: a dense grid over the cells its
+/// points span (an object spans a few thousand cells; a hash map of them cost more than the
+/// rest of [`describe`]).
+struct Cells {
+    /// Per label: its first cell (i, j), the grid's width (cells along j), and its tops
+    /// (−∞ where it was not seen).
+    grids: Vec<([i32; 2], usize, Vec<f64>)>,
+}
+
+impl Cells {
+    /// Empty grids over each label's bounds (min i, min j, max i, max j; empty when min > max).
+    fn new(bounds: &[[i32; 4]]) -> Self {
+        let grids = bounds
+            .iter()
+            .map(|&[i0, j0, i1, j1]| {
+                if i0 > i1 || j0 > j1 {
+                    return ([0, 0], 0, Vec::new());
+                }
+                let (ni, nj) = ((i1 - i0) as usize + 1, (j1 - j0) as usize + 1);
+                ([i0, j0], nj, vec![f64::NEG_INFINITY; ni * nj])
+            })
+            .collect();
+        Self { grids }
+    }
+
+    fn index(&self, l: u32, i: i32, j: i32) -> Option<usize> {
+        let ([i0, j0], nj, tops) = self.grids.get(l as usize)?;
+        let (di, dj) = (i.checked_sub(*i0)?, j.checked_sub(*j0)?);
+        let (di, dj) = (usize::try_from(di).ok()?, usize::try_from(dj).ok()?);
+        (dj < *nj && di * nj + dj < tops.len()).then_some(di * nj + dj)
+    }
+
+    /// The top of cell (i, j) of label `l`, which must lie within its bounds.
+    fn top_mut(&mut self, l: u32, i: i32, j: i32) -> &mut f64 {
+        let k = self.index(l, i, j).expect("a cell within the label's bounds");
+        &mut self.grids[l as usize].2[k]
+    }
+
+    /// The top of cell (i, j) of label `l`, if it was seen there.
+    fn get(&self, l: u32, i: i32, j: i32) -> Option<f64> {
+        let k = self.index(l, i, j)?;
+        Some(self.grids[l as usize].2[k]).filter(|h| h.is_finite())
+    }
+
+    /// Every cell seen, as ((label, i, j), top), in label and grid order.
+    fn iter(&self) -> impl Iterator<Item = ((u32, i32, i32), f64)> + '_ {
+        self.grids
+            .iter()
+            .enumerate()
+            .flat_map(|(l, ([i0, j0], nj, tops))| {
+                tops.iter().enumerate().filter(|(_, h)| h.is_finite()).map(
+                    move |(k, &h)| ((l as u32, i0 + (k / nj) as i32, j0 + (k % nj) as i32), h),
+                )
+            })
+    }
+
+    /// The number of cells seen.
+    fn len(&self) -> usize {
+        self.iter().count()
+    }
 }
 
 /// The least-squares plane h = a x + b y + c through `cells` (x, y, h), as (a, b, c); `None`
