@@ -174,7 +174,7 @@ pub fn describe(
     let p64 = |p: &[f32; 3]| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
     // Heights above the ground, and the centroid and scatter of each object's points.
     let cell = params.grid_m;
-    let grid_index = |v: f64| (v / cell).floor() as i32;
+    let grid_index = |v: f64| cell_index(v, cell);
     let mut sum = vec![Vector3::zeros(); n];
     let mut count = vec![0usize; n];
     let mut bounds = vec![[i32::MAX, i32::MAX, i32::MIN, i32::MIN]; n];
@@ -476,6 +476,15 @@ pub fn hidden_shares(
         .collect()
 }
 
+/// The index of the grid cell (of side `cell`) holding coordinate `v`, ⌊v / cell⌋, for
+/// `v / cell` within i32. Once per pixel: f64::floor is a call to libm on the baseline
+/// x86-64 target (no SSE4.1), this is not.
+fn cell_index(v: f64, cell: f64) -> i32 {
+    let t = v / cell;
+    let i = t as i32;
+    i - i32::from(f64::from(i) > t)
+}
+
 /// Per object, the highest point seen in each grid cell: a dense grid over the cells its
 /// points span (an object spans a few thousand cells; a hash map of them cost more than the
 /// rest of [`describe`]).
@@ -581,6 +590,13 @@ mod tests {
             depth[y * w + 4] = 1.3;
         }
         (labels, depth)
+    }
+
+    #[test]
+    fn cell_indices_are_floors() {
+        for v in [-1.0, -0.015, -0.01, -0.005, 0.0, 0.005, 0.01, 0.0199, 0.02, 1.234] {
+            assert_eq!(cell_index(v, 0.01), (v / 0.01f64).floor() as i32, "{v}");
+        }
     }
 
     #[test]
