@@ -466,12 +466,14 @@ impl Perceived {
                 .filter(|c| kept(c.object) && !matches!(c.with, With::Object(m) if !kept(m)))
                 .cloned()
                 .collect(),
-            labels: {
-                let mut labels = self.labels.clone();
-                for l in labels.iter_mut().filter(|l| gone.contains(l)) {
-                    *l = segment::NONE;
-                }
-                labels
+            labels: match gone {
+                // One object taken out (the usual case): a select that vectorises.
+                &[g] => (self.labels.iter())
+                    .map(|&l| if l == g { segment::NONE } else { l })
+                    .collect(),
+                _ => (self.labels.iter())
+                    .map(|&l| if gone.contains(&l) { segment::NONE } else { l })
+                    .collect(),
             },
             normals: self.normals.clone(),
             scene: self.scene,

@@ -519,7 +519,9 @@ impl Cells {
 
     /// The top of cell (i, j) of label `l`, which must lie within its bounds.
     fn top_mut(&mut self, l: u32, i: i32, j: i32) -> &mut f64 {
-        let k = self.index(l, i, j).expect("a cell within the label's bounds");
+        let k = self
+            .index(l, i, j)
+            .expect("a cell within the label's bounds");
         &mut self.grids[l as usize].2[k]
     }
 
@@ -535,9 +537,10 @@ impl Cells {
             .iter()
             .enumerate()
             .flat_map(|(l, ([i0, j0], nj, tops))| {
-                tops.iter().enumerate().filter(|(_, h)| h.is_finite()).map(
-                    move |(k, &h)| ((l as u32, i0 + (k / nj) as i32, j0 + (k % nj) as i32), h),
-                )
+                tops.iter()
+                    .enumerate()
+                    .filter(|(_, h)| h.is_finite())
+                    .map(move |(k, &h)| ((l as u32, i0 + (k / nj) as i32, j0 + (k % nj) as i32), h))
             })
     }
 
@@ -594,7 +597,9 @@ mod tests {
 
     #[test]
     fn cell_indices_are_floors() {
-        for v in [-1.0, -0.015, -0.01, -0.005, 0.0, 0.005, 0.01, 0.0199, 0.02, 1.234] {
+        for v in [
+            -1.0, -0.015, -0.01, -0.005, 0.0, 0.005, 0.01, 0.0199, 0.02, 1.234,
+        ] {
             assert_eq!(cell_index(v, 0.01), (v / 0.01f64).floor() as i32, "{v}");
         }
     }

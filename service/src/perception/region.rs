@@ -349,6 +349,14 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_top_label_is_the_highest_object_label() {
+        assert_eq!(top_label(&[]), 0);
+        assert_eq!(top_label(&[NONE, GROUND, NONE]), 0);
+        assert_eq!(top_label(&[GROUND, 3, NONE, 7, 2, GROUND]), 7);
+        assert_eq!(top_label(&[NONE - 1, NONE]), NONE - 1);
+    }
+
+    #[test]
     fn the_region_is_the_change_its_margin_and_every_object_it_reaches_whole() {
         // 12 × 6: object 1 in columns 0..3, object 2 in columns 8..12, ground between.
         let (w, h) = (12, 6);

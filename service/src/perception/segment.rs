@@ -53,12 +53,14 @@ pub fn is_object(l: u32) -> bool {
 
 /// The highest object label of `labels` (0 when there is none).
 pub fn top_label(labels: &[u32]) -> u32 {
+    // Shifted by one, NONE wraps to 0 and GROUND is 1: the maximum needs no branch (and
+    // vectorises; filtering took 0.35 ms at 848×480).
     labels
         .iter()
-        .copied()
-        .filter(|&l| is_object(l))
+        .map(|&l| l.wrapping_add(1))
         .max()
         .unwrap_or(0)
+        .saturating_sub(1)
 }
 
 /// Segmentation parameters (`[perception.segment]`).
