@@ -16,7 +16,7 @@ use serde::Deserialize;
 use crate::change::{ChangeParams, Depths, Differs};
 use crate::perception::NoiseModel;
 use crate::perception::objects::Object;
-use crate::perception::segment::{NONE, is_object, top_label};
+use crate::perception::segment::{is_object, top_label};
 
 /// `[model.removal]`.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -147,20 +147,13 @@ pub fn differences(
     // Differing pixels on no object, to be put on one within the margin.
     let mut stray = Vec::new();
     let (mut pixels, mut nearer) = (Vec::new(), 0usize);
-    // Pixels with a depth are counted per run of one label along the rows (one counter
-    // incremented per pixel waits on its own store).
-    let (mut run_label, mut run) = (NONE, 0usize);
     for (i, ((&raw, &z), &l)) in frame.iter().zip(model_m).zip(labels).enumerate() {
         if raw == 0 || z.is_nan() || z <= 0.0 {
             continue;
         }
-        if l != run_label {
-            if is_object(run_label) {
-                seen[run_label as usize] += run;
-            }
-            (run_label, run) = (l, 0);
+        if is_object(l) {
+            seen[l as usize] += 1;
         }
-        run += 1;
         let now = raw as f32 * depths.depth_scale_m;
         if !differs.at(now, z) {
             continue;
@@ -173,9 +166,6 @@ pub fn differences(
         } else {
             stray.push(i);
         }
-    }
-    if is_object(run_label) {
-        seen[run_label as usize] += run;
     }
     let thickness = |l: usize| {
         objects
