@@ -283,11 +283,12 @@ pub(super) fn bridge_occlusions(
     points: &[[f32; 3]],
     view: &View,
     params: &SegmentParams,
-) -> (Segmentation, Boundaries) {
+) -> (Segmentation, Carried) {
     let regions = Regions::new(&seg, depth, points, view, params);
     if params.bridge_max_gap_m <= 0.0 || seg.count < 2 {
-        let found = regions.into_boundaries();
-        return (seg, found);
+        let boundaries = regions.into_boundaries();
+        let parts = None;
+        return (seg, Carried { boundaries, parts });
     }
     let w = view.width;
     // Per occluder, the regions behind it and their pixels beside it.
@@ -384,9 +385,23 @@ pub(super) fn bridge_occlusions(
         }
     }
     let found = regions.into_boundaries();
+    let before = seg.count;
     let (count, new_id) = relabel_map(&mut seg.labels, seg.count, |l| sets.find(l));
     seg.count = count;
-    (seg, found.relabeled(&new_id, count))
+    // Nothing bridged, the labels are unchanged (relabel_map keeps their order), and so
+    // are their parts.
+    let carried = Carried {
+        boundaries: found.relabeled(&new_id, count),
+        parts: (count == before).then_some(shapes),
+    };
+    (seg, carried)
+}
+
+/// What the bridge rule hands the compound-parts rule: the regions' boundaries, and their
+/// parts when it merged nothing (each is a pass over the image).
+pub(super) struct Carried {
+    pub boundaries: Boundaries,
+    pub parts: Option<Vec<Option<Part>>>,
 }
 
 /// Whether the image line from pixel `i` of region `a` to pixel `j` of region `b` crosses
@@ -621,14 +636,18 @@ impl Part {
 /// at all: loose debris is hardly ever that parallel.
 pub(super) fn merge_parts(
     mut seg: Segmentation,
-    found: Boundaries,
+    carried: Carried,
     depth: &[f32],
     points: &[[f32; 3]],
     normals: &[[f32; 3]],
     view: &View,
     params: &SegmentParams,
 ) -> (Segmentation, Boundaries) {
-    let parts = parts(&seg.labels, seg.count, points);
+    let Carried {
+        boundaries: found,
+        parts: known,
+    } = carried;
+    let parts = known.unwrap_or_else(|| parts(&seg.labels, seg.count, points));
     let round = round_parts(&seg.labels, &parts, normals, params.parts_round_share);
     let tol = params.parts_end_m;
     // Whether each region's (min, max) end along its axis disappears behind another region.
@@ -760,5 +779,10 @@ mod tests {
             assert!((a - b).abs() <= 1e-12 * b.max(1e-12), "{a} against {b}");
         }
         assert!(!carried.between.contains_key(&(1, 1)));
+        // With nothing merged the labels keep their numbers, so the bridge rule's parts
+        // serve the next rule unchanged.
+        let mut same = labels.clone();
+        let (count, new_id) = relabel_map(&mut same, 5, |l| l);
+        assert_eq!((count, &new_id[..], &same), (5, &[0, 1, 2, 3, 4, 5][..], &labels));
     }
 }
