@@ -249,6 +249,7 @@ impl Report {
                     "partly_seen": e.partly_seen,
                     "unbalanced": e.unbalanced.map(label),
                     "held": e.held.iter().map(|&i| label(i)).collect::<Vec<_>>(),
+                    "marginal": e.marginal,
                     "solves": e.manifold.solves,
                 });
                 if let Some(why) = no_effort_reason(e, cap_n) {
@@ -266,6 +267,11 @@ impl Report {
                         100.0 * o.hidden,
                         o.seen_m2
                     ));
+                } else if e.marginal {
+                    out["effort_reason"] = json!(
+                        "its least effort is a small share of its weight: as perceived it \
+                         stands on a knife edge, more likely a perception error than the pile"
+                    );
                 } else if !e.held.is_empty() {
                     let held: Vec<String> = e.held.iter().map(|&i| label(i).to_string()).collect();
                     out["effort_reason"] = json!(format!(
@@ -379,6 +385,8 @@ impl Report {
                                 "!"
                             } else if e.partly_seen {
                                 "?"
+                            } else if e.marginal {
+                                "*"
                             } else if !e.held.is_empty() {
                                 "~"
                             } else {
@@ -421,7 +429,7 @@ impl Report {
         out += &format!(
             "efforts: least over all directions at the min/expected/max mass ({model} model; \
              ! = the pile as perceived cannot stand, relaxed; ? = only partly seen; ~ = a neighbour \
-             that cannot stand as perceived is assumed held); limits {:.0} N, {:.1} N·m\n",
+             that cannot stand as perceived is assumed held; * = on a knife edge as perceived); limits {:.0} N, {:.1} N·m\n",
             m.limits.max_force_n, m.limits.max_torque_nm
         );
         for (k, e) in m.assessments.iter().enumerate() {

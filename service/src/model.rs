@@ -322,6 +322,7 @@ fn reports(
                         relaxed: a.relaxed,
                         partly_seen: a.partly_seen,
                         held: a.held.iter().map(|&i| id_of(mechanics.labels[i])).collect(),
+                        marginal: a.marginal,
                         assessed_in: assessed_in[k],
                     }),
                     None,

@@ -179,6 +179,8 @@ pub fn assess_model_reusing(
         .map(|(t, a)| {
             a.map(|mut a| {
                 a.partly_seen = seen.get(t).is_some_and(|s| s.partly(params));
+                let weight = masses.expected.get(t).map_or(0.0, |m| m * mechanics::G);
+                a.marginal = a.newtons[1].is_some_and(|n| n < params.min_effort_share * weight);
                 a
             })
         })
@@ -241,4 +243,80 @@ fn solve(
     });
     done.sort_by_key(|d| d.0);
     done.into_iter().map(|d| d.1).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mechanics::{Body, Contact, Other};
+
+    /// A box of `kg` whose centre of mass is at (x, 0, 0.1), on the ground at the corners of
+    /// the rectangle x0..x1 × ±0.2.
+    fn on_ground(a: usize, kg: f64, x: f64, [x0, x1]: [f64; 2]) -> (Body, Vec<Contact>) {
+        let corner = |px: f64, py: f64| Contact {
+            a,
+            b: Other::Fixed,
+            point: [px, py, 0.0],
+            normal: [0.0, 0.0, 1.0],
+            mu: 0.5,
+            max_normal_n: None,
+        };
+        let body = Body {
+            mass_kg: kg,
+            centre_of_mass: [x, 0.0, 0.1],
+        };
+        let contacts = vec![
+            corner(x0, -0.2),
+            corner(x1, -0.2),
+            corner(x1, 0.2),
+            corner(x0, 0.2),
+        ];
+        (body, contacts)
+    }
+
+    #[test]
+    fn an_object_on_a_knife_edge_ranks_after_one_that_is_not() {
+        // A 10 kg box standing square, and a 2 kg one whose centre of mass is 1 mm inside
+        // the edge of its base: it tips at a push of some 0.2 N, 1 % of its weight.
+        let (a, mut contacts) = on_ground(0, 10.0, 0.0, [-0.2, 0.2]);
+        let (b, more) = on_ground(1, 2.0, 0.999, [0.6, 1.0]);
+        contacts.extend(more);
+        let model = Model {
+            bodies: vec![a, b],
+            contacts,
+        };
+        let masses = MassIntervals::exact(&model);
+        let seen = [Seen {
+            hidden: 0.0,
+            area_m2: 0.16,
+        }; 2];
+        let params = MechanicsParams::default();
+        let limits = params.limits;
+        let assess = |params: &MechanicsParams| {
+            let m = model.clone();
+            assess_model(m, &masses, vec![1, 2], &seen, params, &limits, &[])
+        };
+        let pm = assess(&params);
+        let least = |k: usize| pm.assessments[k].as_ref().unwrap().newtons[1].unwrap();
+        assert!(least(1) < 0.05 * 2.0 * mechanics::G, "{} N", least(1));
+        assert!(least(0) > 0.05 * 10.0 * mechanics::G, "{} N", least(0));
+        let marginal = |pm: &PileMechanics, k: usize| pm.assessments[k].as_ref().unwrap().marginal;
+        assert!(marginal(&pm, 1) && !marginal(&pm, 0));
+        assert_eq!(pm.ranking, vec![0, 1]);
+        // Both stay feasible; without the rule the cheaper one ranks first.
+        assert!(pm.best().is_some_and(|a| a.target == 0));
+        let off = MechanicsParams {
+            min_effort_share: 0.0,
+            ..params
+        };
+        let pm = assess(&off);
+        assert!(!marginal(&pm, 1));
+        assert_eq!(pm.ranking, vec![1, 0]);
+        // A share out of range is named.
+        let bad = MechanicsParams {
+            min_effort_share: 1.5,
+            ..params
+        };
+        assert_eq!(bad.check().unwrap_err().0, "min_effort_share");
+    }
 }

@@ -334,6 +334,10 @@ pub struct EffortReport {
     /// by something unseen; the effort is computed against them held (it can only be higher
     /// than with them free), and ranks after those of objects with none.
     pub held: Vec<u64>,
+    /// Its least effort is below `mechanics.min_effort_share` of its own weight: as
+    /// perceived it stands on a knife edge, likely a perception error; it ranks after the
+    /// objects that do not.
+    pub marginal: bool,
     /// The model version whose mechanics these are: the snapshot's own, or an earlier
     /// one's, taken over because nothing near the object has changed since.
     pub assessed_in: u64,

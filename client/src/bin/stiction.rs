@@ -223,6 +223,7 @@ fn report_json(o: &stiction_shared::query::ObjectReport) -> serde_json::Value {
             "relaxed": e.relaxed,
             "partly_seen": e.partly_seen,
             "held": e.held,
+            "marginal": e.marginal,
             "assessed_in": e.assessed_in,
         })
     });

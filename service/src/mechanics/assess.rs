@@ -141,6 +141,12 @@ pub struct MechanicsParams {
     /// holds it) is held in place, and the target assessed against it, instead of relaxing
     /// the whole neighbourhood. Holding a body can only raise the efforts of the others.
     pub hold_unbalanced: bool,
+    /// An object whose least expected effort is below this share of its own weight stands,
+    /// as perceived, on a knife edge (a stack whose weight falls on the edge of its support,
+    /// a tall slab on a base perception saw too thin): it ranks after every object that does
+    /// not ([`Assessment::marginal`]). Hold tests found one true object in a hundred that
+    /// cheap.
+    pub min_effort_share: f64,
 }
 
 impl Default for MechanicsParams {
@@ -157,6 +163,7 @@ impl Default for MechanicsParams {
             threads: 0,
             solver: Solver::Structured,
             hold_unbalanced: true,
+            min_effort_share: 0.05,
         }
     }
 }
@@ -204,6 +211,15 @@ impl MechanicsParams {
                 format!(
                     "must be an area between 0 and 1 m², got {}",
                     self.min_seen_m2
+                ),
+            ));
+        }
+        if !(self.min_effort_share.is_finite() && (0.0..=1.0).contains(&self.min_effort_share)) {
+            return Err((
+                "min_effort_share".into(),
+                format!(
+                    "must be a share between 0 and 1, got {}",
+                    self.min_effort_share
                 ),
             ));
         }
@@ -281,6 +297,10 @@ pub struct Assessment {
     /// ([`MechanicsParams::max_hidden`], [`MechanicsParams::min_seen_m2`]); set by whoever
     /// knows what was seen ([`crate::pile`]), false otherwise.
     pub partly_seen: bool,
+    /// Its least expected effort is below [`MechanicsParams::min_effort_share`] of its own
+    /// weight: as perceived it stands on a knife edge, which says more about what perception
+    /// got wrong than about the pile. Set by whoever knows its mass ([`crate::pile`]).
+    pub marginal: bool,
 }
 
 impl Assessment {
@@ -484,6 +504,7 @@ pub fn assess(
         unbalanced: effort.unbalanced.map(|i| kept[i]),
         held,
         partly_seen: false,
+        marginal: false,
         manifold,
     })
 }
@@ -503,20 +524,21 @@ fn common_factor(m: &[f64], expected: &[f64]) -> Option<f64> {
 
 /// The `candidates` (each with its index) ranked for extraction, as their indices: feasible
 /// ones first, then those not relaxed, then those with no neighbour held
-/// ([`Assessment::held`]), then those seen whole, each by least expected effort; objects
-/// held beyond the cap last. Equal ones keep their order.
+/// ([`Assessment::held`]), then those not on a knife edge ([`Assessment::marginal`]), then
+/// those seen whole, each by least expected effort; objects held beyond the cap last. Equal ones keep their order.
 pub fn rank<'a>(
     candidates: impl IntoIterator<Item = (usize, &'a Assessment)>,
     limits: &Limits,
 ) -> Vec<usize> {
     // Doubts first (false before true), then the least expected effort.
-    let mut keyed: Vec<(usize, [bool; 4], f64)> = candidates
+    let mut keyed: Vec<(usize, [bool; 5], f64)> = candidates
         .into_iter()
         .map(|(i, a)| {
             let doubts = [
                 !a.feasible(limits),
                 a.relaxed,
                 !a.held.is_empty(),
+                a.marginal,
                 a.partly_seen,
             ];
             (i, doubts, a.newtons[1].unwrap_or(f64::INFINITY))

@@ -783,6 +783,9 @@ mod tests {
         // serve the next rule unchanged.
         let mut same = labels.clone();
         let (count, new_id) = relabel_map(&mut same, 5, |l| l);
-        assert_eq!((count, &new_id[..], &same), (5, &[0, 1, 2, 3, 4, 5][..], &labels));
+        assert_eq!(
+            (count, &new_id[..], &same),
+            (5, &[0, 1, 2, 3, 4, 5][..], &labels)
+        );
     }
 }

@@ -115,6 +115,10 @@ enum Command {
         /// An object more hidden than this is only partly seen ([mechanics] max_hidden).
         #[arg(long, default_value_t = stiction_service::mechanics::MechanicsParams::default().max_hidden)]
         max_hidden: f64,
+        /// An object whose least effort is below this share of its weight ranks after the
+        /// others ([mechanics] min_effort_share).
+        #[arg(long, default_value_t = stiction_service::mechanics::MechanicsParams::default().min_effort_share)]
+        min_effort_share: f64,
         /// So is one seen over less than this area, m² ([mechanics] min_seen_m2).
         #[arg(long, default_value_t = stiction_service::mechanics::MechanicsParams::default().min_seen_m2)]
         min_seen_m2: f64,
@@ -254,6 +258,7 @@ fn main() -> ExitCode {
             verbose,
             max_hidden,
             min_seen_m2,
+            min_effort_share,
             params: perception_params,
         } => {
             let Some(perception_params) = perception_params_of(&perception_params) else {
@@ -265,6 +270,7 @@ fn main() -> ExitCode {
                 cap_n,
                 max_hidden,
                 min_seen_m2,
+                min_effort_share,
                 ..Default::default()
             };
             end_to_end(
