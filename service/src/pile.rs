@@ -248,7 +248,6 @@ fn solve(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mechanics::{Body, Contact, Other};
 
     /// A box of `kg` whose centre of mass is at (x, 0, 0.1), on the ground at the corners of
     /// the rectangle x0..x1 × ±0.2.
@@ -304,6 +303,9 @@ mod tests {
         assert!(marginal(&pm, 1) && !marginal(&pm, 0));
         assert_eq!(pm.ranking, vec![0, 1]);
         // Both stay feasible; without the rule the cheaper one ranks first.
+        let feasible =
+            |pm: &PileMechanics, k: usize| pm.assessments[k].as_ref().unwrap().feasible(&pm.limits);
+        assert!(feasible(&pm, 0) && feasible(&pm, 1));
         assert!(pm.best().is_some_and(|a| a.target == 0));
         let off = MechanicsParams {
             min_effort_share: 0.0,

@@ -331,8 +331,9 @@ pub struct EffortReport {
     /// [`ObjectReport::hidden`], [`ObjectReport::seen_m2`]): an estimate only, never feasible.
     pub partly_seen: bool,
     /// Neighbours (ids) that could not stand as perceived and were assumed held in place
-    /// by something unseen; the effort is computed against them held (it can only be higher
-    /// than with them free), and ranks after those of objects with none.
+    /// by something unseen; the effort is computed against them held (an assumption: as
+    /// perceived, with them free, the pile could not stand), and ranks after those of
+    /// objects with none.
     pub held: Vec<u64>,
     /// Its least effort is below `mechanics.min_effort_share` of its own weight: as
     /// perceived it stands on a knife edge, likely a perception error; it ranks after the

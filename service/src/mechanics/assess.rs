@@ -139,7 +139,7 @@ pub struct MechanicsParams {
     pub solver: Solver,
     /// A neighbour of the target that cannot stand as perceived (perception missed what
     /// holds it) is held in place, and the target assessed against it, instead of relaxing
-    /// the whole neighbourhood. Holding a body can only raise the efforts of the others.
+    /// the whole neighbourhood; the assessment names it ([`Assessment::held`]).
     pub hold_unbalanced: bool,
     /// An object whose least expected effort is below this share of its own weight stands,
     /// as perceived, on a knife edge (a stack whose weight falls on the edge of its support,
@@ -199,27 +199,24 @@ impl MechanicsParams {
                 format!("must be between 0 and 2, got {}", self.friction),
             ));
         }
-        if !(self.max_hidden.is_finite() && (0.0..=1.0).contains(&self.max_hidden)) {
-            return Err((
-                "max_hidden".into(),
-                format!("must be a share between 0 and 1, got {}", self.max_hidden),
-            ));
-        }
+        let share = |key: &str, v: f64| {
+            if v.is_finite() && (0.0..=1.0).contains(&v) {
+                Ok(())
+            } else {
+                Err((
+                    key.to_string(),
+                    format!("must be a share between 0 and 1, got {v}"),
+                ))
+            }
+        };
+        share("max_hidden", self.max_hidden)?;
+        share("min_effort_share", self.min_effort_share)?;
         if !(self.min_seen_m2.is_finite() && (0.0..=1.0).contains(&self.min_seen_m2)) {
             return Err((
                 "min_seen_m2".into(),
                 format!(
                     "must be an area between 0 and 1 m², got {}",
                     self.min_seen_m2
-                ),
-            ));
-        }
-        if !(self.min_effort_share.is_finite() && (0.0..=1.0).contains(&self.min_effort_share)) {
-            return Err((
-                "min_effort_share".into(),
-                format!(
-                    "must be a share between 0 and 1, got {}",
-                    self.min_effort_share
                 ),
             ));
         }
@@ -525,7 +522,8 @@ fn common_factor(m: &[f64], expected: &[f64]) -> Option<f64> {
 /// The `candidates` (each with its index) ranked for extraction, as their indices: feasible
 /// ones first, then those not relaxed, then those with no neighbour held
 /// ([`Assessment::held`]), then those not on a knife edge ([`Assessment::marginal`]), then
-/// those seen whole, each by least expected effort; objects held beyond the cap last. Equal ones keep their order.
+/// those seen whole, each by least expected effort; objects held beyond the cap last. Equal
+/// ones keep their order.
 pub fn rank<'a>(
     candidates: impl IntoIterator<Item = (usize, &'a Assessment)>,
     limits: &Limits,

@@ -183,8 +183,7 @@ impl Model {
     /// another body becomes that body's contact with something fixed. As a far body in
     /// [`Model::neighbourhood`] does, it holds up what it supports, and presses on what it
     /// rests or leans on with at most the weight it carries, shared over those points (held
-    /// fast, it would clamp them). Holding a body drops its equilibrium, so no effort of
-    /// another body is lower for it.
+    /// fast, it would clamp them).
     pub fn holding(&self, held: usize) -> Model {
         let index = |j: usize| if j > held { j - 1 } else { j };
         // Whether contact `c` is the held body resting or leaning on another one.

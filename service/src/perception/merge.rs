@@ -47,20 +47,19 @@ struct Regions<'a> {
     points: &'a [[f32; 3]],
     view: &'a View,
     params: &'a SegmentParams,
-    /// Per pair of regions (smaller label first), their facing pixels.
-    between: HashMap<(u32, u32), Vec<Facing>>,
-    /// Each region's image bounding box: (u0, v0, u1, v1), inclusive.
-    bbox: Vec<(usize, usize, usize, usize)>,
-    /// Each region's surface seen, m².
-    area: Vec<f64>,
+    /// Its boundaries, boxes and areas.
+    found: Boundaries,
 }
 
 /// What [`Regions`] finds in the image, owned, so that it can be carried across a merge of
 /// regions instead of found again: merging changes no facing pair but those it makes
 /// internal.
 pub(super) struct Boundaries {
+    /// Per pair of regions (smaller label first), their facing pixels.
     between: HashMap<(u32, u32), Vec<Facing>>,
+    /// Each region's image bounding box: (u0, v0, u1, v1), inclusive.
     bbox: Vec<(usize, usize, usize, usize)>,
+    /// Each region's surface seen, m².
     area: Vec<f64>,
 }
 
@@ -187,25 +186,19 @@ impl<'a> Regions<'a> {
             points,
             view,
             params,
-            between: found.between,
-            bbox: found.bbox,
-            area: found.area,
+            found,
         }
     }
 
     /// Its boundaries, to carry across a merge ([`Boundaries::relabeled`]).
     fn into_boundaries(self) -> Boundaries {
-        Boundaries {
-            between: self.between,
-            bbox: self.bbox,
-            area: self.area,
-        }
+        self.found
     }
 
     /// The pixels of region `a` that lie beside a part of region `c` closer to the camera
     /// (by more than the depth noise and slope allow).
     fn hidden_behind(&self, a: u32, c: u32) -> Vec<usize> {
-        let Some(facing) = self.between.get(&(a.min(c), a.max(c))) else {
+        let Some(facing) = self.found.between.get(&(a.min(c), a.max(c))) else {
             return Vec::new();
         };
         let jump = Jump::new(self.view, self.params);
@@ -229,7 +222,7 @@ impl<'a> Regions<'a> {
         let z = (self.depth[centre] as f64 - PATCH_M).max(0.05);
         let reach = (PATCH_M * self.view.fx / z).ceil() as usize + 1;
         let (cu, cv) = (centre % w, centre / w);
-        let (u0, v0, u1, v1) = self.bbox[region as usize];
+        let (u0, v0, u1, v1) = self.found.bbox[region as usize];
         let mut near = Vec::new();
         for v in v0.max(cv.saturating_sub(reach))..=v1.min(cv + reach) {
             for u in u0.max(cu.saturating_sub(reach))..=u1.min(cu + reach) {
@@ -293,7 +286,7 @@ pub(super) fn bridge_occlusions(
     let w = view.width;
     // Per occluder, the regions behind it and their pixels beside it.
     let mut behind: std::collections::BTreeMap<u32, Vec<(u32, Vec<usize>)>> = Default::default();
-    let mut pairs: Vec<(u32, u32)> = regions.between.keys().copied().collect();
+    let mut pairs: Vec<(u32, u32)> = regions.found.between.keys().copied().collect();
     pairs.sort_unstable();
     for (a, b) in pairs {
         for (back, front) in [(a, b), (b, a)] {
@@ -459,10 +452,10 @@ pub(super) fn absorb_small(
 ) -> Segmentation {
     let regions = Regions::with(&seg, found, depth, points, view, params);
     let n = seg.count as usize + 1;
-    let area = &regions.area;
+    let area = &regions.found.area;
     let mut into = vec![0u32; n];
     let mut best_len = vec![0usize; n];
-    let mut pairs: Vec<(&(u32, u32), &Vec<Facing>)> = regions.between.iter().collect();
+    let mut pairs: Vec<(&(u32, u32), &Vec<Facing>)> = regions.found.between.iter().collect();
     pairs.sort_unstable_by_key(|(k, _)| **k);
     for (&(a, b), facing) in pairs {
         for (small, other) in [(a, b), (b, a)] {
@@ -653,7 +646,7 @@ pub(super) fn merge_parts(
     // Whether each region's (min, max) end along its axis disappears behind another region.
     let regions = Regions::with(&seg, found, depth, points, view, params);
     let mut hidden_ends = vec![(false, false); seg.count as usize + 1];
-    for &(a, b) in regions.between.keys() {
+    for &(a, b) in regions.found.between.keys() {
         for (back, front) in [(a, b), (b, a)] {
             let Some(part) = parts[back as usize] else {
                 continue;

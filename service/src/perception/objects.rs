@@ -232,6 +232,8 @@ pub fn describe(
         let e = cells.top_mut(l, grid_index(q.x), grid_index(q.y));
         *e = e.max(h);
     }
+    // The cells seen, once (the grids have holes), in label and grid order.
+    let seen_cells: Vec<((u32, i32, i32), f64)> = cells.iter().collect();
     // What lies under a cell of object l: the highest other object whose box footprint
     // covers the cell and whose top surface there is below this cell's top.
     let covers = |m: usize, x: f64, y: f64| {
@@ -257,7 +259,7 @@ pub fn describe(
     // a log's ridge), within its seen heights.
     let centre_of = |i: i32| (i as f64 + 0.5) * cell;
     let mut upper: Vec<Vec<(f64, f64, f64)>> = vec![Vec::new(); n];
-    for ((l, i, j), h) in cells.iter() {
+    for &((l, i, j), h) in &seen_cells {
         upper[l as usize].push((centre_of(i), centre_of(j), h));
     }
     let planes: Vec<Option<Vector3<f64>>> = upper
@@ -273,8 +275,8 @@ pub fn describe(
     };
     let mut volume = vec![0.0f64; n];
     let mut moment = vec![Vector3::zeros(); n];
-    let mut columns = Vec::with_capacity(cells.len());
-    for ((l, i, j), h) in cells.iter() {
+    let mut columns = Vec::with_capacity(seen_cells.len());
+    for &((l, i, j), h) in &seen_cells {
         let (x, y) = (centre_of(i), centre_of(j));
         let (below, below_is) = (1..n)
             .filter(|&m| m != l as usize && count[m] > 0 && covers(m, x, y))
@@ -324,13 +326,13 @@ pub fn describe(
     };
     let slice = |a: f64| (a / (2.0 * cell)).floor() as i64;
     let mut ridge: rustc_hash::FxHashMap<(u32, i64), f64> = Default::default();
-    for ((l, i, j), h) in cells.iter() {
+    for &((l, i, j), h) in &seen_cells {
         let (a, _) = frame(l as usize, centre_of(i), centre_of(j));
         let r = ridge.entry((l, slice(a))).or_insert(f64::NEG_INFINITY);
         *r = r.max(h);
     }
     let mut drops: Vec<Vec<f64>> = vec![Vec::new(); n];
-    for ((l, i, j), h) in cells.iter() {
+    for &((l, i, j), h) in &seen_cells {
         let li = l as usize;
         let (a, b) = frame(li, centre_of(i), centre_of(j));
         let (b0, b1) = (lo[li][1], hi[li][1]);
@@ -358,8 +360,8 @@ pub fn describe(
     });
     let mut seen = vec![0usize; n];
     let mut footprints: Vec<Vec<(i32, i32, f32)>> = vec![Vec::new(); n];
-    let coarse = |i: i32| ((i as f64 + 0.5) * cell / FOOTPRINT_M).floor() as i32;
-    for ((l, i, j), h) in cells.iter() {
+    let coarse = |i: i32| cell_index((i as f64 + 0.5) * cell, FOOTPRINT_M);
+    for &((l, i, j), h) in &seen_cells {
         seen[l as usize] += 1;
         footprints[l as usize].push((coarse(i), coarse(j), h as f32));
     }
@@ -542,11 +544,6 @@ impl Cells {
                     .filter(|(_, h)| h.is_finite())
                     .map(move |(k, &h)| ((l as u32, i0 + (k / nj) as i32, j0 + (k % nj) as i32), h))
             })
-    }
-
-    /// The number of cells seen.
-    fn len(&self) -> usize {
-        self.iter().count()
     }
 }
 

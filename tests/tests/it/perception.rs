@@ -317,19 +317,26 @@ fn on_a_stack_and_a_log_perception_finds_every_contact_and_the_mechanics_the_eff
     );
 }
 
-/// Over simulated piles `seeds`, the best extraction under `unguarded` is an object whose
-/// true least effort is more than ten times the claim (the same threshold as `stiction-eval
-/// end-to-end`'s "more than ten times"), and under `guarded` it is not.
-fn guarded_best_is_within_ten_times_its_claim(
+/// Over simulated piles `seeds`, the best extraction under `unguard(defaults)` is an object
+/// whose true least effort is more than ten times the claim (the same threshold as
+/// `stiction-eval end-to-end`'s "more than ten times"), and under the defaults it is not
+/// (both capped at 500 N, as the eval's hold tests are).
+fn guard_keeps_the_best_within_ten_times_its_claim(
     seeds: &[u64],
-    guarded: &stiction_service::mechanics::MechanicsParams,
-    unguarded: &stiction_service::mechanics::MechanicsParams,
+    unguard: impl Fn(
+        stiction_service::mechanics::MechanicsParams,
+    ) -> stiction_service::mechanics::MechanicsParams,
 ) {
     use stiction_service::mechanics::MechanicsParams;
     use stiction_service::pile;
     use stiction_sim::catalogue::Catalogue;
     use stiction_tests::mechanics_eval::{best_of, gripped};
 
+    let guarded = MechanicsParams {
+        cap_n: 500.0,
+        ..Default::default()
+    };
+    let unguarded = unguard(guarded);
     let catalogue = Catalogue::builtin();
     for &seed in seeds {
         let generated = stiction_sim::pile::generate(&catalogue, seed, 10).unwrap();
@@ -348,14 +355,14 @@ fn guarded_best_is_within_ten_times_its_claim(
                 .fold(f64::INFINITY, f64::min);
             (claimed, truth)
         };
-        let (claimed, truth) = best(unguarded);
+        let (claimed, truth) = best(&unguarded);
         println!("pile {seed} unguarded: claimed {claimed:.1} N, true {truth:.1} N");
         assert!(
             truth > 10.0 * claimed,
             "pile {seed} unguarded: claimed {claimed:.1} N, true {truth:.1} N (the case this \
              test is about is gone)"
         );
-        let (claimed, truth) = best(guarded);
+        let (claimed, truth) = best(&guarded);
         println!("pile {seed}: claimed {claimed:.1} N, true {truth:.1} N");
         assert!(
             truth <= 10.0 * claimed,
@@ -366,42 +373,32 @@ fn guarded_best_is_within_ten_times_its_claim(
 
 #[test]
 fn the_best_extraction_is_never_a_sliver_whose_true_effort_dwarfs_the_claim() {
-    use stiction_service::mechanics::MechanicsParams;
-
     // In simulated piles 9 and 24 the object the model finds cheapest when objects only
     // partly seen are not kept from the best is a sliver of an object the hold tests find
     // far harder to pull (claimed at 3.6 and 0.3 N, taking 176 and 87 N). Found by a scan of
     // piles 1-40 once the segmentation's larger min_area_m2 had removed the slivers of
     // piles 3 and 4 that this test used before.
-    let guarded = MechanicsParams {
-        cap_n: 500.0,
-        ..Default::default()
-    };
-    let unguarded = MechanicsParams {
-        max_hidden: 1.0,
-        min_seen_m2: 0.0,
-        ..guarded
-    };
-    guarded_best_is_within_ten_times_its_claim(&[9, 24], &guarded, &unguarded);
+    guard_keeps_the_best_within_ten_times_its_claim(&[9, 24], |p| {
+        stiction_service::mechanics::MechanicsParams {
+            max_hidden: 1.0,
+            min_seen_m2: 0.0,
+            ..p
+        }
+    });
 }
 
 #[test]
 fn the_best_extraction_is_never_an_object_on_a_knife_edge_as_perceived() {
-    use stiction_service::mechanics::MechanicsParams;
-
     // In simulated piles 10 and 21, without `min_effort_share`, the best is a barrier
     // perceived 4 cm thick that tips at 2.2 N (true 40 N), and a sliver of a truss claimed at
     // 0.2 N (true 82 N): both claims are under 5 % of the object's perceived weight
     // (`stiction-eval end-to-end --min-effort-share 0`, piles 1-40).
-    let guarded = MechanicsParams {
-        cap_n: 500.0,
-        ..Default::default()
-    };
-    let unguarded = MechanicsParams {
-        min_effort_share: 0.0,
-        ..guarded
-    };
-    guarded_best_is_within_ten_times_its_claim(&[10, 21], &guarded, &unguarded);
+    guard_keeps_the_best_within_ten_times_its_claim(&[10, 21], |p| {
+        stiction_service::mechanics::MechanicsParams {
+            min_effort_share: 0.0,
+            ..p
+        }
+    });
 }
 
 #[test]
