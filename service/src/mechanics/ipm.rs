@@ -1,5 +1,6 @@
 //! A primal-dual interior-point method specialised to the per-direction SOCP of
-//! [`super::socp`], for the pile that stands (no slack).
+//! [`super::socp`], for the pile that stands and for the relaxed one (with a costly slack
+//! pair on every equilibrium row).
 //!
 //! clarabel factors the whole KKT matrix sparsely at every iteration; on these small
 //! problems that is most of its time. Here the structure is used instead: the cone
@@ -15,6 +16,10 @@
 //!               G x + s = h,  s ∈ K              (dual z ∈ K)
 //! K = R₊ (λ ≥ 0) × R₊ (cap − λ ≥ 0) × R₊ per bounded normal (N̄ − a ≥ 0) × Q³ per contact
 //! ```
+//!
+//! Relaxed, the objective is −λ + C Σ (σ⁺ + σ⁻), the equilibrium E x + σ⁺ − σ⁻ = g, and
+//! every σ ≥ 0 is one more nonnegative entry of K. A slack's Hessian block is 1×1, so it only
+//! adds w⁺² + w⁻² to its row's diagonal of S, which then is always positive definite.
 //!
 //! Where it does not converge within [`MAX_ITERATIONS`], or its Schur complement is not
 //! positive definite (a body whose contacts cannot hold all its rows), it says so and the
@@ -77,6 +82,17 @@ pub struct Solution {
     /// The duals of the target's equilibrium rows (the first `per` used).
     pub target_duals: [f64; 6],
     pub iterations: usize,
+    /// When relaxed: the slack spent, N and N·m, and the body that needed the most.
+    pub slack: Option<Slack>,
+}
+
+/// The equilibrium slack of a relaxed solution.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Slack {
+    /// Σ (σ⁺ + σ⁻) over every row.
+    pub total: f64,
+    /// The body whose rows spent the most.
+    pub most: usize,
 }
 
 /// Why there is no solution here (the caller solves with clarabel).
@@ -342,18 +358,21 @@ impl Scaling {
     }
 }
 
-/// The primal variables: λ and every contact's (a, β1, β2).
+/// The primal variables: λ, every contact's (a, β1, β2), and (when relaxed) the slack pair
+/// (σ⁺, σ⁻) of every equilibrium row, in row order.
 #[derive(Debug, Clone)]
 struct Primal {
     lambda: f64,
     f: Vec<Vector3<f64>>,
+    slack: Vec<f64>,
 }
 
 impl Primal {
-    fn zeros(nq: usize) -> Self {
+    fn zeros(nq: usize, ns: usize) -> Self {
         Self {
             lambda: 0.0,
             f: vec![Vector3::zeros(); nq],
+            slack: vec![0.0; ns],
         }
     }
 
@@ -362,20 +381,27 @@ impl Primal {
         for (a, b) in self.f.iter_mut().zip(&o.f) {
             *a += alpha * b;
         }
+        for (a, b) in self.slack.iter_mut().zip(&o.slack) {
+            *a += alpha * b;
+        }
     }
 
     fn copy_from(&mut self, o: &Primal) {
         self.lambda = o.lambda;
         self.f.copy_from_slice(&o.f);
+        self.slack.copy_from_slice(&o.slack);
     }
 
     fn scale(&mut self, t: f64) {
         self.lambda *= t;
         self.f.iter_mut().for_each(|v| *v *= t);
+        self.slack.iter_mut().for_each(|v| *v *= t);
     }
 
     fn norm(&self) -> f64 {
-        (self.lambda * self.lambda + self.f.iter().map(|v| v.norm_squared()).sum::<f64>()).sqrt()
+        let f = self.f.iter().map(|v| v.norm_squared()).sum::<f64>();
+        let slack = self.slack.iter().map(|v| v * v).sum::<f64>();
+        (self.lambda * self.lambda + f + slack).sqrt()
     }
 }
 
@@ -392,12 +418,15 @@ pub struct Structured {
     cap: f64,
     /// The equilibrium rows' right-hand side.
     pub g: Vec<f64>,
+    /// When relaxed: the cost of a unit of equilibrium slack.
+    slack_cost: Option<f64>,
     /// The buffers of the solves, made by the first.
     buffers: Option<Box<Buffers>>,
 }
 
 impl Structured {
-    /// A problem of `bodies` bodies with `per` rows each.
+    /// A problem of `bodies` bodies with `per` rows each; relaxed, with a slack pair per
+    /// equilibrium row at `slack_cost` each, when that is given.
     pub fn new(
         per: usize,
         bodies: usize,
@@ -405,6 +434,7 @@ impl Structured {
         contacts: Vec<ContactColumns>,
         cap: f64,
         g: Vec<f64>,
+        slack_cost: Option<f64>,
     ) -> Self {
         let bounded = (0..contacts.len())
             .filter(|&k| contacts[k].bound.is_some())
@@ -418,8 +448,46 @@ impl Structured {
             column: [0.0; 6],
             cap,
             g,
+            slack_cost,
             buffers: None,
         }
+    }
+
+    /// The slack variables: a pair per equilibrium row when relaxed, else none. They are
+    /// the cone's last nonnegative entries, after the bounded normals (s = σ).
+    fn slacks(&self) -> usize {
+        if self.slack_cost.is_some() {
+            2 * self.rows()
+        } else {
+            0
+        }
+    }
+
+    /// The cone's nonnegative entries besides λ's two: the bounded normals, then the
+    /// slacks.
+    fn nonnegatives(&self) -> usize {
+        self.bounded.len() + self.slacks()
+    }
+
+    /// The slack spent at `x`, per body (negative iterates count as none).
+    fn slack_of(&self, x: &Primal) -> Option<Slack> {
+        self.slack_cost?;
+        let per_body = x
+            .slack
+            .chunks_exact(2 * self.per)
+            .map(|c| c.iter().map(|v| v.max(0.0)).sum::<f64>());
+        let (mut total, mut most) = (0.0, (0, f64::NEG_INFINITY));
+        for (i, v) in per_body.enumerate() {
+            total += v;
+            // The last of equals, as clarabel's answer picks it.
+            if v >= most.1 {
+                most = (i, v);
+            }
+        }
+        Some(Slack {
+            total,
+            most: most.0,
+        })
     }
 
     /// Aims the pull: the λ column on the target's rows.
@@ -434,6 +502,9 @@ impl Structured {
 
     /// out += alpha · E x.
     fn add_e(&self, alpha: f64, x: &Primal, out: &mut [f64]) {
+        for (o, pair) in out.iter_mut().zip(x.slack.chunks_exact(2)) {
+            *o += alpha * (pair[0] - pair[1]);
+        }
         let per = self.per;
         let t0 = per * self.target;
         for r in 0..per {
@@ -485,6 +556,11 @@ impl Structured {
         for (&k, &zb) in self.bounded.iter().zip(&z.b) {
             out.f[k][0] += alpha * zb;
         }
+        let zs = &z.b[self.bounded.len()..];
+        for ((pair, zs), &y) in out.slack.chunks_exact_mut(2).zip(zs.chunks_exact(2)).zip(y) {
+            pair[0] += alpha * (y - zs[0]);
+            pair[1] += alpha * (-y - zs[1]);
+        }
     }
 
     /// out += alpha · G x.
@@ -497,6 +573,9 @@ impl Structured {
         for ((o, c), f) in out.q.iter_mut().zip(&self.contacts).zip(&x.f) {
             *o += alpha * Vector3::new(-c.mu * f[0], -f[1], -f[2]);
         }
+        for (o, v) in out.b[self.bounded.len()..].iter_mut().zip(&x.slack) {
+            *o -= alpha * v;
+        }
     }
 
     fn h(&self) -> Cone {
@@ -506,6 +585,7 @@ impl Structured {
                 .bounded
                 .iter()
                 .map(|&k| self.contacts[k].bound.unwrap_or(0.0))
+                .chain(std::iter::repeat_n(0.0, self.slacks()))
                 .collect(),
             q: vec![Vector3::zeros(); self.contacts.len()],
         }
@@ -524,8 +604,9 @@ impl Structured {
     }
 
     fn solve_with(&self, b: &mut Buffers) -> Result<Solution, Failure> {
-        let (nb, nq) = (self.bounded.len(), self.contacts.len());
+        let (nb, nq) = (self.nonnegatives(), self.contacts.len());
         let degree = (2 + nb + nq) as f64;
+        let cost = self.slack_cost.unwrap_or(0.0);
         let Buffers {
             work,
             kkt,
@@ -588,6 +669,7 @@ impl Structured {
             // Residuals: rx = c + Eᵀy + Gᵀz (c = −e_λ), ry = E x − g, rz = G x + s − h.
             rx.lambda = -1.0;
             rx.f.fill(Vector3::zeros());
+            rx.slack.fill(cost);
             self.add_et_gt(1.0, y, z, rx);
             for (r, g) in ry.iter_mut().zip(&self.g) {
                 *r = -g;
@@ -601,7 +683,9 @@ impl Structured {
             let primal =
                 (ry.iter().map(|v| v * v).sum::<f64>().sqrt() / g_norm).max(rz.norm() / h_norm);
             let dual = rx.norm();
-            let size = x.lambda.abs().max(1.0);
+            // The objective's size: λ, and the slack's cost when relaxed.
+            let spent = self.slack_of(x).map_or(0.0, |s| cost * s.total);
+            let size = (x.lambda.abs() + spent).max(1.0);
             let met = |t: f64| {
                 primal <= t * PRIMAL_TOLERANCE
                     && dual <= t * DUAL_TOLERANCE
@@ -615,6 +699,7 @@ impl Structured {
                     lambda: x.lambda,
                     target_duals,
                     iterations: iteration,
+                    slack: self.slack_of(x),
                 };
                 if met(1.0) {
                     return Ok(solution);
@@ -704,31 +789,32 @@ struct Buffers {
 
 impl Buffers {
     fn new(p: &Structured) -> Self {
-        let (nb, nq, n) = (p.bounded.len(), p.contacts.len(), p.rows());
-        let mut c = Primal::zeros(nq);
+        let (nb, nq, n, ns) = (p.nonnegatives(), p.contacts.len(), p.rows(), p.slacks());
+        let mut c = Primal::zeros(nq, ns);
         c.lambda = 1.0;
+        c.slack.fill(-p.slack_cost.unwrap_or(0.0));
         Self {
-            work: Work::new(nb, nq, n),
+            work: Work::new(nb, nq, n, ns),
             kkt: Kkt::new(p),
             identity: Scaling::identity(nb, nq),
             scaling: Scaling::identity(nb, nq),
             h: p.h(),
-            zeros: Step::zeros(nb, nq, n),
+            zeros: Step::zeros(nb, nq, n, ns),
             c,
-            x: Primal::zeros(nq),
+            x: Primal::zeros(nq, ns),
             y: vec![0.0; n],
             s: Cone::zeros(nb, nq),
             z: Cone::zeros(nb, nq),
-            unused: Primal::zeros(nq),
-            rx: Primal::zeros(nq),
+            unused: Primal::zeros(nq, ns),
+            rx: Primal::zeros(nq, ns),
             ry: vec![0.0; n],
             rz: Cone::zeros(nb, nq),
             ds: Cone::zeros(nb, nq),
             d_s: Cone::zeros(nb, nq),
             wdz: Cone::zeros(nb, nq),
             wids: Cone::zeros(nb, nq),
-            aff: Step::zeros(nb, nq, n),
-            step: Step::zeros(nb, nq, n),
+            aff: Step::zeros(nb, nq, n, ns),
+            step: Step::zeros(nb, nq, n, ns),
         }
     }
 }
@@ -743,9 +829,9 @@ struct Step {
 }
 
 impl Step {
-    fn zeros(nb: usize, nq: usize, n: usize) -> Self {
+    fn zeros(nb: usize, nq: usize, n: usize, ns: usize) -> Self {
         Self {
-            dx: Primal::zeros(nq),
+            dx: Primal::zeros(nq, ns),
             dy: vec![0.0; n],
             dz: Cone::zeros(nb, nq),
             ds: Cone::zeros(nb, nq),
@@ -781,7 +867,7 @@ struct RefineWork {
 }
 
 impl Work {
-    fn new(nb: usize, nq: usize, n: usize) -> Self {
+    fn new(nb: usize, nq: usize, n: usize, ns: usize) -> Self {
         Self {
             newton: NewtonWork {
                 u: Cone::zeros(nb, nq),
@@ -789,10 +875,10 @@ impl Work {
                 r3: Cone::zeros(nb, nq),
             },
             refine: RefineWork {
-                ex: Primal::zeros(nq),
+                ex: Primal::zeros(nq, ns),
                 ey: vec![0.0; n],
                 ez: Cone::zeros(nb, nq),
-                cx: Primal::zeros(nq),
+                cx: Primal::zeros(nq, ns),
                 cy: vec![0.0; n],
                 cz: Cone::zeros(nb, nq),
             },
@@ -858,6 +944,7 @@ impl Kkt {
         };
         let col = SMatrix::<f64, 6, 1>::from_column_slice(&p.column);
         add(p.target, p.target, &(col * col.transpose() / self.h_lambda));
+
         for (c, hi) in p.contacts.iter().zip(&self.h_inv) {
             let ma = c.on_a * hi;
             add(c.a, c.a, &(ma * c.on_a.transpose()));
@@ -871,8 +958,16 @@ impl Kkt {
                 add(*b, *b, &(on_b * hi * on_b.transpose()));
             }
         }
-        // In-place Cholesky, lower, row by row (the dot products run over contiguous rows).
+        // The scale of a pivot too small to trust: the contacts' and λ's, without the slack
+        // (whose w² grows without bound where a row's slack is spent, and only makes its
+        // own pivot larger).
         let scale = (0..n).map(|i| s[i * n + i]).fold(0.0, f64::max);
+        // A slack pair adds H⁻¹ = w² of each to its row's diagonal.
+        let ws = &w.b[p.bounded.len()..];
+        for (r, pair) in ws.chunks_exact(2).enumerate() {
+            s[r * n + r] += pair[0] * pair[0] + pair[1] * pair[1];
+        }
+        // In-place Cholesky, lower, row by row (the dot products run over contiguous rows).
         let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
         for j in 0..n {
             let (done, below) = s.split_at_mut((j + 1) * n);
@@ -962,6 +1057,16 @@ impl Kkt {
         for (t, hi) in dx.f.iter_mut().zip(&self.h_inv) {
             *t = hi * *t;
         }
+        // A slack's H⁻¹ (b − r3 / w²) = w² b − r3.
+        let nbd = p.bounded.len();
+        for ((t, &b), (&r, &w)) in dx
+            .slack
+            .iter_mut()
+            .zip(&bx.slack)
+            .zip(r3.b[nbd..].iter().zip(&w.b[nbd..]))
+        {
+            *t = w * w * b - r;
+        }
         for (d, b) in dy.iter_mut().zip(by) {
             *d = -b;
         }
@@ -970,6 +1075,15 @@ impl Kkt {
         dx.lambda -= p.et_lambda(dy) / self.h_lambda;
         for ((t, c), hi) in dx.f.iter_mut().zip(&p.contacts).zip(&self.h_inv) {
             *t -= hi * p.et_contact(dy, c);
+        }
+        for ((pair, ws), &y) in dx
+            .slack
+            .chunks_exact_mut(2)
+            .zip(w.b[nbd..].chunks_exact(2))
+            .zip(dy.iter())
+        {
+            pair[0] -= ws[0] * ws[0] * y;
+            pair[1] += ws[1] * ws[1] * y;
         }
         dz.copy_from(r3);
         dz.scale(-1.0);

@@ -329,6 +329,28 @@ mod tests {
         m
     }
 
+    /// Body 0: a 5 kg box whose centre (x = 0.3) is beyond where it rests on body 1 (x
+    /// within ±0.15), the 10 kg box on the ground: it cannot stand as modelled.
+    fn overhanging() -> Model {
+        Model {
+            bodies: vec![
+                Body {
+                    mass_kg: 5.0,
+                    centre_of_mass: [0.3, 0.0, 0.275],
+                },
+                Body {
+                    mass_kg: 10.0,
+                    centre_of_mass: [0.0, 0.0, 0.1],
+                },
+            ],
+            contacts: [
+                corners(1, Other::Fixed, 0.0, 0.0, 0.0, 0.2, 0.2),
+                corners(0, Other::Body(1), 0.0, 0.0, 0.2, 0.15, 0.15),
+            ]
+            .concat(),
+        }
+    }
+
     fn newtons(m: &Model, target: usize, d: [f64; 3]) -> f64 {
         effort(m, target, d, 1000.0).unwrap().newtons.unwrap()
     }
@@ -402,6 +424,47 @@ mod tests {
                 "case {case}: {fallbacks} of 64 left to clarabel"
             );
             assert_eq!(slow.solves_by_method(), (0, 0), "case {case}");
+        }
+    }
+
+    #[test]
+    fn relaxed_the_structured_solver_agrees_with_clarabel() {
+        // A pile that cannot stand, pulled at either body, and a body nothing holds up.
+        let floating = Model {
+            bodies: single().bodies,
+            contacts: Vec::new(),
+        };
+        let cases = [(overhanging(), 0), (overhanging(), 1), (floating, 0)];
+        for (case, (model, target)) in cases.into_iter().enumerate() {
+            let mut fast = Problem::new(&model, target, Rows::ForceTorque, None, 1000.0).unwrap();
+            let mut slow = Problem::new(&model, target, Rows::ForceTorque, None, 1000.0).unwrap();
+            slow.clarabel_only();
+            assert!(fast.relaxed() && slow.relaxed(), "case {case}");
+            assert_eq!(fast.unbalanced_at_rest(), Some(0), "case {case}");
+            for d in manifold::fibonacci(64) {
+                let (a, b) = (fast.along(d).unwrap().effort, slow.along(d).unwrap().effort);
+                match (a.newtons, b.newtons) {
+                    // To a millinewton where the effort is near zero.
+                    (Some(x), Some(y)) => assert!(
+                        (x - y).abs() <= 1e-4 * y + 1e-3,
+                        "case {case} along {d:?}: {x} N structured, {y} N clarabel"
+                    ),
+                    (x, y) => assert_eq!(x.is_none(), y.is_none(), "case {case} along {d:?}"),
+                }
+                assert!(a.relaxed && b.relaxed);
+                assert!(
+                    (a.slack - b.slack).abs() <= 1e-4 * b.slack.max(1.0),
+                    "case {case} along {d:?}: slack {} structured, {} clarabel",
+                    a.slack,
+                    b.slack
+                );
+                assert_eq!(a.unbalanced, b.unbalanced, "case {case} along {d:?}");
+            }
+            let (structured, fallbacks) = fast.solves_by_method();
+            assert!(
+                structured >= 58,
+                "case {case}: {fallbacks} of 64 left to clarabel"
+            );
         }
     }
 
@@ -774,25 +837,7 @@ mod tests {
 
     #[test]
     fn a_neighbour_that_cannot_stand_is_held_and_presses_with_at_most_its_weight() {
-        // Body 0: a 5 kg box whose centre (x = 0.3) is beyond where it rests on body 1 (x
-        // within ±0.15), the 10 kg box on the ground: it cannot stand as modelled.
-        let m = Model {
-            bodies: vec![
-                Body {
-                    mass_kg: 5.0,
-                    centre_of_mass: [0.3, 0.0, 0.275],
-                },
-                Body {
-                    mass_kg: 10.0,
-                    centre_of_mass: [0.0, 0.0, 0.1],
-                },
-            ],
-            contacts: [
-                corners(1, Other::Fixed, 0.0, 0.0, 0.0, 0.2, 0.2),
-                corners(0, Other::Body(1), 0.0, 0.0, 0.2, 0.15, 0.15),
-            ]
-            .concat(),
-        };
+        let m = overhanging();
         let exact = MassIntervals::exact(&m);
         let along = [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]];
         let a = assess(&m, 1, &exact, None, &along, &params()).unwrap();

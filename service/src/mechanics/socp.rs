@@ -1,7 +1,8 @@
 //! The per-direction SOCP of MECHANICS.md, built once per object and re-aimed by changing
 //! only its λ column. The structured method (`ipm`) solves it where it applies; clarabel
 //! (`update_A`, presolve off, built only when first needed) where it does not, where the
-//! structured method does not converge, and to tell a pile that cannot stand.
+//! structured method does not converge, and to tell a pile that cannot stand when the
+//! structured method's relaxed solve does not ([`CANNOT_STAND`]).
 //!
 //! ```text
 //! max λ  s.t.  Σ_k G_ik f_k + [i = T] λ w_d = (0, 0, m_i g, 0, 0, 0)   for every body i
@@ -49,6 +50,12 @@ impl Rows {
 /// effort, when a pile that cannot stand is relaxed: large, so slack is spent only where
 /// the pile cannot otherwise stand, never to raise the effort.
 pub const SLACK_COST: f64 = 1000.0;
+
+/// A pile whose least slack to stand without a pull, by the structured method, is above
+/// this share of its weight cannot stand. It stops within 5e-5 of the objective, whose
+/// slack costs [`SLACK_COST`] per unit, so the slack it finds for a pile that stands is
+/// far below; clarabel's infeasibility test decides below the threshold.
+const CANNOT_STAND: f64 = 1e-4;
 
 /// λ within this share of the cap is at the cap: the structured method stops within 5e-5
 /// of the optimum.
@@ -191,13 +198,24 @@ impl Problem {
                 return Ok(problem);
             }
         }
-        let first = problem.solve([0.0; 3]);
-        match first {
+        // The pile cannot stand as modelled: relax it, say so, never answer silently. The
+        // structured method tells a pile that needs clearly more than no slack to stand,
+        // and the body that needs the most; clarabel's infeasibility test tells the rest.
+        let mut relaxed = Self::build(model, target, rows, at, cap_n, Some(SLACK_COST))?;
+        let weight_n: f64 = model.bodies.iter().map(|b| b.mass_kg * G).sum();
+        if let Some(s) = &mut relaxed.structured {
+            s.set_column(&zero);
+            if let Ok(sol) = s.solve()
+                && let Some(slack) = sol.slack
+                && slack.total > CANNOT_STAND * weight_n.max(1.0)
+            {
+                relaxed.unbalanced_at_rest = Some(slack.most);
+                return Ok(relaxed);
+            }
+        }
+        match problem.solve([0.0; 3]) {
             Ok(_) => Ok(problem),
             Err(MechanicsError::CannotStand(_)) => {
-                // The pile cannot stand as modelled: relax it, say so, never answer
-                // silently.
-                let mut relaxed = Self::build(model, target, rows, at, cap_n, Some(SLACK_COST))?;
                 relaxed.unbalanced_at_rest = relaxed
                     .solve([0.0; 3])
                     .ok()
@@ -374,19 +392,18 @@ impl Problem {
         if let Some(cost) = relax {
             q[slack0..].fill(cost);
         }
-        let structured = (relax.is_none()
-            && nb <= ipm::MAX_BODIES
-            && model.contacts.iter().all(|c| c.mu > 1e-6))
-        .then(|| {
-            Structured::new(
-                per_body,
-                nb,
-                target,
-                columns,
-                cap_n,
-                b[..equilibrium].to_vec(),
-            )
-        });
+        let structured = (nb <= ipm::MAX_BODIES && model.contacts.iter().all(|c| c.mu > 1e-6))
+            .then(|| {
+                Structured::new(
+                    per_body,
+                    nb,
+                    target,
+                    columns,
+                    cap_n,
+                    b[..equilibrium].to_vec(),
+                    relax,
+                )
+            });
         Ok(Self {
             solver: None,
             pending: (a, q, cones),
@@ -475,9 +492,9 @@ impl Problem {
                     self.fast_iterations += sol.iterations;
                     let effort = Effort {
                         newtons: None,
-                        relaxed: false,
-                        slack: 0.0,
-                        unbalanced: None,
+                        relaxed: self.relaxed,
+                        slack: sol.slack.map_or(0.0, |s| s.total),
+                        unbalanced: sol.slack.map(|s| s.most),
                     };
                     return Ok(self.hit(d, sol.lambda, &sol.target_duals, effort));
                 }
