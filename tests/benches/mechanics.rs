@@ -1,6 +1,7 @@
 //! Mechanics benchmark: the exact least effort of one object (Fibonacci samples plus
-//! refinement, the mass interval and nothing else) with 3, 6 and 12 contact points, and
-//! of every object of a 30-object pile, on one core.
+//! refinement, the mass interval and nothing else) with 3, 6 and 12 contact points (and
+//! with 12 when a neighbour cannot stand, relaxed or held), and of every object of a
+//! 30-object pile, on one core.
 //!
 //!     cargo bench -p stiction-tests --bench mechanics
 //!     (options after `--`: --repeat R timed runs per case, default 5)
@@ -25,7 +26,7 @@ use stiction_service::mechanics::{
     self, MassIntervals, MechanicsParams, Method, SearchParams, Solver,
 };
 use stiction_service::pile;
-use stiction_tests::mechanics_eval::{bench_models, wall};
+use stiction_tests::mechanics_eval::{bench_models, overhanging, wall};
 
 /// `run` timed `repeat` times, ms, fastest first.
 fn timed(repeat: usize, mut run: impl FnMut()) -> Vec<f64> {
@@ -63,7 +64,7 @@ fn main() {
         params.search.samples
     );
     println!(
-        "{:>28} | {:>6} {:>8} | {:>8} {:>8} {:>8} | {:>8} {:>6} | {:>7}",
+        "{:>34} | {:>6} {:>8} | {:>8} {:>8} {:>8} | {:>8} {:>6} | {:>7}",
         "case", "bodies", "contacts", "median", "min", "max", "clarabel", "ratio", "solves"
     );
     let time = |label: &str,
@@ -76,7 +77,7 @@ fn main() {
             let mut solves = 0;
             for &t in targets {
                 let a = mechanics::assess(model, t, &masses, None, &[], params)
-                    .expect("the bench models stand");
+                    .expect("the bench models are valid");
                 solves += a.manifold.solves;
             }
             solves
@@ -95,7 +96,7 @@ fn main() {
         });
         let (median, base_median) = (ms[ms.len() / 2], base[base.len() / 2]);
         println!(
-            "{label:>28} | {:>6} {:>8} | {:>8.3} {:>8.3} {:>8.3} | {:>8.3} {:>6.2} | {:>7}",
+            "{label:>34} | {:>6} {:>8} | {:>8.3} {:>8.3} {:>8.3} | {:>8.3} {:>6.2} | {:>7}",
             model.bodies.len(),
             contacts,
             median,
@@ -113,6 +114,21 @@ fn main() {
             &[0],
             contacts,
             &params,
+        );
+    }
+    // A neighbour that cannot stand: the neighbourhood relaxed, or the neighbour held.
+    let overhanging = overhanging();
+    for hold_unbalanced in [false, true] {
+        let label = if hold_unbalanced { "held" } else { "relaxed" };
+        time(
+            &format!("one object, 12 contacts, {label}"),
+            &overhanging,
+            &[0],
+            12,
+            &MechanicsParams {
+                hold_unbalanced,
+                ..params
+            },
         );
     }
     let pile = wall(3, 10);

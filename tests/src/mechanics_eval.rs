@@ -202,6 +202,14 @@ pub fn bench_models() -> Vec<(usize, Model)> {
     vec![(3, tripod), (6, beside), (12, surrounded)]
 }
 
+/// The bench's 12-contact model with its top box's centre moved to x = 0.3, beyond where it
+/// rests on the box below (x within ±0.15): it cannot stand as modelled.
+pub fn overhanging() -> Model {
+    let (_, mut model) = bench_models().pop().expect("three models");
+    model.bodies[2].centre_of_mass[0] = 0.3;
+    model
+}
+
 /// A dry-stone wall of `layers` × `per_layer` 8 kg boxes, 0.3 × 0.3 × 0.2 m, each layer
 /// shifted 0.1 m from the one below, every box touching its neighbours in the row (four
 /// points on the shared face) and resting on the boxes below it (four points per
