@@ -886,26 +886,6 @@ impl Work {
     }
 }
 
-/// Σ aᵢ bᵢ over the shorter, in four running sums (one, in order, would keep the
-/// compiler from using vector instructions).
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let n = a.len().min(b.len());
-    let (a, b) = (a[..n].chunks_exact(4), b[..n].chunks_exact(4));
-    let tail: f64 = a
-        .remainder()
-        .iter()
-        .zip(b.remainder())
-        .map(|(x, y)| x * y)
-        .sum();
-    let mut sums = [0.0; 4];
-    for (x, y) in a.zip(b) {
-        for j in 0..4 {
-            sums[j] += x[j] * y[j];
-        }
-    }
-    (sums[0] + sums[1]) + (sums[2] + sums[3]) + tail
-}
-
 /// The three block right-hand sides of a reduced solve, and its three outputs.
 type Rhs<'a> = (&'a Primal, &'a [f64], &'a Cone);
 type Out<'a> = (&'a mut Primal, &'a mut [f64], &'a mut Cone);
@@ -988,6 +968,7 @@ impl Kkt {
             s[r * n + r] += pair[0] * pair[0] + pair[1] * pair[1];
         }
         // In-place Cholesky, lower, row by row (the dot products run over contiguous rows).
+        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
         for j in 0..n {
             let (done, below) = s.split_at_mut((j + 1) * n);
             let row_j = &mut done[j * n..j * n + j + 1];
@@ -1005,21 +986,22 @@ impl Kkt {
         Ok(())
     }
 
-    /// b ← S⁻¹ b: L y = b by rows, then Lᵀ x = y by the columns of Lᵀ (the rows of L), so
-    /// that both run over contiguous memory.
+    /// b ← S⁻¹ b.
     fn s_solve(&self, b: &mut [f64]) {
         let (n, l) = (self.n, &self.chol);
         for i in 0..n {
-            let row = &l[i * n..i * n + i + 1];
-            b[i] = (b[i] - dot(&row[..i], &b[..i])) / row[i];
+            let mut v = b[i];
+            for k in 0..i {
+                v -= l[i * n + k] * b[k];
+            }
+            b[i] = v / l[i * n + i];
         }
         for i in (0..n).rev() {
-            let row = &l[i * n..i * n + i + 1];
-            let x = b[i] / row[i];
-            b[i] = x;
-            for (v, &lik) in b[..i].iter_mut().zip(&row[..i]) {
-                *v -= lik * x;
+            let mut v = b[i];
+            for k in i + 1..n {
+                v -= l[k * n + i] * b[k];
             }
+            b[i] = v / l[i * n + i];
         }
     }
 
