@@ -232,9 +232,15 @@ fn frames_that_cannot_be_modelled_are_counted_and_named_and_the_daemon_carries_o
     assert_eq!(status, ResponseStatus::NoModel);
     assert!(message.contains("support plane"), "{message}");
     // Still answering, and every frame taken in (the last may still be on its way when
-    // the refusal comes: the first two frames fused made it).
-    let s = daemon.status_when(Duration::from_secs(10), |s| s.frames_accepted >= 4);
-    assert_eq!(s.frames_accepted, 4, "{s:?}");
+    // the refusal comes: the first two frames fused made it). On a loaded machine a frame
+    // can be superseded by the next before the model worker takes it (latest wins): it is
+    // then counted dropped, never lost or rejected.
+    let s = daemon.status_when(Duration::from_secs(10), |s| {
+        s.frames_received >= 4 && s.frames_accepted + s.frames_dropped >= 4
+    });
+    assert_eq!(s.frames_received, 4, "{s:?}");
+    assert_eq!(s.frames_accepted + s.frames_dropped, 4, "{s:?}");
+    assert!(s.frames_rejected.iter().all(|r| r.1 == 0), "{s:?}");
     assert_eq!(s.model_version, 0);
 }
 
