@@ -34,8 +34,9 @@ impl ModelKind {
 #[serde(rename_all = "lowercase")]
 pub enum Solver {
     /// The interior-point method specialised to these problems where it applies (a
-    /// neighbourhood of at most 24 bodies that stands, every contact with friction), clarabel
-    /// elsewhere and wherever it does not converge. The efforts agree with clarabel's to 3e-5.
+    /// neighbourhood of at most 24 bodies, every contact with friction, standing or relaxed),
+    /// clarabel elsewhere and wherever it does not converge. The efforts agree with
+    /// clarabel's to 3e-5 (relaxed, to 1e-4 or a millinewton).
     Structured,
     /// clarabel for every problem.
     Clarabel,
