@@ -120,15 +120,30 @@ fn main() {
     let overhanging = overhanging();
     for hold_unbalanced in [false, true] {
         let label = if hold_unbalanced { "held" } else { "relaxed" };
+        let p = MechanicsParams {
+            hold_unbalanced,
+            ..params
+        };
+        let a = mechanics::assess(
+            &overhanging,
+            0,
+            &MassIntervals::exact(&overhanging),
+            None,
+            &[],
+            &p,
+        )
+        .expect("the bench models are valid");
+        assert_eq!(
+            (a.relaxed, a.held.is_empty()),
+            (!hold_unbalanced, !hold_unbalanced),
+            "the {label} case: {a:?}"
+        );
         time(
             &format!("one object, 12 contacts, {label}"),
             &overhanging,
             &[0],
             12,
-            &MechanicsParams {
-                hold_unbalanced,
-                ..params
-            },
+            &p,
         );
     }
     let pile = wall(3, 10);

@@ -95,6 +95,25 @@ pub struct Slack {
     pub most: usize,
 }
 
+impl Slack {
+    /// The slack of `pairs`, (σ⁺, σ⁻) per equilibrium row in row order, `per` rows a body
+    /// (negative values count as none); `None` without slack variables.
+    pub fn of(pairs: &[f64], per: usize) -> Option<Self> {
+        let per_body = pairs
+            .chunks(2 * per)
+            .map(|c| c.iter().map(|v| v.max(0.0)).sum::<f64>());
+        let (mut total, mut most) = (0.0, None);
+        for (i, v) in per_body.enumerate() {
+            total += v;
+            // The last of equals.
+            if most.is_none_or(|(_, m)| v >= m) {
+                most = Some((i, v));
+            }
+        }
+        most.map(|(most, _)| Self { total, most })
+    }
+}
+
 /// Why there is no solution here (the caller solves with clarabel).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Failure {
@@ -469,27 +488,6 @@ impl Structured {
         self.bounded.len() + self.slacks()
     }
 
-    /// The slack spent at `x`, per body (negative iterates count as none).
-    fn slack_of(&self, x: &Primal) -> Option<Slack> {
-        self.slack_cost?;
-        let per_body = x
-            .slack
-            .chunks_exact(2 * self.per)
-            .map(|c| c.iter().map(|v| v.max(0.0)).sum::<f64>());
-        let (mut total, mut most) = (0.0, (0, f64::NEG_INFINITY));
-        for (i, v) in per_body.enumerate() {
-            total += v;
-            // The last of equals, as clarabel's answer picks it.
-            if v >= most.1 {
-                most = (i, v);
-            }
-        }
-        Some(Slack {
-            total,
-            most: most.0,
-        })
-    }
-
     /// Aims the pull: the λ column on the target's rows.
     pub fn set_column(&mut self, column: &[f64]) {
         self.column = [0.0; 6];
@@ -684,7 +682,8 @@ impl Structured {
                 (ry.iter().map(|v| v * v).sum::<f64>().sqrt() / g_norm).max(rz.norm() / h_norm);
             let dual = rx.norm();
             // The objective's size: λ, and the slack's cost when relaxed.
-            let spent = self.slack_of(x).map_or(0.0, |s| cost * s.total);
+            let slack = Slack::of(&x.slack, self.per);
+            let spent = slack.map_or(0.0, |s| cost * s.total);
             let size = (x.lambda.abs() + spent).max(1.0);
             let met = |t: f64| {
                 primal <= t * PRIMAL_TOLERANCE
@@ -699,7 +698,7 @@ impl Structured {
                     lambda: x.lambda,
                     target_duals,
                     iterations: iteration,
-                    slack: self.slack_of(x),
+                    slack,
                 };
                 if met(1.0) {
                     return Ok(solution);
@@ -944,7 +943,6 @@ impl Kkt {
         };
         let col = SMatrix::<f64, 6, 1>::from_column_slice(&p.column);
         add(p.target, p.target, &(col * col.transpose() / self.h_lambda));
-
         for (c, hi) in p.contacts.iter().zip(&self.h_inv) {
             let ma = c.on_a * hi;
             add(c.a, c.a, &(ma * c.on_a.transpose()));

@@ -25,7 +25,7 @@ use clarabel::solver::{
 };
 use nalgebra::Vector3;
 
-use super::ipm::{self, ContactColumns, Structured};
+use super::ipm::{self, ContactColumns, Slack, Structured};
 use super::{Effort, G, MechanicsError, Model, Other};
 
 /// Which equilibrium rows each body keeps.
@@ -542,21 +542,12 @@ impl Problem {
         let solution = &self.solver.as_ref().expect("solved above").solution;
         let x = &solution.x;
         let lambda = x[0];
-        // Per body: its rows × (σ⁺, σ⁻).
-        let per_body: Vec<f64> = x[self.slack0..]
-            .chunks(2 * self.per_body)
-            .map(|c| c.iter().map(|v| v.max(0.0)).sum())
-            .collect();
-        let unbalanced = per_body
-            .iter()
-            .enumerate()
-            .max_by(|a, b| a.1.total_cmp(b.1))
-            .map(|(i, _)| i);
+        let slack = Slack::of(&x[self.slack0..], self.per_body);
         let effort = Effort {
             newtons: None,
             relaxed: self.relaxed,
-            slack: per_body.iter().sum(),
-            unbalanced,
+            slack: slack.map_or(0.0, |s| s.total),
+            unbalanced: slack.map(|s| s.most),
         };
         let z = &solution.z[self.target_row0..self.target_row0 + self.lambda_rows];
         Ok(self.hit(d, lambda, z, effort))
