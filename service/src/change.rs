@@ -323,6 +323,104 @@ mod tests {
         }
     }
 
+    /// [`compare`]'s tiles, counted pixel by pixel.
+    fn counted_one_by_one(
+        d: &Depths,
+        noise: &NoiseModel,
+        p: &ChangeParams,
+    ) -> (usize, Vec<(usize, usize)>, Vec<(usize, usize)>) {
+        let t = p.tile_px;
+        let (cols, rows) = (d.width.div_ceil(t), (d.frame.len() / d.width).div_ceil(t));
+        let sigma = noise.sigma_m(1.0, d.fx) as f32;
+        let k = (noise.sigma_m(1.0, d.fx) * p.sigmas) as f32;
+        let mut tiles = vec![(0u32, 0u32, 0i32); cols * rows];
+        for (i, (&raw, &z)) in d.frame.iter().zip(d.model_m).enumerate() {
+            if raw == 0 || !(z > 0.0) {
+                continue;
+            }
+            let tile = &mut tiles[(i / d.width) / t * cols + (i % d.width) / t];
+            let signed = raw as f32 * d.depth_scale_m - z;
+            tile.0 += 1;
+            if signed.abs() > (k * (z * z)).max(p.min_m as f32) {
+                tile.1 += 1;
+            }
+            if signed > sigma * (z * z) {
+                tile.2 += 1;
+            } else if signed < -sigma * (z * z) {
+                tile.2 -= 1;
+            }
+        }
+        let (mut judged, mut changed, mut moved) = (0, vec![], vec![]);
+        for (i, &(n, d, shift)) in tiles.iter().enumerate() {
+            if (n as usize) < p.min_pixels {
+                continue;
+            }
+            judged += 1;
+            if d as f64 >= p.tile_fraction * n as f64 {
+                changed.push((i % cols, i / cols));
+            } else if shift.unsigned_abs() as f64 >= p.shift_share * n as f64 {
+                moved.push((i % cols, i / cols));
+                changed.push((i % cols, i / cols));
+            }
+        }
+        (judged, changed, moved)
+    }
+
+    #[test]
+    fn tiles_are_counted_as_pixel_by_pixel_for_any_tile_size() {
+        let (model, frame) = fixture();
+        // Holes in both images, noise of up to ±3 σ, and objects moved by 2 and 10 cm.
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let noise = NoiseModel::default();
+        let sigma = noise.sigma_m(1.5, 400.0);
+        let model: Vec<f32> = model
+            .iter()
+            .map(|&z| if next() < 0.05 { f32::NAN } else { z })
+            .collect();
+        let frame: Vec<u16> = frame
+            .iter()
+            .enumerate()
+            .map(|(i, &raw)| {
+                let (u, v) = (i % 64, i / 64);
+                let moved = match (u, v) {
+                    (5..=20, 3..=17) => 0.1,
+                    (33..=58, 25..=40) => -0.02,
+                    _ => 0.0,
+                };
+                let z = raw as f64 / 1000.0 + moved + (next() * 6.0 - 3.0) * sigma;
+                if next() < 0.08 {
+                    0
+                } else {
+                    (z * 1000.0).round() as u16
+                }
+            })
+            .collect();
+        for tile_px in [4, 7, 8, 13, 16, 24, 64] {
+            let p = ChangeParams {
+                tile_px,
+                min_pixels: (tile_px * tile_px / 8).max(1),
+                ..Default::default()
+            };
+            let c = compare(&depths(&model, &frame), &noise, &p);
+            let (judged, changed, moved) = counted_one_by_one(&depths(&model, &frame), &noise, &p);
+            assert_eq!(
+                (c.judged, &c.changed, &c.moved),
+                (judged, &changed, &moved),
+                "tile {tile_px}"
+            );
+            // Small tiles see the moved objects; one tile over the whole image may not.
+            if tile_px <= 16 {
+                assert!(!c.changed.is_empty(), "tile {tile_px}: {c:?}");
+            }
+        }
+    }
+
     #[test]
     fn an_unchanged_frame_changes_no_tile_and_a_moved_object_its_own() {
         let (model, mut frame) = fixture();
