@@ -9,6 +9,11 @@
 //! default camera's pose). 1280×720 is the same camera with the same field of view: the
 //! focal length and principal point scale with the width. Each stage's figure is the median
 //! over every run of every pile; the total is the median of the runs' totals.
+//!
+//! Then, when it is built (`tests/lccp/build`, which needs cmake and Debian's `libpcl-dev`),
+//! PCL's supervoxels + LCCP, the seed paper's segmentation, at its example's parameters on
+//! the same 848×480 clouds (the object candidates), in the same run: its time against
+//! stiction's whole analysis and against the stages it stands for (normals, segmentation).
 
 use std::time::Duration;
 
@@ -52,6 +57,9 @@ struct Times {
     stages: Vec<(&'static str, Vec<f64>)>,
     totals: Vec<f64>,
     objects: Vec<usize>,
+    /// Per pile: its seed, the median total and the median of normals + segmentation (the
+    /// stages LCCP stands for), ms, and its last analysis.
+    piles: Vec<(u64, f64, f64, perception::Analysis)>,
 }
 
 fn measure(width: u32, height: u32, piles: u64, repeat: usize) -> Times {
@@ -62,6 +70,7 @@ fn measure(width: u32, height: u32, piles: u64, repeat: usize) -> Times {
         stages: Vec::new(),
         totals: Vec::new(),
         objects: Vec::new(),
+        piles: Vec::new(),
     };
     for seed in 1..=piles {
         let pile = stiction_sim::pile::generate(&catalogue, seed, 10).expect("the pile settles");
@@ -78,11 +87,20 @@ fn measure(width: u32, height: u32, piles: u64, repeat: usize) -> Times {
         );
         let rays = RayTable::new(&header.intrinsics, width, height).expect("pinhole rays");
         let run = || perception::analyze(&[&depth], &header, &rays, &params).expect("analysis");
-        run();
+        let mut last = run();
+        let (mut totals, mut segmenting) = (Vec::new(), Vec::new());
         for _ in 0..repeat {
             let a = run();
             let total: Duration = a.timings.iter().map(|t| t.1).sum();
             times.totals.push(total.as_secs_f64() * 1e3);
+            totals.push(total.as_secs_f64() * 1e3);
+            let seg: Duration = a
+                .timings
+                .iter()
+                .filter(|t| matches!(t.0, "normals" | "segment"))
+                .map(|t| t.1)
+                .sum();
+            segmenting.push(seg.as_secs_f64() * 1e3);
             times.objects.push(a.objects.len());
             for (name, d) in &a.timings {
                 match times.stages.iter_mut().find(|s| s.0 == *name) {
@@ -90,9 +108,65 @@ fn measure(width: u32, height: u32, piles: u64, repeat: usize) -> Times {
                     None => times.stages.push((name, vec![d.as_secs_f64() * 1e3])),
                 }
             }
+            last = a;
         }
+        times
+            .piles
+            .push((seed, median(totals), median(segmenting), last));
     }
     times
+}
+
+/// PCL's supervoxels + LCCP on the cloud of each pile's last analysis (its object
+/// candidates), `repeat` times, against stiction's times of the same piles.
+fn against_lccp(times: &Times, repeat: usize) {
+    let Some(lccp) = stiction_tests::lccp::Lccp::find() else {
+        println!(
+            "PCL's supervoxels + LCCP: not built (tests/lccp/build, with cmake and libpcl-dev; \
+             or STICTION_LCCP=path): not compared"
+        );
+        return;
+    };
+    let workspace = PerceptionParams::default().workspace;
+    println!(
+        "PCL's supervoxels + LCCP (its example's parameters) on the same clouds, {repeat} runs; ms"
+    );
+    println!(
+        "{:>5} {:>7} {:>8} | {:>11} {:>8} | {:>9} {:>9} | {:>10} {:>10}",
+        "seed",
+        "points",
+        "segments",
+        "supervoxels",
+        "LCCP",
+        "stiction",
+        "its seg",
+        "LCCP/all",
+        "LCCP/seg"
+    );
+    let (mut to_all, mut to_seg) = (Vec::new(), Vec::new());
+    for (seed, total, seg, analysis) in &times.piles {
+        let runs: Vec<_> = (0..repeat)
+            .map(|_| lccp.segment(analysis, &workspace).expect("LCCP runs"))
+            .collect();
+        let sv = median(runs.iter().map(|r| r.supervoxels_ms).collect());
+        let lc = median(runs.iter().map(|r| r.lccp_ms).collect());
+        let both = median(runs.iter().map(|r| r.total_ms()).collect());
+        println!(
+            "{seed:>5} {:>7} {:>8} | {sv:>11.1} {lc:>8.1} | {total:>9.1} {seg:>9.1} | {:>10.1} {:>10.1}",
+            runs[0].points,
+            runs[0].segments,
+            both / total,
+            both / seg
+        );
+        to_all.push(both / total);
+        to_seg.push(both / seg);
+    }
+    println!(
+        "LCCP takes {:.1} times stiction's whole analysis and {:.1} times its normals and \
+         segmentation (medians over the piles)",
+        median(to_all),
+        median(to_seg)
+    );
 }
 
 fn main() {
@@ -152,4 +226,6 @@ fn main() {
         total / BUDGET_30_MS,
         total / BUDGET_90_MS
     );
+    println!();
+    against_lccp(&results[0], repeat.min(3));
 }

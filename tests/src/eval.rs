@@ -44,6 +44,8 @@ pub struct Evaluated {
     pub fused: Analysis,
     /// The true labels.
     pub labels: Vec<u16>,
+    /// The true depth, m (0 = no hit).
+    pub true_depth_m: Vec<f64>,
     /// Each object's kind, by id.
     pub kinds: std::collections::HashMap<u16, String>,
     /// Each object's true mass (kg) and its material's density (kg/m³), by id.
@@ -344,6 +346,7 @@ pub fn scene(
         single,
         fused,
         labels: clean.labels,
+        true_depth_m: clean.depth_m,
         kinds: scene
             .bodies
             .iter()

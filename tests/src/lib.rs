@@ -11,6 +11,7 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 pub mod eval;
+pub mod lccp;
 pub mod mechanics_eval;
 pub mod region_eval;
 pub mod score;

@@ -187,6 +187,18 @@ enum Command {
         #[arg(long, default_value_t = 3)]
         weighed: usize,
     },
+    /// PCL's supervoxels + LCCP (the seed paper's segmentation; build it with
+    /// tests/lccp/build) against stiction's segmentation, on the same single-frame cloud:
+    /// objects found and time.
+    Lccp {
+        #[command(flatten)]
+        set: PileSet,
+        /// LCCP's parameters instead of PCL's example's (0.0075,0.03,10,0.1,0,0):
+        /// voxel_m,seed_m,concavity_deg,smoothness,min_segment,sanity (the least segment in
+        /// supervoxels, the sanity criterion 1 or 0).
+        #[arg(long, value_delimiter = ',')]
+        lccp: Option<Vec<f64>>,
+    },
     /// Segmentation against the simulator's labels, single frames and fused frames.
     Perception {
         #[command(flatten)]
@@ -305,6 +317,29 @@ fn main() -> ExitCode {
             frames,
             config,
         } => motion(&set, &degrees, frames, &daemon_config(frames, &config)),
+        Command::Lccp { set, lccp } => {
+            let Some(mut tool) = stiction_tests::lccp::Lccp::find() else {
+                eprintln!(
+                    "the LCCP command is not built: run tests/lccp/build (needs cmake and \
+                     libpcl-dev), or point STICTION_LCCP at it"
+                );
+                return ExitCode::from(2);
+            };
+            tool.params = match lccp.as_deref() {
+                None => None,
+                Some(&[voxel, seed, concavity, smoothness, min_segment, sanity]) => {
+                    Some([voxel, seed, concavity, smoothness, min_segment, sanity])
+                }
+                Some(other) => {
+                    eprintln!(
+                        "--lccp: want voxel_m,seed_m,concavity_deg,smoothness,min_segment,sanity, \
+                         got {other:?}"
+                    );
+                    return ExitCode::from(2);
+                }
+            };
+            lccp_against_ours(&set, &tool)
+        }
         Command::Perception {
             set,
             frames,
@@ -326,6 +361,162 @@ fn main() -> ExitCode {
             )
         }
     }
+}
+
+fn lccp_against_ours(set: &PileSet, tool: &stiction_tests::lccp::Lccp) -> ExitCode {
+    let catalogue = Catalogue::builtin();
+    let params = PerceptionParams::default();
+    let camera = stiction_sim::output::default_camera();
+    println!(
+        "PCL supervoxels + LCCP ({}) against stiction, one frame of D435 noise, the same cloud \
+         (the object candidates); objects matched by label IoU >= 0.5\n",
+        tool.params.map_or("PCL's example's parameters".to_string(), |p| format!(
+            "voxel {} m, seed {} m, concavity {}°, smoothness {}, least segment {} supervoxels, \
+             sanity criterion {}",
+            p[0],
+            p[1],
+            p[2],
+            p[3],
+            p[4],
+            if p[5] == 1.0 { "on" } else { "off" }
+        ))
+    );
+    println!(
+        "{:>5} | {:>6} {:>6} {:>6} | {:>5} {:>4} {:>6} | {:>5} {:>4} {:>6} | {:>5} {:>4} {:>6} | {:>8} {:>8} {:>8} | {:>6} {:>6}",
+        "",
+        "",
+        "",
+        "",
+        "LCCP",
+        "",
+        "",
+        "LCCP",
+        "large",
+        "",
+        "ours",
+        "",
+        "",
+        "LCCP",
+        "ours",
+        "ours",
+        "ratio",
+        "ratio"
+    );
+    println!(
+        "{:>5} | {:>6} {:>6} {:>6} | {:>5} {:>4} {:>6} | {:>5} {:>4} {:>6} | {:>5} {:>4} {:>6} | {:>8} {:>8} {:>8} | {:>6} {:>6}",
+        "seed",
+        "points",
+        "svox",
+        "segs",
+        "pred",
+        "tp",
+        "F1",
+        "pred",
+        "tp",
+        "F1",
+        "pred",
+        "tp",
+        "F1",
+        "ms",
+        "seg ms",
+        "all ms",
+        "seg",
+        "all"
+    );
+    let (mut theirs, mut ours) = (SegmentationScore::default(), SegmentationScore::default());
+    let mut theirs_large = SegmentationScore::default();
+    let (mut their_ms, mut our_ms, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+    let mut seg_ratios = Vec::new();
+    for seed in set.first_seed..set.first_seed + set.piles {
+        let e = match eval::pile(&catalogue, seed, set.objects, 1, &params) {
+            Ok(e) => e,
+            Err(err) => {
+                println!("{seed:>5} | rejected: {err}");
+                continue;
+            }
+        };
+        let run = match tool.segment(&e.single, &params.workspace) {
+            Ok(r) => r,
+            Err(err) => {
+                eprintln!("seed {seed}: {err}");
+                return ExitCode::FAILURE;
+            }
+        };
+        let score =
+            stiction_tests::score::segmentation(&run.labels, &e.labels, &e.true_depth_m, camera.fx);
+        let kept = run.without_fragments(&e.single.depth_m, camera.fx, params.segment.min_area_m2);
+        let large =
+            stiction_tests::score::segmentation(&kept, &e.labels, &e.true_depth_m, camera.fx);
+        let mine = &e.score.single;
+        let ms: f64 = e
+            .score
+            .timings
+            .iter()
+            .map(|(_, d)| d.as_secs_f64() * 1e3)
+            .sum();
+        // The stages that do what LCCP does: normals and segmentation.
+        let seg_ms: f64 = e
+            .score
+            .timings
+            .iter()
+            .filter(|(name, _)| matches!(*name, "normals" | "segment"))
+            .map(|(_, d)| d.as_secs_f64() * 1e3)
+            .sum();
+        println!(
+            "{seed:>5} | {:>6} {:>6} {:>6} | {:>5} {:>4} {:>6.3} | {:>5} {:>4} {:>6.3} | {:>5} {:>4} {:>6.3} | {:>8.1} {:>8.1} {:>8.1} | {:>6.1} {:>6.1}",
+            run.points,
+            run.supervoxels,
+            run.segments,
+            score.predicted,
+            score.true_positives(),
+            score.f1(),
+            large.predicted,
+            large.true_positives(),
+            large.f1(),
+            mine.predicted,
+            mine.true_positives(),
+            mine.f1(),
+            run.total_ms(),
+            seg_ms,
+            ms,
+            run.total_ms() / seg_ms,
+            run.total_ms() / ms
+        );
+        theirs.add(&score);
+        theirs_large.add(&large);
+        ours.add(mine);
+        their_ms.push(run.total_ms());
+        our_ms.push(ms);
+        ratios.push(run.total_ms() / ms);
+        seg_ratios.push(run.total_ms() / seg_ms);
+    }
+    if ratios.is_empty() {
+        return ExitCode::FAILURE;
+    }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    println!(
+        "\n{} piles; LCCP: F1 {:.3}, mean IoU {:.3} (its segments of at least {} m²: F1 {:.3}, \
+         mean IoU {:.3}), median {:.1} ms (supervoxels and LCCP); \
+         stiction: F1 {:.3}, mean IoU {:.3}, median {:.1} ms (the whole analysis); LCCP's \
+         time over stiction's normals and segmentation: median {:.1}, over its whole \
+         analysis: median {:.1}",
+        ratios.len(),
+        theirs.f1(),
+        theirs.mean_iou(),
+        params.segment.min_area_m2,
+        theirs_large.f1(),
+        theirs_large.mean_iou(),
+        median(their_ms),
+        ours.f1(),
+        ours.mean_iou(),
+        median(our_ms),
+        median(seg_ratios),
+        median(ratios)
+    );
+    ExitCode::SUCCESS
 }
 
 fn perception(

@@ -454,3 +454,50 @@ fn a_changed_region_perceived_again_finds_the_objects_the_whole_frame_does_and_k
         "{same} of {outside} outside the region described as before"
     );
 }
+
+/// PCL's supervoxels + LCCP (the perception bench's and `stiction-eval lccp`'s comparison)
+/// on the stack and the log. Only where the command is built (`tests/lccp/build`, which needs
+/// libpcl-dev; `tests/run` builds it when PCL is installed): without it there is nothing to
+/// run, and the test says so and passes.
+#[test]
+fn lccp_segments_the_same_cloud_and_its_labels_come_back_to_the_pixels() {
+    let Some(lccp) = stiction_tests::lccp::Lccp::find() else {
+        eprintln!("the LCCP command is not built (tests/lccp/build): not run");
+        return;
+    };
+    let params = PerceptionParams::default();
+    let e = eval::scene(&stack_and_log(), 7, 1, &params).unwrap();
+    let run = lccp.segment(&e.single, &params.workspace).unwrap();
+    let ours = &e.single.segmentation.labels;
+    assert_eq!(run.labels.len(), ours.len());
+    use stiction_service::perception::segment::{GROUND, NONE, is_object};
+    // The ground stays the analysis's; every point LCCP was given is back in its pixel.
+    let candidates = ours
+        .iter()
+        .zip(&e.single.points)
+        .filter(|(l, p)| **l != GROUND && !p[0].is_nan() && params.workspace.contains(**p))
+        .count();
+    assert_eq!(run.points, candidates);
+    for (i, (&theirs, &mine)) in run.labels.iter().zip(ours).enumerate() {
+        assert_eq!(theirs == GROUND, mine == GROUND, "pixel {i}");
+    }
+    let labelled = run.labels.iter().filter(|&&l| is_object(l)).count();
+    assert!(
+        labelled > candidates / 2,
+        "{labelled} of {candidates} labelled"
+    );
+    let report = (
+        run.segments,
+        run.supervoxels,
+        run.supervoxels_ms,
+        run.lccp_ms,
+    );
+    assert!(
+        run.segments > 0 && run.supervoxels >= run.segments,
+        "{report:?}"
+    );
+    assert!(run.supervoxels_ms > 0.0 && run.lccp_ms > 0.0, "{report:?}");
+    // Dropping LCCP's fragments leaves only segments of at least the area, and NONE.
+    let kept = run.without_fragments(&e.single.depth_m, 400.0, 1e9);
+    assert!(kept.iter().all(|&l| l == GROUND || l == NONE));
+}
