@@ -275,9 +275,9 @@ mod tests {
             e.starts_with("test.toml: mechanics.search.tolerance"),
             "{e}"
         );
-        let e = parse("[mechanics.search]\nmax_solves = 8\n").unwrap_err();
+        let e = parse("[mechanics.search]\nmax_solves = 4\n").unwrap_err();
         assert!(
-            e.starts_with("test.toml: mechanics.search.max_solves: must be between samples (16)"),
+            e.starts_with("test.toml: mechanics.search.max_solves: must be between samples (8)"),
             "{e}"
         );
         let e = parse("[perception.contacts]\nmax_points = 2\n").unwrap_err();

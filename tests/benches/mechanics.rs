@@ -8,7 +8,8 @@
 //!
 //! Each case is solved once untimed, then R times; the table gives the median and the
 //! fastest and slowest run, the median with clarabel alone (`[mechanics] solver =
-//! "clarabel"`) in the same run and the ratio, and the solves each run needed. The models are synthetic
+//! "clarabel"`) in the same run and the ratio, the solves each run needed, and the least
+//! effort found (of the first object, for the pile). The models are synthetic
 //! boxes (see `stiction_tests::mechanics_eval::bench_models`, and a three-layer wall), so
 //! every run does the same work. The pile is timed with the default neighbourhood (2 hops)
 //! and with 1, 3 and 64 (the whole pile).
@@ -64,8 +65,17 @@ fn main() {
         params.search.samples
     );
     println!(
-        "{:>34} | {:>6} {:>8} | {:>8} {:>8} {:>8} | {:>8} {:>6} | {:>7}",
-        "case", "bodies", "contacts", "median", "min", "max", "clarabel", "ratio", "solves"
+        "{:>34} | {:>6} {:>8} | {:>8} {:>8} {:>8} | {:>8} {:>6} | {:>7} {:>8}",
+        "case",
+        "bodies",
+        "contacts",
+        "median",
+        "min",
+        "max",
+        "clarabel",
+        "ratio",
+        "solves",
+        "least N"
     );
     let time = |label: &str,
                 model: &mechanics::Model,
@@ -73,20 +83,22 @@ fn main() {
                 contacts: usize,
                 params: &MechanicsParams| {
         let masses = MassIntervals::exact(model);
+        // The solves, and the first target's least effort.
         let run = |params: &MechanicsParams| {
-            let mut solves = 0;
+            let (mut solves, mut least) = (0, None);
             for &t in targets {
                 let a = mechanics::assess(model, t, &masses, None, &[], params)
                     .expect("the bench models are valid");
                 solves += a.manifold.solves;
+                least = least.or(Some(a.manifold.minimum.newtons));
             }
-            solves
+            (solves, least.flatten())
         };
         let clarabel = MechanicsParams {
             solver: Solver::Clarabel,
             ..*params
         };
-        let solves = run(params);
+        let (solves, least) = run(params);
         run(&clarabel);
         let ms = timed(repeat, || {
             run(params);
@@ -96,7 +108,7 @@ fn main() {
         });
         let (median, base_median) = (ms[ms.len() / 2], base[base.len() / 2]);
         println!(
-            "{label:>34} | {:>6} {:>8} | {:>8.3} {:>8.3} {:>8.3} | {:>8.3} {:>6.2} | {:>7}",
+            "{label:>34} | {:>6} {:>8} | {:>8.3} {:>8.3} {:>8.3} | {:>8.3} {:>6.2} | {:>7} {:>8}",
             model.bodies.len(),
             contacts,
             median,
@@ -104,7 +116,8 @@ fn main() {
             ms[ms.len() - 1],
             base_median,
             median / base_median,
-            solves
+            solves,
+            least.map_or("-".into(), |n| format!("{n:.3}"))
         );
     };
     for (contacts, model) in bench_models() {

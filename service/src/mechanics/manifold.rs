@@ -65,7 +65,9 @@ impl std::str::FromStr for Method {
 pub struct SearchParams {
     /// The search.
     pub method: Method,
-    /// Directions on the Fibonacci sphere.
+    /// Directions on the Fibonacci sphere. The certified search adds its own where the
+    /// minimum is, so 8 do (the same least efforts as 16 on the mechanics bench's objects
+    /// and end to end, with 8 to 21 % fewer solves); the refined search wants 16 to 32.
     pub samples: usize,
     /// The refined search: the best this many samples start a refinement each.
     pub starts: usize,
@@ -83,7 +85,7 @@ impl Default for SearchParams {
     fn default() -> Self {
         Self {
             method: Method::Certified,
-            samples: 16,
+            samples: 8,
             starts: 2,
             steps: 8,
             tolerance: 0.01,
