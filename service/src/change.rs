@@ -324,18 +324,14 @@ mod tests {
     }
 
     /// [`compare`]'s tiles, counted pixel by pixel.
-    fn counted_one_by_one(
-        d: &Depths,
-        noise: &NoiseModel,
-        p: &ChangeParams,
-    ) -> (usize, Vec<(usize, usize)>, Vec<(usize, usize)>) {
+    fn counted_one_by_one(d: &Depths, noise: &NoiseModel, p: &ChangeParams) -> Change {
         let t = p.tile_px;
         let (cols, rows) = (d.width.div_ceil(t), (d.frame.len() / d.width).div_ceil(t));
         let sigma = noise.sigma_m(1.0, d.fx) as f32;
         let k = (noise.sigma_m(1.0, d.fx) * p.sigmas) as f32;
         let mut tiles = vec![(0u32, 0u32, 0i32); cols * rows];
         for (i, (&raw, &z)) in d.frame.iter().zip(d.model_m).enumerate() {
-            if raw == 0 || !(z > 0.0) {
+            if raw == 0 || z.is_nan() || z <= 0.0 {
                 continue;
             }
             let tile = &mut tiles[(i / d.width) / t * cols + (i % d.width) / t];
@@ -350,20 +346,20 @@ mod tests {
                 tile.2 -= 1;
             }
         }
-        let (mut judged, mut changed, mut moved) = (0, vec![], vec![]);
+        let mut c = Change::default();
         for (i, &(n, d, shift)) in tiles.iter().enumerate() {
             if (n as usize) < p.min_pixels {
                 continue;
             }
-            judged += 1;
+            c.judged += 1;
             if d as f64 >= p.tile_fraction * n as f64 {
-                changed.push((i % cols, i / cols));
+                c.changed.push((i % cols, i / cols));
             } else if shift.unsigned_abs() as f64 >= p.shift_share * n as f64 {
-                moved.push((i % cols, i / cols));
-                changed.push((i % cols, i / cols));
+                c.moved.push((i % cols, i / cols));
+                c.changed.push((i % cols, i / cols));
             }
         }
-        (judged, changed, moved)
+        c
     }
 
     #[test]
@@ -408,12 +404,8 @@ mod tests {
                 ..Default::default()
             };
             let c = compare(&depths(&model, &frame), &noise, &p);
-            let (judged, changed, moved) = counted_one_by_one(&depths(&model, &frame), &noise, &p);
-            assert_eq!(
-                (c.judged, &c.changed, &c.moved),
-                (judged, &changed, &moved),
-                "tile {tile_px}"
-            );
+            let expected = counted_one_by_one(&depths(&model, &frame), &noise, &p);
+            assert_eq!(c, expected, "tile {tile_px}");
             // Small tiles see the moved objects; one tile over the whole image may not.
             if tile_px <= 16 {
                 assert!(!c.changed.is_empty(), "tile {tile_px}: {c:?}");
