@@ -15,14 +15,13 @@
 //! the same 848×480 clouds (the object candidates), in the same run: its time against
 //! stiction's whole analysis and against the stages it stands for (normals, segmentation).
 
-use std::time::Duration;
-
 use rand::SeedableRng;
 use stiction_service::perception::deproject::RayTable;
 use stiction_service::perception::{self, PerceptionParams};
 use stiction_shared::FrameHeader;
 use stiction_sim::catalogue::Catalogue;
 use stiction_sim::render::{self, Camera, Noise};
+use stiction_tests::eval::stages_ms;
 
 /// Perception allocates image-sized buffers for every frame. glibc hands them back to the
 /// kernel and page-faults them in again (a quarter of a frame's analysis at 848×480,
@@ -91,16 +90,12 @@ fn measure(width: u32, height: u32, piles: u64, repeat: usize) -> Times {
         let (mut totals, mut segmenting) = (Vec::new(), Vec::new());
         for _ in 0..repeat {
             let a = run();
-            let total: Duration = a.timings.iter().map(|t| t.1).sum();
-            times.totals.push(total.as_secs_f64() * 1e3);
-            totals.push(total.as_secs_f64() * 1e3);
-            let seg: Duration = a
-                .timings
-                .iter()
-                .filter(|t| matches!(t.0, "normals" | "segment"))
-                .map(|t| t.1)
-                .sum();
-            segmenting.push(seg.as_secs_f64() * 1e3);
+            let total = stages_ms(&a.timings, |_| true);
+            times.totals.push(total);
+            totals.push(total);
+            segmenting.push(stages_ms(&a.timings, |name| {
+                matches!(name, "normals" | "segment")
+            }));
             times.objects.push(a.objects.len());
             for (name, d) in &a.timings {
                 match times.stages.iter_mut().find(|s| s.0 == *name) {

@@ -254,6 +254,15 @@ impl Evaluated {
     }
 }
 
+/// The time of an analysis's `wanted` stages, ms.
+pub fn stages_ms(timings: &[(&str, Duration)], wanted: impl Fn(&str) -> bool) -> f64 {
+    timings
+        .iter()
+        .filter(|(name, _)| wanted(name))
+        .map(|(_, d)| d.as_secs_f64() * 1e3)
+        .sum()
+}
+
 /// Generates pile `seed` of `objects` objects, renders `frames` noisy frames from the
 /// default camera, and scores the analyses of the first and of all of them.
 pub fn pile(

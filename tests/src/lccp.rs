@@ -11,8 +11,20 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use stiction_service::perception::segment::{GROUND, NONE};
+use stiction_service::perception::segment::{GROUND, NONE, is_object};
 use stiction_service::perception::{Analysis, Workspace};
+
+/// The pixels of `analysis` LCCP is given: those with a point inside `workspace` that the
+/// analysis did not call ground.
+pub fn candidates(analysis: &Analysis, workspace: &Workspace) -> Vec<usize> {
+    let labels = &analysis.segmentation.labels;
+    (0..labels.len())
+        .filter(|&i| {
+            let p = analysis.points[i];
+            labels[i] != GROUND && !p[0].is_nan() && workspace.contains(p)
+        })
+        .collect()
+}
 
 /// The LCCP command.
 #[derive(Debug, Clone)]
@@ -46,7 +58,7 @@ impl Segmented {
     pub fn without_fragments(&self, depth_m: &[f32], fx: f64, min_area_m2: f64) -> Vec<u32> {
         let mut area = std::collections::HashMap::<u32, f64>::new();
         for (&l, &z) in self.labels.iter().zip(depth_m) {
-            if l != GROUND && l != NONE && z.is_finite() {
+            if is_object(l) && z.is_finite() {
                 *area.entry(l).or_default() += (z as f64 / fx).powi(2);
             }
         }
@@ -75,20 +87,10 @@ impl Lccp {
         tool.is_file().then_some(Self { tool, params: None })
     }
 
-    /// Where it is.
-    pub fn path(&self) -> &Path {
-        &self.tool
-    }
-
     /// Segments the object candidates of `analysis` (of the frame the workspace crops).
     pub fn segment(&self, analysis: &Analysis, workspace: &Workspace) -> Result<Segmented, String> {
         let labels = &analysis.segmentation.labels;
-        let candidates: Vec<usize> = (0..labels.len())
-            .filter(|&i| {
-                let p = analysis.points[i];
-                labels[i] != GROUND && !p[0].is_nan() && workspace.contains(p)
-            })
-            .collect();
+        let candidates = candidates(analysis, workspace);
         if candidates.is_empty() {
             return Err("the analysis has no object candidates".into());
         }

@@ -363,15 +363,6 @@ fn main() -> ExitCode {
     }
 }
 
-/// The time of the `wanted` stages of an analysis, ms.
-fn stages_ms(timings: &[(&str, std::time::Duration)], wanted: impl Fn(&str) -> bool) -> f64 {
-    timings
-        .iter()
-        .filter(|(name, _)| wanted(name))
-        .map(|(_, d)| d.as_secs_f64() * 1e3)
-        .sum()
-}
-
 fn lccp_against_ours(set: &PileSet, tool: &stiction_tests::lccp::Lccp) -> ExitCode {
     let catalogue = Catalogue::builtin();
     let params = PerceptionParams::default();
@@ -457,9 +448,9 @@ fn lccp_against_ours(set: &PileSet, tool: &stiction_tests::lccp::Lccp) -> ExitCo
         let large =
             stiction_tests::score::segmentation(&kept, &e.labels, &e.true_depth_m, camera.fx);
         let mine = &e.score.single;
-        let ms = stages_ms(&e.score.timings, |_| true);
+        let ms = eval::stages_ms(&e.score.timings, |_| true);
         // The stages that do what LCCP does: normals and segmentation.
-        let seg_ms = stages_ms(&e.score.timings, |name| {
+        let seg_ms = eval::stages_ms(&e.score.timings, |name| {
             matches!(name, "normals" | "segment")
         });
         println!(
@@ -585,7 +576,7 @@ fn perception(
             }
         }
         let (s, f) = (&e.score.single, &e.score.fused);
-        let ms = stages_ms(&e.score.timings, |_| true);
+        let ms = eval::stages_ms(&e.score.timings, |_| true);
         times.push(ms);
         for &(name, d) in &e.score.timings {
             match stages.iter_mut().find(|(n, _)| *n == name) {

@@ -472,11 +472,7 @@ fn lccp_segments_the_same_cloud_and_its_labels_come_back_to_the_pixels() {
     assert_eq!(run.labels.len(), ours.len());
     use stiction_service::perception::segment::{GROUND, NONE, is_object};
     // The ground stays the analysis's; every point LCCP was given is back in its pixel.
-    let candidates = ours
-        .iter()
-        .zip(&e.single.points)
-        .filter(|(l, p)| **l != GROUND && !p[0].is_nan() && params.workspace.contains(**p))
-        .count();
+    let candidates = stiction_tests::lccp::candidates(&e.single, &params.workspace).len();
     assert_eq!(run.points, candidates);
     for (i, (&theirs, &mine)) in run.labels.iter().zip(ours).enumerate() {
         assert_eq!(theirs == GROUND, mine == GROUND, "pixel {i}");
