@@ -86,13 +86,15 @@ fn main() {
         // The solves, and the first target's least effort.
         let run = |params: &MechanicsParams| {
             let (mut solves, mut least) = (0, None);
-            for &t in targets {
+            for (k, &t) in targets.iter().enumerate() {
                 let a = mechanics::assess(model, t, &masses, None, &[], params)
                     .expect("the bench models are valid");
                 solves += a.manifold.solves;
-                least = least.or(Some(a.manifold.minimum.newtons));
+                if k == 0 {
+                    least = a.manifold.minimum.newtons;
+                }
             }
-            (solves, least.flatten())
+            (solves, least)
         };
         let clarabel = MechanicsParams {
             solver: Solver::Clarabel,
