@@ -93,6 +93,8 @@ pub struct MassCheck {
     pub inside: bool,
     /// The object's kind.
     pub kind: String,
+    /// Its true label, and the label of the segment matched to it.
+    pub labels: (u16, u32),
 }
 
 impl Evaluated {
@@ -117,6 +119,7 @@ impl Evaluated {
                     estimated_kg,
                     inside: (b0 * estimated_kg..=b1 * estimated_kg).contains(&true_kg),
                     kind: self.kinds[&id].clone(),
+                    labels: (id, label),
                 })
             })
             .collect()

@@ -216,6 +216,7 @@ impl PerceptionParams {
         }
         within("objects.grid_m", o.grid_m, 1e-3, 1.0)?;
         within("objects.hidden_widths", o.hidden_widths, 0.0, 100.0)?;
+        within("objects.slab_percentile", o.slab_percentile, 0.0, 100.0)?;
         within(
             "objects.cylinder_roundness",
             o.cylinder_roundness,

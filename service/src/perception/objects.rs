@@ -8,9 +8,15 @@
 //! An object seen down to some height is taken to reach at most `hidden_widths` times its
 //! minor width lower: its lowest seen point bounds its columns from below (a plank lying
 //! across others is about as thick as its seen edge, a block seen from straight above
-//! reaches down as far as it is wide). A column over-fills what curves away below its widest line (under a log's
-//! belly) and what is hollow, and under-fills what an object hides of itself; the interval the mass is given in is meant
-//! to cover both (see [`ObjectParams::volume_band`]).
+//! reaches down as far as it is wide). An object fitted with a cuboid is a slab, as thick
+//! everywhere as where it rests: its shortest columns (a low percentile of their lengths)
+//! are its thickness unless it is seen to be thicker (its points reaching that far below
+//! its top plane), and none of its columns is longer (a plank across two blocks is not
+//! solid down to the ground between them, nor a plank leaning on a block down to the
+//! ground under its raised end). A column over-fills what curves away below its widest
+//! line (under a log's belly) and what is hollow (a pipe, a barrier's inside, a pallet
+//! between its stringers), and under-fills what an object hides of itself; the interval
+//! the mass is given in is meant to cover both (see [`ObjectParams::volume_band`]).
 
 use nalgebra::{Matrix3, Vector3};
 use serde::Deserialize;
@@ -38,6 +44,10 @@ pub struct ObjectParams {
     /// A neighbour nearer the camera than an object's edge by more than this, m, hides
     /// the object's continuation there ([`Object::hidden`]).
     pub occluder_step_m: f64,
+    /// A cuboid is as thick as this percentile of its columns' lengths down to what is
+    /// below, or as it is seen to be if thicker (0 to 100; 100 leaves every column down to
+    /// its support).
+    pub slab_percentile: f64,
 }
 
 impl Default for ObjectParams {
@@ -49,6 +59,7 @@ impl Default for ObjectParams {
             hidden_widths: 1.0,
             cylinder_roundness: 0.25,
             occluder_step_m: 0.03,
+            slab_percentile: 2.0,
         }
     }
 }
@@ -150,8 +161,9 @@ pub struct Column {
     pub below: f64,
     /// What that surface is.
     pub below_is: Base,
-    /// Height the column ends at: `below`, or the object's lowest seen point when higher
-    /// (nothing seen there reaches lower).
+    /// Height the column ends at: `below`, or higher where the object ends first (its
+    /// lowest seen point less `hidden_widths` of its width; a slab's thickness under its
+    /// top).
     pub base: f64,
 }
 
@@ -273,8 +285,6 @@ pub fn describe(
         Some(p) => (p.x * x + p.y * y + p.z).clamp(bottom[m], top[m]),
         None => top[m],
     };
-    let mut volume = vec![0.0f64; n];
-    let mut moment = vec![Vector3::zeros(); n];
     let mut columns = Vec::with_capacity(seen_cells.len());
     for &((l, i, j), h) in &seen_cells {
         let (x, y) = (centre_of(i), centre_of(j));
@@ -285,37 +295,16 @@ pub fn describe(
             .fold((0.0, Base::Ground), |a, b| if b.0 > a.0 { b } else { a });
         let li = l as usize;
         let own = bottom[li] - params.hidden_widths * (hi[li][1] - lo[li][1]);
-        let base = below.max(own);
-        let v = (h - base).max(0.0) * cell * cell;
-        volume[l as usize] += v;
-        moment[l as usize] += Vector3::from(at_height(ground, [x, y], (h + base) / 2.0)) * v;
         columns.push(Column {
             label: l,
             xy: [x, y],
             top: h,
             below,
             below_is,
-            base,
+            base: below.max(own),
         });
     }
-    // What an object resting on another hides of it: under each of its columns that stands
-    // on another object where that object is not seen itself, the lower object's column
-    // from its top surface down to its own lower bound.
     let minor = |m: usize| hi[m][1] - lo[m][1];
-    for c in &columns {
-        let Base::Object(m) = c.below_is else {
-            continue;
-        };
-        let m = m as usize;
-        let (i, j) = (grid_index(c.xy[0]), grid_index(c.xy[1]));
-        if cells.get(m as u32, i, j).is_some() {
-            continue;
-        }
-        let base = (bottom[m] - params.hidden_widths * minor(m)).max(0.0);
-        let v = (c.below - base).max(0.0) * cell * cell;
-        volume[m] += v;
-        moment[m] += Vector3::from(at_height(ground, c.xy, (c.below + base) / 2.0)) * v;
-    }
     // Roundness: over the outer quarters of the minor axis, how far the top lies below the
     // highest point of its slice across the object (slices two cells thick along the
     // major axis), so that a box carrying another box stays flat.
@@ -352,6 +341,83 @@ pub fn describe(
             d[d.len() / 2] / (minor(l) / 2.0)
         })
         .collect();
+    // A cuboid is a slab: as thick everywhere as where it rests. Where it stands on its
+    // shortest columns (the percentile `slab_percentile` of its columns' lengths down to
+    // what is below, against noise), that is its thickness, and no column of it reaches
+    // lower (a plank across two blocks is not solid down to the ground between them).
+    // It is at least as thick as it is seen to be: how far its points reach below its top
+    // plane (the 98th percentile: a block's side seen obliquely, a plank's edge).
+    let mut depths: Vec<Vec<f32>> = vec![Vec::new(); n];
+    for (&l, p) in seg.labels.iter().zip(points) {
+        if l == NONE || l == GROUND {
+            continue;
+        }
+        if let Some(q) = planes[l as usize] {
+            let h = ground.distance(*p);
+            depths[l as usize].push((q.x * p[0] as f64 + q.y * p[1] as f64 + q.z - h) as f32);
+        }
+    }
+    let seen_depth: Vec<f64> = depths
+        .iter_mut()
+        .map(|d| {
+            if d.is_empty() {
+                return 0.0;
+            }
+            let k = (d.len() - 1) * 98 / 100;
+            (*d.select_nth_unstable_by(k, f32::total_cmp).1 as f64).max(0.0)
+        })
+        .collect();
+    let slab: Vec<Option<f64>> = (0..n)
+        .map(|l| {
+            let flat = roundness[l] <= params.cylinder_roundness;
+            let mut lengths: Vec<f64> = columns
+                .iter()
+                .filter(|c| c.label as usize == l)
+                .map(|c| c.top - c.below)
+                .collect();
+            if !flat || lengths.is_empty() {
+                return None;
+            }
+            let k = ((lengths.len() - 1) as f64 * params.slab_percentile / 100.0) as usize;
+            Some(
+                lengths
+                    .select_nth_unstable_by(k, f64::total_cmp)
+                    .1
+                    .max(seen_depth[l]),
+            )
+        })
+        .collect();
+    let mut volume = vec![0.0f64; n];
+    let mut moment = vec![Vector3::zeros(); n];
+    for c in &mut columns {
+        let li = c.label as usize;
+        if let Some(t) = slab[li] {
+            c.base = c.base.max(c.top - t);
+        }
+        let v = (c.top - c.base).max(0.0) * cell * cell;
+        volume[li] += v;
+        moment[li] += Vector3::from(at_height(ground, c.xy, (c.top + c.base) / 2.0)) * v;
+    }
+    // What an object resting on another hides of it: under each of its columns that stands
+    // on another object where that object is not seen itself, the lower object's column
+    // from its top surface down to its own lower bound.
+    for c in &columns {
+        let Base::Object(m) = c.below_is else {
+            continue;
+        };
+        let m = m as usize;
+        let (i, j) = (grid_index(c.xy[0]), grid_index(c.xy[1]));
+        if cells.get(m as u32, i, j).is_some() {
+            continue;
+        }
+        let mut base = (bottom[m] - params.hidden_widths * minor(m)).max(0.0);
+        if let Some(t) = slab[m] {
+            base = base.max(c.below - t);
+        }
+        let v = (c.below - base).max(0.0) * cell * cell;
+        volume[m] += v;
+        moment[m] += Vector3::from(at_height(ground, c.xy, (c.below + base) / 2.0)) * v;
+    }
     // In label and grid order, so that everything built from them is reproducible.
     columns.sort_by(|a, b| {
         (a.label, a.xy[0], a.xy[1])
@@ -590,6 +656,148 @@ mod tests {
             depth[y * w + 4] = 1.3;
         }
         (labels, depth)
+    }
+
+    /// Height above the ground at (x, y).
+    type Height = dyn Fn(f64, f64) -> f64;
+
+    /// Points seen from straight above over the ground z = 0 on a grid of cell centres
+    /// (1 cm): each `(label, [x0, y0, x1, y1], top)` in order, a later one covering an
+    /// earlier one; `top` gives the height at (x, y).
+    fn from_above(parts: &[(u32, [f64; 4], &Height)]) -> (Segmentation, Vec<[f32; 3]>) {
+        let mut seen: std::collections::BTreeMap<(i32, i32), (u32, f64)> = Default::default();
+        for &(l, [x0, y0, x1, y1], top) in parts {
+            for i in (x0 / 0.01).round() as i32..(x1 / 0.01).round() as i32 {
+                for j in (y0 / 0.01).round() as i32..(y1 / 0.01).round() as i32 {
+                    let (x, y) = ((i as f64 + 0.5) * 0.01, (j as f64 + 0.5) * 0.01);
+                    seen.insert((i, j), (l, top(x, y)));
+                }
+            }
+        }
+        let (labels, points) = seen
+            .iter()
+            .map(|(&(i, j), &(l, z))| {
+                let p = [(i as f64 + 0.5) * 0.01, (j as f64 + 0.5) * 0.01, z];
+                (l, p.map(|v| v as f32))
+            })
+            .unzip();
+        let count = parts.iter().map(|p| p.0).max().unwrap_or(0);
+        let n = seen.len();
+        (
+            Segmentation {
+                labels,
+                count,
+                creases: vec![false; n],
+            },
+            points,
+        )
+    }
+
+    const FLAT: Plane = Plane {
+        normal: [0.0, 0.0, 1.0],
+        offset: 0.0,
+    };
+
+    #[test]
+    fn a_plank_across_two_blocks_is_a_slab_not_solid_down_to_the_ground() {
+        // Blocks 1 and 2 (0.2 × 0.4 × 0.15 m) 0.4 m apart; plank 3 (0.8 × 0.2 × 0.025 m)
+        // across both, covering the middle of their tops.
+        let block = |_: f64, _: f64| 0.15;
+        let plank = |_: f64, _: f64| 0.175;
+        let (seg, points) = from_above(&[
+            (1, [0.0, -0.1, 0.2, 0.3], &block),
+            (2, [0.6, -0.1, 0.8, 0.3], &block),
+            (3, [0.0, 0.0, 0.8, 0.2], &plank),
+        ]);
+        let volume = |params: &ObjectParams| {
+            let (objects, _) = describe(&seg, &points, &FLAT, params);
+            objects.iter().map(|o| o.volume_m3).collect::<Vec<_>>()
+        };
+        let v = volume(&ObjectParams::default());
+        // The plank is as thick as where it rests on the blocks...
+        let plank = 0.8 * 0.2 * 0.025;
+        assert!((v[2] - plank).abs() < 1e-4 * plank, "{v:?}");
+        // ... and each block reaches the ground, under the plank too (to a row of cells on
+        // the edge of its box, which its seen points span centre to centre).
+        for b in &v[..2] {
+            assert!(
+                (b - 0.2 * 0.4 * 0.15).abs() < 0.03 * 0.2 * 0.4 * 0.15,
+                "{v:?}"
+            );
+        }
+        // Without the slab, the plank's columns between the blocks reach the ground: it
+        // holds the 0.4 × 0.2 × 0.175 m between them.
+        let columns = volume(&ObjectParams {
+            slab_percentile: 100.0,
+            ..Default::default()
+        });
+        assert!(columns[2] > plank + 0.4 * 0.2 * 0.15, "{columns:?}");
+    }
+
+    #[test]
+    fn a_plank_leaning_on_a_block_is_a_slab_as_thick_as_at_its_foot() {
+        // Plank 1 (0.025 m thick, 0.2 m wide) with its foot on the ground at x = 0,
+        // rising at 10° onto block 2 (0.2 m wide), whose top is where the plank's underside
+        // reaches it at x = 0.8 m.
+        let (t, slope) = (0.025, 10f64.to_radians().tan());
+        let vertical = t * (1.0 + slope * slope).sqrt();
+        let plank = move |x: f64, _: f64| vertical + x * slope;
+        let block = move |_: f64, _: f64| 0.8 * slope;
+        let (seg, points) = from_above(&[
+            (2, [0.8, -0.1, 1.0, 0.3], &block),
+            (1, [0.0, 0.0, 0.9, 0.2], &plank),
+        ]);
+        let (objects, _) = describe(&seg, &points, &FLAT, &ObjectParams::default());
+        // Along the slope, 0.9 m / cos 10°, by 0.2 m, by 0.025 m; its thickness is the 2nd
+        // percentile of its columns, which on a slope lies a little way up from the foot
+        // (here the 2nd of 90 cells along it, 1.5 cm, 2.6 mm higher).
+        let length = 0.9 * (1.0 + slope * slope).sqrt();
+        let expected = length * 0.2 * t;
+        let v = objects[0].volume_m3;
+        assert!(
+            v >= expected && v < 1.12 * expected,
+            "{v} against {expected}"
+        );
+        // Solid down to the ground, it would hold the wedge under it.
+        let (solid, _) = describe(
+            &seg,
+            &points,
+            &FLAT,
+            &ObjectParams {
+                slab_percentile: 100.0,
+                ..Default::default()
+            },
+        );
+        assert!(
+            solid[0].volume_m3 > 3.0 * expected,
+            "{}",
+            solid[0].volume_m3
+        );
+    }
+
+    #[test]
+    fn a_block_seen_deeper_than_its_shortest_columns_keeps_its_depth() {
+        // Block 1's top (0.15 m) and its side, seen down to 0.05 m; block 2 beside it, lower
+        // (0.14 m), its box reaching under part of block 1: what is under block 1 there is
+        // block 2's top, 1 cm below its own, but block 1 is seen to be 0.1 m thick.
+        let block = |x: f64, _: f64| if x < 0.21 { 0.15 } else { 0.05 };
+        let lower = |_: f64, _: f64| 0.14;
+        let (seg, points) = from_above(&[
+            (2, [0.1, 0.0, 0.4, 0.3], &lower),
+            (1, [0.0, 0.0, 0.22, 0.2], &block),
+        ]);
+        let (objects, columns) = describe(&seg, &points, &FLAT, &ObjectParams::default());
+        let short = columns
+            .iter()
+            .filter(|c| c.label == 1 && c.below > 0.1)
+            .count();
+        assert!(
+            short > 50,
+            "block 2 lies under part of block 1 ({short} cells)"
+        );
+        // Where it stands on the ground (x < 0.1 m), it reaches at least as low as seen.
+        let o = objects.iter().find(|o| o.label == 1).unwrap();
+        assert!(o.volume_m3 > 0.1 * 0.2 * 0.1, "{}", o.volume_m3);
     }
 
     #[test]

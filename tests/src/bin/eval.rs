@@ -621,8 +621,8 @@ fn perception(
         for c in &m {
             if verbose {
                 println!(
-                    "        mass (fused): {} true {:.2} kg, estimated {:.2} kg",
-                    c.kind, c.true_kg, c.estimated_kg
+                    "        mass (fused): {} true {:.2} kg, estimated {:.2} kg (object {}, seg {})",
+                    c.kind, c.true_kg, c.estimated_kg, c.labels.0, c.labels.1
                 );
             }
             mass_errors.push((c.estimated_kg - c.true_kg).abs() / c.true_kg);
