@@ -217,6 +217,7 @@ impl PerceptionParams {
         within("objects.grid_m", o.grid_m, 1e-3, 1.0)?;
         within("objects.hidden_widths", o.hidden_widths, 0.0, 100.0)?;
         within("objects.slab_percentile", o.slab_percentile, 0.0, 100.0)?;
+        within("objects.slab_min_m", o.slab_min_m, 0.0, 1.0)?;
         within(
             "objects.cylinder_roundness",
             o.cylinder_roundness,

@@ -9,8 +9,9 @@
 //! minor width lower: its lowest seen point bounds its columns from below (a plank lying
 //! across others is about as thick as its seen edge, a block seen from straight above
 //! reaches down as far as it is wide). An object fitted with a cuboid is a slab, as thick
-//! everywhere as where it rests: its shortest columns (a low percentile of their lengths)
-//! are its thickness unless it is seen to be thicker (its points reaching that far below
+//! everywhere as where it rests: its shortest columns (a low percentile of their lengths,
+//! leaving out any shorter than `slab_min_m`, which stand on a neighbour's top guessed too
+//! high) are its thickness unless it is seen to be thicker (its points reaching that far below
 //! its top plane), and none of its columns is longer (a plank across two blocks is not
 //! solid down to the ground between them, nor a plank leaning on a block down to the
 //! ground under its raised end). A column over-fills what curves away below its widest
@@ -48,6 +49,9 @@ pub struct ObjectParams {
     /// below, or as it is seen to be if thicker (0 to 100; 100 leaves every column down to
     /// its support).
     pub slab_percentile: f64,
+    /// Columns shorter than this, m, tell nothing of a slab's thickness: what seems to lie
+    /// under them is a neighbour's surface guessed too high (its box reaches past it).
+    pub slab_min_m: f64,
 }
 
 impl Default for ObjectParams {
@@ -60,6 +64,7 @@ impl Default for ObjectParams {
             cylinder_roundness: 0.25,
             occluder_step_m: 0.03,
             slab_percentile: 2.0,
+            slab_min_m: 0.015,
         }
     }
 }
@@ -374,6 +379,7 @@ pub fn describe(
                 .iter()
                 .filter(|c| c.label as usize == l)
                 .map(|c| c.top - c.below)
+                .filter(|&g| g >= params.slab_min_m)
                 .collect();
             if !flat || lengths.is_empty() {
                 return None;
