@@ -547,6 +547,8 @@ fn perception(
     let mut rejected = 0;
     let mut times = Vec::new();
     let (mut mass_errors, mut mass_signed, mut inside) = (Vec::new(), Vec::new(), 0usize);
+    // Per kind: signed relative errors, and how many lay inside their interval.
+    let mut by_kind: std::collections::BTreeMap<String, (Vec<f64>, usize)> = Default::default();
     let mut stages: Vec<(&'static str, Vec<f64>)> = Vec::new();
     for seed in first..first + piles {
         let e = match eval::pile(&catalogue, seed, objects, frames, params) {
@@ -627,6 +629,9 @@ fn perception(
             }
             mass_errors.push((c.estimated_kg - c.true_kg).abs() / c.true_kg);
             mass_signed.push((c.estimated_kg - c.true_kg) / c.true_kg);
+            let k = by_kind.entry(c.kind.clone()).or_default();
+            k.0.push((c.estimated_kg - c.true_kg) / c.true_kg);
+            k.1 += usize::from(c.inside);
             inside += usize::from(c.inside);
         }
         single.add(s);
@@ -682,6 +687,25 @@ fn perception(
         100.0 * at(&mass_signed, 0.9),
         100.0 * inside as f64 / checked.max(1) as f64
     );
+    println!(
+        "mass by kind (signed error: volume x the true density against the true mass; \
+         pipes, barriers, pallets and trusses are hollow or open, their columns are not):"
+    );
+    println!(
+        "{:>16} | {:>3} | {:>7} {:>7} {:>7} | {:>9} | {:>6}",
+        "kind", "n", "p10 %", "p50 %", "p90 %", "|e|<=25 %", "inside"
+    );
+    for (kind, (errors, inside)) in &mut by_kind {
+        errors.sort_by(f64::total_cmp);
+        let within = errors.iter().filter(|e| e.abs() <= 0.25).count();
+        println!(
+            "{kind:>16} | {:>3} | {:>+7.0} {:>+7.0} {:>+7.0} | {within:>9} | {inside:>6}",
+            errors.len(),
+            100.0 * at(errors, 0.1),
+            100.0 * at(errors, 0.5),
+            100.0 * at(errors, 0.9),
+        );
+    }
     ExitCode::SUCCESS
 }
 
