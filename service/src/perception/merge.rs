@@ -11,7 +11,7 @@ use rustc_hash::FxHashMap as HashMap;
 use nalgebra::{Matrix3, Vector3};
 
 use super::segment::{
-    GROUND, Jump, NONE, SegmentParams, Segmentation, UnionFind, View, is_object, relabel,
+    GROUND, Jump, NONE, SegmentParams, Segmentation, UnionFind, View, for_runs, is_object, relabel,
     relabel_map,
 };
 
@@ -528,17 +528,21 @@ fn round_parts(
         .collect();
     let mut sloped = vec![0usize; parts.len()];
     let mut pixels = vec![0usize; parts.len()];
-    for (&l, n) in labels.iter().zip(normals) {
-        if !is_object(l) || n[0].is_nan() {
-            continue;
-        }
+    for_runs(labels, |l, run| {
         let Some(c) = across.get(l as usize).copied().flatten() else {
-            continue;
+            return;
         };
-        pixels[l as usize] += 1;
-        let h = (n[0] * c[0] + n[1] * c[1]).abs();
-        sloped[l as usize] += ROUND_ACROSS.contains(&h) as usize;
-    }
+        let (mut p, mut s) = (0, 0);
+        for n in &normals[run] {
+            if !n[0].is_nan() {
+                p += 1;
+                let h = (n[0] * c[0] + n[1] * c[1]).abs();
+                s += ROUND_ACROSS.contains(&h) as usize;
+            }
+        }
+        pixels[l as usize] += p;
+        sloped[l as usize] += s;
+    });
     sloped
         .iter()
         .zip(&pixels)
@@ -546,25 +550,48 @@ fn round_parts(
         .collect()
 }
 
+/// Each region's [`Part`] (none for regions of fewer than 10 pixels).
 pub(super) fn parts(labels: &[u32], count: u32, points: &[[f32; 3]]) -> Vec<Option<Part>> {
     use nalgebra::{Matrix3, Vector3};
     let n = count as usize + 1;
     // First and second moments in one pass (f64: a pile spans metres, its objects'
-    // spreads centimetres, and the cancellation stays far below that).
-    let mut sum = vec![Vector3::zeros(); n];
-    let mut second = vec![Matrix3::zeros(); n];
+    // spreads centimetres, and the cancellation stays far below that), summed along each
+    // run of one label in registers: adding every pixel into its label's sums in memory
+    // would make each pixel wait for the one before.
+    let mut moments = vec![[0.0f64; 9]; n];
     let mut pixels = vec![0usize; n];
-    for (&l, p) in labels.iter().zip(points) {
-        if l != NONE && l != GROUND {
-            let q = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-            sum[l as usize] += q;
-            second[l as usize] += q * q.transpose();
-            pixels[l as usize] += 1;
+    for_runs(labels, |l, range| {
+        let mut m = [0.0f64; 9];
+        for p in &points[range.clone()] {
+            let (x, y, z) = (p[0] as f64, p[1] as f64, p[2] as f64);
+            m[0] += x;
+            m[1] += y;
+            m[2] += z;
+            m[3] += x * x;
+            m[4] += x * y;
+            m[5] += x * z;
+            m[6] += y * y;
+            m[7] += y * z;
+            m[8] += z * z;
         }
-    }
-    let centroid: Vec<Vector3<f64>> = (0..n).map(|l| sum[l] / pixels[l].max(1) as f64).collect();
+        let acc = &mut moments[l as usize];
+        for (a, v) in acc.iter_mut().zip(m) {
+            *a += v;
+        }
+        pixels[l as usize] += range.len();
+    });
+    let centroid: Vec<Vector3<f64>> = (0..n)
+        .map(|l| {
+            Vector3::new(moments[l][0], moments[l][1], moments[l][2]) / pixels[l].max(1) as f64
+        })
+        .collect();
     let scatter: Vec<Matrix3<f64>> = (0..n)
-        .map(|l| second[l] - centroid[l] * sum[l].transpose())
+        .map(|l| {
+            let m = &moments[l];
+            let second = Matrix3::new(m[3], m[4], m[5], m[4], m[6], m[7], m[5], m[7], m[8]);
+            let sum = Vector3::new(m[0], m[1], m[2]);
+            second - centroid[l] * sum.transpose()
+        })
         .collect();
     let axes: Vec<Option<(Vector3<f64>, Vector3<f64>)>> = (0..n)
         .map(|l| {
@@ -581,20 +608,22 @@ pub(super) fn parts(labels: &[u32], count: u32, points: &[[f32; 3]]) -> Vec<Opti
         })
         .collect();
     let mut extent = vec![(f64::INFINITY, f64::NEG_INFINITY, 0.0f64, 0.0f64); n];
-    for (&l, p) in labels.iter().zip(points) {
-        if l == NONE || l == GROUND {
-            continue;
-        }
-        if let Some((a, b)) = axes[l as usize] {
-            let d = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64) - centroid[l as usize];
-            let e = &mut extent[l as usize];
+    for_runs(labels, |l, range| {
+        let Some((a, b)) = axes[l as usize] else {
+            return;
+        };
+        let c = centroid[l as usize];
+        let mut e = extent[l as usize];
+        for p in &points[range] {
+            let d = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64) - c;
             let (x, y) = (d.dot(&a), d.dot(&b));
             e.0 = e.0.min(x);
             e.1 = e.1.max(x);
             e.2 = e.2.min(y);
             e.3 = e.3.max(y);
         }
-    }
+        extent[l as usize] = e;
+    });
     (0..n)
         .map(|l| {
             axes[l].map(|(axis, _)| Part {

@@ -23,7 +23,7 @@ use nalgebra::{Matrix3, Vector3};
 use serde::Deserialize;
 
 use super::plane::Plane;
-use super::segment::{GROUND, NONE, Segmentation};
+use super::segment::{GROUND, NONE, Segmentation, for_runs};
 
 /// Per-object parameters (`[perception.objects]`).
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -192,32 +192,46 @@ pub fn describe(
     // Heights above the ground, and the centroid and scatter of each object's points.
     let cell = params.grid_m;
     let grid_index = |v: f64| cell_index(v, cell);
+    // Each pass sums along runs of one label in registers (see [`for_runs`]).
     let mut sum = vec![Vector3::zeros(); n];
     let mut count = vec![0usize; n];
     let mut bounds = vec![[i32::MAX, i32::MAX, i32::MIN, i32::MIN]; n];
-    for (&l, p) in seg.labels.iter().zip(points) {
-        if l != NONE && l != GROUND {
-            sum[l as usize] += p64(p);
-            count[l as usize] += 1;
+    for_runs(&seg.labels, |l, run| {
+        let (mut s, mut b) = (Vector3::zeros(), bounds[l as usize]);
+        for p in &points[run.clone()] {
+            s += p64(p);
             let (i, j) = (grid_index(p[0] as f64), grid_index(p[1] as f64));
-            let b = &mut bounds[l as usize];
-            *b = [b[0].min(i), b[1].min(j), b[2].max(i), b[3].max(j)];
+            b = [b[0].min(i), b[1].min(j), b[2].max(i), b[3].max(j)];
         }
-    }
+        sum[l as usize] += s;
+        count[l as usize] += run.len();
+        bounds[l as usize] = b;
+    });
     let centroid: Vec<Vector3<f64>> = (0..n).map(|l| sum[l] / count[l].max(1) as f64).collect();
-    let mut scatter = vec![Matrix3::zeros(); n];
-    // Horizontal scatter (for the box's yaw).
-    let mut flat = vec![[0.0f64; 3]; n];
-    for (&l, p) in seg.labels.iter().zip(points) {
-        if l != NONE && l != GROUND {
-            let d = p64(p) - centroid[l as usize];
-            scatter[l as usize] += d * d.transpose();
-            let f = &mut flat[l as usize];
-            f[0] += d.x * d.x;
-            f[1] += d.x * d.y;
-            f[2] += d.y * d.y;
+    // The scatter: xx, xy, xz, yy, yz, zz.
+    let mut second = vec![[0.0f64; 6]; n];
+    for_runs(&seg.labels, |l, run| {
+        let c = centroid[l as usize];
+        let mut m = [0.0f64; 6];
+        for p in &points[run] {
+            let d = p64(p) - c;
+            m[0] += d.x * d.x;
+            m[1] += d.x * d.y;
+            m[2] += d.x * d.z;
+            m[3] += d.y * d.y;
+            m[4] += d.y * d.z;
+            m[5] += d.z * d.z;
         }
-    }
+        for (a, v) in second[l as usize].iter_mut().zip(m) {
+            *a += v;
+        }
+    });
+    let scatter: Vec<Matrix3<f64>> = second
+        .iter()
+        .map(|m| Matrix3::new(m[0], m[1], m[2], m[1], m[3], m[4], m[2], m[4], m[5]))
+        .collect();
+    // Horizontal scatter (for the box's yaw).
+    let flat: Vec<[f64; 3]> = second.iter().map(|m| [m[0], m[1], m[3]]).collect();
     // The major horizontal axis of each object.
     let yaw: Vec<[f64; 2]> = flat
         .iter()
@@ -232,23 +246,25 @@ pub fn describe(
     let mut top = vec![f64::NEG_INFINITY; n];
     let mut heights: Vec<Vec<f32>> = vec![Vec::new(); n];
     let mut cells = Cells::new(&bounds);
-    for (&l, p) in seg.labels.iter().zip(points) {
-        if l == NONE || l == GROUND {
-            continue;
-        }
+    for_runs(&seg.labels, |l, run| {
         let li = l as usize;
-        let q = p64(p);
-        let h = ground.distance(*p);
-        let d = q - centroid[li];
-        let [cx, cy] = yaw[li];
-        let (a, b) = (d.x * cx + d.y * cy, -d.x * cy + d.y * cx);
-        lo[li] = [lo[li][0].min(a), lo[li][1].min(b)];
-        hi[li] = [hi[li][0].max(a), hi[li][1].max(b)];
-        top[li] = top[li].max(h);
-        heights[li].push(h as f32);
-        let e = cells.top_mut(l, grid_index(q.x), grid_index(q.y));
-        *e = e.max(h);
-    }
+        let (c, [cx, cy]) = (centroid[li], yaw[li]);
+        let (mut lo_l, mut hi_l, mut top_l) = (lo[li], hi[li], top[li]);
+        let h_l = &mut heights[li];
+        for p in &points[run] {
+            let q = p64(p);
+            let h = ground.distance(*p);
+            let d = q - c;
+            let (a, b) = (d.x * cx + d.y * cy, -d.x * cy + d.y * cx);
+            lo_l = [lo_l[0].min(a), lo_l[1].min(b)];
+            hi_l = [hi_l[0].max(a), hi_l[1].max(b)];
+            top_l = top_l.max(h);
+            h_l.push(h as f32);
+            let e = cells.top_mut(l, grid_index(q.x), grid_index(q.y));
+            *e = e.max(h);
+        }
+        (lo[li], hi[li], top[li]) = (lo_l, hi_l, top_l);
+    });
     // The cells seen, once (the grids have holes), in label and grid order.
     let seen_cells: Vec<((u32, i32, i32), f64)> = cells.iter().collect();
     // What lies under a cell of object l: the highest other object whose box footprint
@@ -352,45 +368,42 @@ pub fn describe(
     // lower (a plank across two blocks is not solid down to the ground between them).
     // It is at least as thick as it is seen to be: how far its points reach below its top
     // plane (the 98th percentile: a block's side seen obliquely, a plank's edge).
+    let flat: Vec<bool> = roundness
+        .iter()
+        .map(|&r| r <= params.cylinder_roundness)
+        .collect();
     let mut depths: Vec<Vec<f32>> = vec![Vec::new(); n];
-    for (&l, p) in seg.labels.iter().zip(points) {
-        if l == NONE || l == GROUND {
-            continue;
-        }
-        if let Some(q) = planes[l as usize] {
+    for_runs(&seg.labels, |l, run| {
+        let (Some(q), true) = (planes[l as usize], flat[l as usize]) else {
+            return;
+        };
+        let d = &mut depths[l as usize];
+        for p in &points[run] {
             let h = ground.distance(*p);
-            depths[l as usize].push((q.x * p[0] as f64 + q.y * p[1] as f64 + q.z - h) as f32);
+            d.push((q.x * p[0] as f64 + q.y * p[1] as f64 + q.z - h) as f32);
+        }
+    });
+    let mut lengths: Vec<Vec<f64>> = vec![Vec::new(); n];
+    for c in &columns {
+        let g = c.top - c.below;
+        if flat[c.label as usize] && g >= params.slab_min_m {
+            lengths[c.label as usize].push(g);
         }
     }
-    let seen_depth: Vec<f64> = depths
-        .iter_mut()
-        .map(|d| {
-            if d.is_empty() {
-                return 0.0;
-            }
-            let k = (d.len() - 1) * 98 / 100;
-            (*d.select_nth_unstable_by(k, f32::total_cmp).1 as f64).max(0.0)
-        })
-        .collect();
     let slab: Vec<Option<f64>> = (0..n)
         .map(|l| {
-            let flat = roundness[l] <= params.cylinder_roundness;
-            let mut lengths: Vec<f64> = columns
-                .iter()
-                .filter(|c| c.label as usize == l)
-                .map(|c| c.top - c.below)
-                .filter(|&g| g >= params.slab_min_m)
-                .collect();
-            if !flat || lengths.is_empty() {
+            let (d, g) = (&mut depths[l], &mut lengths[l]);
+            if g.is_empty() {
                 return None;
             }
-            let k = ((lengths.len() - 1) as f64 * params.slab_percentile / 100.0) as usize;
-            Some(
-                lengths
-                    .select_nth_unstable_by(k, f64::total_cmp)
-                    .1
-                    .max(seen_depth[l]),
-            )
+            let seen = if d.is_empty() {
+                0.0
+            } else {
+                let k = (d.len() - 1) * 98 / 100;
+                (*d.select_nth_unstable_by(k, f32::total_cmp).1 as f64).max(0.0)
+            };
+            let k = ((g.len() - 1) as f64 * params.slab_percentile / 100.0) as usize;
+            Some(g.select_nth_unstable_by(k, f64::total_cmp).1.max(seen))
         })
         .collect();
     let mut volume = vec![0.0f64; n];

@@ -416,6 +416,33 @@ pub struct Segmentation {
     pub creases: Vec<bool>,
 }
 
+/// The runs of equal consecutive values: each value and its range of indices.
+pub(super) fn runs<T: Copy + PartialEq>(
+    values: &[T],
+) -> impl Iterator<Item = (T, std::ops::Range<usize>)> + '_ {
+    let mut i = 0;
+    std::iter::from_fn(move || {
+        let &v = values.get(i)?;
+        let start = i;
+        i += 1;
+        while i < values.len() && values[i] == v {
+            i += 1;
+        }
+        Some((v, start..i))
+    })
+}
+
+/// Calls `f(label, pixels)` for each run of consecutive pixels of one object label (not
+/// [`NONE`] or [`GROUND`]): a per-label sum taken along a run stays in registers, where adding
+/// each pixel into its label's sum in memory makes it wait for the pixel before.
+pub(super) fn for_runs(labels: &[u32], mut f: impl FnMut(u32, std::ops::Range<usize>)) {
+    for (l, run) in runs(labels) {
+        if is_object(l) {
+            f(l, run);
+        }
+    }
+}
+
 /// Disjoint sets over pixel indices, by size, with path halving.
 pub(super) struct UnionFind {
     parent: Vec<u32>,
@@ -609,22 +636,27 @@ pub fn segment(
     let roots: Vec<u32> = (0..n)
         .map(|i| if member(i) { sets.find(i as u32) } else { NONE })
         .collect();
+    // Along runs of one root (regions are runs along rows), as in [`for_runs`].
     let mut area = vec![0.0f64; n];
-    for (&root, &z) in roots.iter().zip(depth) {
+    for (root, run) in runs(&roots) {
         if root != NONE {
-            area[root as usize] += (z as f64 / view.fx).powi(2);
+            let seen: f64 = depth[run]
+                .iter()
+                .map(|&z| (z as f64 / view.fx).powi(2))
+                .sum();
+            area[root as usize] += seen;
         }
     }
     let mut id_of_root = vec![0u32; n];
     let mut count = 0;
-    for (label, &root) in labels.iter_mut().zip(&roots) {
+    for (root, run) in runs(&roots) {
         if root != NONE && area[root as usize] >= params.min_area_m2 {
             let id = &mut id_of_root[root as usize];
             if *id == 0 {
                 count += 1;
                 *id = count;
             }
-            *label = *id;
+            labels[run].fill(*id);
         }
     }
     // Crease and fragment pixels join the region they continue, growing outward one pixel a
@@ -788,10 +820,39 @@ pub(super) fn relabel_map(
         }
         new_id[l as usize] = new_id[r];
     }
-    for l in labels.iter_mut() {
-        if *l != NONE && *l != GROUND {
-            *l = new_id[*l as usize];
+    // Nothing merged (the usual case for each rule): every label keeps its number.
+    if groups != count {
+        for l in labels.iter_mut() {
+            if *l != NONE && *l != GROUND {
+                *l = new_id[*l as usize];
+            }
         }
     }
     (groups, new_id)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn runs_cover_every_index_once_and_for_runs_only_objects() {
+        let labels = [3, 3, GROUND, GROUND, 1, NONE, 1, 1, 1, 3];
+        let all: Vec<(u32, std::ops::Range<usize>)> = runs(&labels).collect();
+        assert_eq!(
+            all,
+            vec![
+                (3, 0..2),
+                (GROUND, 2..4),
+                (1, 4..5),
+                (NONE, 5..6),
+                (1, 6..9),
+                (3, 9..10)
+            ]
+        );
+        let mut objects = Vec::new();
+        for_runs(&labels, |l, run| objects.push((l, run)));
+        assert_eq!(objects, vec![(3, 0..2), (1, 4..5), (1, 6..9), (3, 9..10)]);
+        assert_eq!(runs::<u32>(&[]).count(), 0);
+    }
 }
