@@ -554,8 +554,12 @@ pub fn hidden_shares(
                     behind |= dj < d - step_m && !touching(l, labels[j]);
                 }
             }
-            outline[l as usize] += usize::from(edge);
-            hidden[l as usize] += usize::from(behind);
+            // Only where it counts: adding 0 for every inner pixel would chain each pixel's
+            // sum to the one before.
+            if edge {
+                outline[l as usize] += 1;
+                hidden[l as usize] += usize::from(behind);
+            }
         }
     }
     (0..n)
