@@ -48,6 +48,49 @@ fn a_stack_and_a_log_are_three_objects_in_one_noisy_frame_and_in_fused_frames() 
     }
 }
 
+/// Two blocks on the ground 0.4 m apart, and a plank across the middle of their tops.
+fn plank_across_blocks() -> Scene {
+    let mut scene = Scene::new(0.5);
+    for x in [-0.35, 0.35] {
+        scene.add(&block(25.0, [0.3, 0.45, 0.15]), at(x, 0.0, 0.076));
+    }
+    scene.add(&block(2.5, [0.9, 0.15, 0.025]), at(0.0, 0.0, 0.1635));
+    scene.settle(0.5, 5.0).expect("the scene settles");
+    scene
+}
+
+#[test]
+#[ignore = "fails: segmentation joins the plank to both blocks' tops beyond its far \
+            edge, where it finds no crease, so there are 2 objects, not 3"]
+fn a_plank_across_two_blocks_weighs_as_a_plank_not_as_the_space_under_it() {
+    let scene = plank_across_blocks();
+    let params = PerceptionParams::default();
+    let e = eval::scene(&scene, 7, 5, &params).unwrap();
+    assert_eq!(e.score.fused.true_positives(), 3, "{:?}", e.score.fused);
+    let masses = e.masses(&e.score.fused, &e.fused, &params);
+    assert_eq!(masses.len(), 3);
+    for m in &masses {
+        let error = (m.estimated_kg - m.true_kg) / m.true_kg;
+        println!(
+            "{} kg: estimated {:.2} kg ({:+.0} %)",
+            m.true_kg,
+            m.estimated_kg,
+            100.0 * error
+        );
+        assert!(error.abs() <= 0.25, "{m:?}");
+    }
+    // Solid down to the ground between the blocks, the plank weighs several times itself.
+    let mut solid = params;
+    solid.objects.slab_percentile = 100.0;
+    let e = eval::scene(&scene, 7, 5, &solid).unwrap();
+    let plank = e
+        .masses(&e.score.fused, &e.fused, &solid)
+        .into_iter()
+        .find(|m| (m.true_kg - 2.5).abs() < 1e-6)
+        .expect("the plank is found");
+    assert!(plank.estimated_kg > 2.0 * plank.true_kg, "{plank:?}");
+}
+
 /// A log lying on the ground parallel to a board of its length, a hand apart.
 fn log_beside_board() -> Scene {
     let mut scene = Scene::new(0.5);
