@@ -624,28 +624,10 @@ pub fn segment(
                 continue;
             }
             let limit = jump.at(depth[i], 1);
-            let wide = jump.at(depth[i], 2);
-            // A step spread over two pixels (smoothing, a mixed pixel) is a jump too: the
-            // pixels either side of the pair, two apart, differ beyond the 2-pixel limit.
-            let spread = |a: Option<usize>, b: Option<usize>| match (a, b) {
-                (Some(a), Some(b)) => (depth[b] - depth[a]).abs() > wide,
-                _ => false,
-            };
-            let (left, up) = ((u > 0).then(|| i - 1), (v > 0).then(|| i - w));
-            if u + 1 < w
-                && member(i + 1)
-                && (depth[i + 1] - depth[i]).abs() <= limit
-                && !spread(left, Some(i + 1))
-                && !spread(Some(i), (u + 2 < w).then(|| i + 2))
-            {
+            if u + 1 < w && member(i + 1) && (depth[i + 1] - depth[i]).abs() <= limit {
                 sets.union(i as u32, (i + 1) as u32);
             }
-            if v + 1 < h
-                && member(i + w)
-                && (depth[i + w] - depth[i]).abs() <= limit
-                && !spread(up, Some(i + w))
-                && !spread(Some(i), (v + 2 < h).then(|| i + 2 * w))
-            {
+            if v + 1 < h && member(i + w) && (depth[i + w] - depth[i]).abs() <= limit {
                 sets.union(i as u32, (i + w) as u32);
             }
         }

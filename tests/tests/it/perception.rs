@@ -60,8 +60,8 @@ fn plank_across_blocks() -> Scene {
 }
 
 #[test]
-#[ignore = "fails: the three objects are found, the near block's mass within 1 %, but the \
-            plank's is 60 % high and the far block's, most of its top under the plank, 64 % low"]
+#[ignore = "fails: segmentation joins the plank to both blocks' tops beyond its far \
+            edge, where it finds no crease, so there are 2 objects, not 3"]
 fn a_plank_across_two_blocks_weighs_as_a_plank_not_as_the_space_under_it() {
     let scene = plank_across_blocks();
     let params = PerceptionParams::default();
