@@ -368,13 +368,14 @@ pub fn describe(
     // lower (a plank across two blocks is not solid down to the ground between them).
     // It is at least as thick as it is seen to be: how far its points reach below its top
     // plane (the 98th percentile: a block's side seen obliquely, a plank's edge).
-    let flat: Vec<bool> = roundness
+    // The primitive each object is fitted with: a cuboid unless its top is round.
+    let cuboid: Vec<bool> = roundness
         .iter()
         .map(|&r| r <= params.cylinder_roundness)
         .collect();
     let mut depths: Vec<Vec<f32>> = vec![Vec::new(); n];
     for_runs(&seg.labels, |l, run| {
-        let (Some(q), true) = (planes[l as usize], flat[l as usize]) else {
+        let (Some(q), true) = (planes[l as usize], cuboid[l as usize]) else {
             return;
         };
         let d = &mut depths[l as usize];
@@ -386,7 +387,7 @@ pub fn describe(
     let mut lengths: Vec<Vec<f64>> = vec![Vec::new(); n];
     for c in &columns {
         let g = c.top - c.below;
-        if flat[c.label as usize] && g >= params.slab_min_m {
+        if cuboid[c.label as usize] && g >= params.slab_min_m {
             lengths[c.label as usize].push(g);
         }
     }
@@ -489,7 +490,7 @@ pub fn describe(
                     .map(|p| Vector3::new(-p.x, -p.y, 1.0).normalize().into())
                     .unwrap_or(ground.normal),
                 roundness: roundness[l],
-                shape: if roundness[l] > params.cylinder_roundness {
+                shape: if !cuboid[l] {
                     Shape::Cylinder {
                         radius_m: minor(l) / 2.0,
                         length_m: hi[l][0] - lo[l][0],
