@@ -46,9 +46,10 @@ type Block = SMatrix<f64, 6, 3>;
 pub const MAX_BODIES: usize = 24;
 /// Iterations before giving up.
 pub const MAX_ITERATIONS: usize = 40;
-/// Relative tolerances: on the equilibrium and cone residuals, on the dual residual, and on
-/// the duality gap (as a share of λ; clarabel's answers accepted as almost solved are held
-/// to 5e-5).
+/// Relative tolerances: on the equilibrium and cone residuals, on the dual residual (as a
+/// share of the cone duals' size, as clarabel measures it against Aᵀz: near a limit of the
+/// pile they reach 100, and an absolute test stalls a digit short), and on the duality gap
+/// (as a share of λ; clarabel's answers accepted as almost solved are held to 5e-5).
 const PRIMAL_TOLERANCE: f64 = 1e-7;
 const DUAL_TOLERANCE: f64 = 1e-6;
 const GAP_TOLERANCE: f64 = 1e-5;
@@ -57,9 +58,14 @@ const GAP_TOLERANCE: f64 = 1e-5;
 /// tolerances (still tighter than clarabel's almost solved) is kept, and returned if the
 /// strict ones are not reached.
 const LOOSE: f64 = 5.0;
-/// Iterative refinements of each corrector's Newton solve (without, up to 9 of 64 solves
-/// did not converge).
-const REFINEMENTS: usize = 1;
+/// At most this many iterative refinements of each corrector's Newton solve (without, up to
+/// 9 of 64 solves did not converge), each only while the solve's residual is above
+/// [`SOLVED`] of its right-hand side: early iterations need none, the last ones, where W²
+/// spans many orders of magnitude, two or three. With one always, 8 of the mechanics
+/// bench's 649 solves of the 30-object pile did not converge and were left to clarabel;
+/// with these, none.
+const REFINEMENTS: usize = 3;
+const SOLVED: f64 = 1e-12;
 /// The share of the way to the cone's boundary each step goes (0.995 and 0.999 took more
 /// iterations on the bench's objects).
 const STEP_FRACTION: f64 = 0.99;
@@ -680,7 +686,7 @@ impl Structured {
             let mu = gap / degree;
             let primal =
                 (ry.iter().map(|v| v * v).sum::<f64>().sqrt() / g_norm).max(rz.norm() / h_norm);
-            let dual = rx.norm();
+            let dual = rx.norm() / z.norm().max(1.0);
             // The objective's size: λ, and the slack's cost when relaxed.
             let slack = Slack::of(&x.slack, self.per);
             let spent = slack.map_or(0.0, |s| cost * s.total);
@@ -1004,7 +1010,8 @@ impl Kkt {
     }
 
     /// Solves  Eᵀdy + Gᵀdz = bx,  E dx = by,  G dx − W² dz = r3  for (dx, dy, dz), refined
-    /// by `refinements` steps on the residual of the whole system (near the solution W²
+    /// by up to `refinements` steps on the residual of the whole system, until it is within
+    /// [`SOLVED`] of the right-hand side (near the solution W²
     /// spans many orders of magnitude, and one elimination loses digits).
     fn reduced(
         &self,
@@ -1016,6 +1023,11 @@ impl Kkt {
         (dx, dy, dz): Out,
     ) {
         self.eliminate(p, w, (bx, by, r3), (dx, dy, dz));
+        if refinements == 0 {
+            return;
+        }
+        let sq = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>();
+        let size = (bx.norm().powi(2) + sq(by) + r3.norm().powi(2)).sqrt();
         for _ in 0..refinements {
             // The residuals of the three block rows.
             work.ex.copy_from(bx);
@@ -1025,6 +1037,10 @@ impl Kkt {
             work.ez.copy_from(r3);
             p.add_gx(-1.0, dx, &mut work.ez);
             w.add_squared(1.0, dz, false, &mut work.ez);
+            let left = (work.ex.norm().powi(2) + sq(&work.ey) + work.ez.norm().powi(2)).sqrt();
+            if left <= SOLVED * size {
+                break;
+            }
             let (cx, cy, cz) = (&mut work.cx, &mut work.cy, &mut work.cz);
             self.eliminate(p, w, (&work.ex, &work.ey, &work.ez), (cx, cy, cz));
             dx.axpy(1.0, &work.cx);

@@ -898,4 +898,81 @@ mod tests {
         close(newtons(&two, t2, side), whole);
         assert!(newtons(&one, t, side) >= whole * 0.999);
     }
+
+    /// A pile as perceived (the updates bench's pile 4 after its first removal): an 8 kg
+    /// box resting on the ground and on the edge of a 1 kg slab, the slab on the ground.
+    fn box_on_a_slab() -> Model {
+        let contact = |a, b, point, normal: [f64; 3]| Contact {
+            a,
+            b,
+            point,
+            normal: Vector3::from(normal).normalize().into(),
+            mu: MU,
+            max_normal_n: None,
+        };
+        let (on_slab, ground) = ([0.0321, 0.0103, 0.9994], [-0.0003, -0.0003, 1.0]);
+        let box_on_slab = [
+            [-0.2965, -0.0234, 0.0709],
+            [-0.3343, -0.0222, 0.0709],
+            [-0.3305, 0.0980, 0.0693],
+            [-0.2927, 0.0968, 0.0693],
+        ];
+        let box_on_ground = [
+            [-0.3029, -0.2273, 0.0003],
+            [-0.3407, -0.2261, 0.0003],
+            [-0.3263, 0.2332, 0.0004],
+            [-0.2885, 0.2320, 0.0004],
+        ];
+        let slab_on_ground = [
+            [-0.1250, 0.1750, 0.0005],
+            [-0.1550, 0.1950, 0.0004],
+            [-0.2250, 0.1950, 0.0004],
+            [-0.2350, 0.0050, 0.0004],
+            [-0.2250, -0.0350, 0.0004],
+            [-0.1750, -0.0250, 0.0004],
+            [-0.2350, -0.0250, 0.0004],
+        ];
+        let contacts = box_on_slab
+            .map(|p| contact(0, Other::Body(1), p, on_slab))
+            .into_iter()
+            .chain(box_on_ground.map(|p| contact(0, Other::Fixed, p, ground)))
+            .chain(slab_on_ground.map(|p| contact(1, Other::Fixed, p, ground)))
+            .collect();
+        let body = |mass_kg, centre_of_mass| Body {
+            mass_kg,
+            centre_of_mass,
+        };
+        Model {
+            bodies: vec![
+                body(8.09, [-0.3134, 0.0209, 0.0802]),
+                body(1.054, [-0.1824, 0.0805, 0.0361]),
+            ],
+            contacts,
+        }
+    }
+
+    #[test]
+    fn the_structured_solver_answers_where_its_duals_grow_large() {
+        // Pushing the slab down and sideways, under the box's edge: the target's duals reach
+        // 40 and the cones' 100, and the residuals must be measured against them.
+        let model = box_on_a_slab();
+        let mut fast = Problem::new(&model, 1, Rows::ForceTorque, None, 1000.0).unwrap();
+        let mut slow = Problem::new(&model, 1, Rows::ForceTorque, None, 1000.0).unwrap();
+        slow.clarabel_only();
+        for d in manifold::fibonacci(8)
+            .into_iter()
+            .chain(manifold::fibonacci(64))
+        {
+            let (a, b) = (fast.along(d).unwrap(), slow.along(d).unwrap());
+            match (a.effort.newtons, b.effort.newtons) {
+                (Some(x), Some(y)) => assert!(
+                    (x - y).abs() <= 2e-5 * y.max(1.0),
+                    "along {d:?}: {x} N structured, {y} N clarabel"
+                ),
+                (x, y) => assert_eq!(x.is_none(), y.is_none(), "along {d:?}"),
+            }
+        }
+        // Every direction by the structured method: none left to clarabel.
+        assert_eq!(fast.solves_by_method(), (72, 0));
+    }
 }
