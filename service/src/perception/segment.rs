@@ -297,6 +297,12 @@ impl Jump {
     pub(super) fn at(&self, z: f32, k: usize) -> f32 {
         z * (self.per_z2 * z + k as f32 * self.per_z_px)
     }
+
+    /// Its part that noise alone gives (`jump_sigmas` σ of the smoothed depth), m.
+    #[inline]
+    pub(super) fn noise(&self, z: f32) -> f32 {
+        self.per_z2 * z * z
+    }
 }
 
 /// The smoothing's noise reduction.
@@ -623,12 +629,40 @@ pub fn segment(
             if !member(i) {
                 continue;
             }
-            let limit = jump.at(depth[i], 1);
-            if u + 1 < w && member(i + 1) && (depth[i + 1] - depth[i]).abs() <= limit {
-                sets.union(i as u32, (i + 1) as u32);
+            let (limit, wide, noise) = (
+                jump.at(depth[i], 1),
+                jump.at(depth[i], 2),
+                jump.noise(depth[i]),
+            );
+            // A pair with the step `own` is not joined when it is part of a step spread over
+            // two pixels (smoothing, a mixed pixel): it rises beyond what noise gives, the
+            // same way as the pixels either side of it, two apart, which differ beyond the
+            // 2-pixel jump. The pair next to a cut step, rising no more than noise, is.
+            let spread = |a: Option<usize>, b: Option<usize>, own: f32| match (a, b) {
+                (Some(a), Some(b)) => {
+                    let across = depth[b] - depth[a];
+                    across.abs() > wide && own.abs() > noise && own * across > 0.0
+                }
+                _ => false,
+            };
+            let (left, up) = ((u > 0).then(|| i - 1), (v > 0).then(|| i - w));
+            if u + 1 < w && member(i + 1) {
+                let own = depth[i + 1] - depth[i];
+                if own.abs() <= limit
+                    && !spread(left, Some(i + 1), own)
+                    && !spread(Some(i), (u + 2 < w).then(|| i + 2), own)
+                {
+                    sets.union(i as u32, (i + 1) as u32);
+                }
             }
-            if v + 1 < h && member(i + w) && (depth[i + w] - depth[i]).abs() <= limit {
-                sets.union(i as u32, (i + w) as u32);
+            if v + 1 < h && member(i + w) {
+                let own = depth[i + w] - depth[i];
+                if own.abs() <= limit
+                    && !spread(up, Some(i + w), own)
+                    && !spread(Some(i), (v + 2 < h).then(|| i + 2 * w), own)
+                {
+                    sets.union(i as u32, (i + w) as u32);
+                }
             }
         }
     }

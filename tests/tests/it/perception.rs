@@ -60,8 +60,21 @@ fn plank_across_blocks() -> Scene {
 }
 
 #[test]
-#[ignore = "fails: segmentation joins the plank to both blocks' tops beyond its far \
-            edge, where it finds no crease, so there are 2 objects, not 3"]
+fn a_plank_across_two_blocks_is_three_objects_though_its_far_edge_is_a_step_over_two_pixels() {
+    // Seen from the default camera, the plank's far edge is a 2.5 cm step down to the
+    // blocks' tops with no crease (it looks convex from beyond), spread over two pixels by
+    // a mixed pixel, each under the one-pixel jump.
+    let e = eval::scene(&plank_across_blocks(), 7, 5, &PerceptionParams::default()).unwrap();
+    for (name, score) in [("single", &e.score.single), ("fused", &e.score.fused)] {
+        assert_eq!(score.true_positives(), 3, "{name}: {score:?}");
+        println!("{name}: IoU {:?}", score.matches);
+    }
+}
+
+#[test]
+#[ignore = "fails: the three objects are found, but the plank's region takes in part of \
+            the blocks' tops beyond its far edge (its area 48 % over), so the plank \
+            weighs 60 % over and the far block 64 % under"]
 fn a_plank_across_two_blocks_weighs_as_a_plank_not_as_the_space_under_it() {
     let scene = plank_across_blocks();
     let params = PerceptionParams::default();
