@@ -629,40 +629,33 @@ pub fn segment(
             if !member(i) {
                 continue;
             }
-            let (limit, wide, noise) = (
-                jump.at(depth[i], 1),
-                jump.at(depth[i], 2),
-                jump.noise(depth[i]),
-            );
+            let z = depth[i];
+            let (limit, noise) = (jump.at(z, 1), jump.noise(z));
             // A pair with the step `own` is not joined when it is part of a step spread over
             // two pixels (smoothing, a mixed pixel): it rises beyond what noise gives, the
             // same way as the pixels either side of it, two apart, which differ beyond the
             // 2-pixel jump. The pair next to a cut step, rising no more than noise, is.
-            let spread = |a: Option<usize>, b: Option<usize>, own: f32| match (a, b) {
-                (Some(a), Some(b)) => {
+            // `before` and `after`: whether the pixels before the pair and after it exist.
+            let joined = |j: usize, k: usize, before: bool, after: bool| {
+                let own = depth[j] - z;
+                if own.abs() > limit {
+                    return false;
+                }
+                if own.abs() <= noise {
+                    return true;
+                }
+                let wide = jump.at(z, 2);
+                let spread = |a: usize, b: usize| {
                     let across = depth[b] - depth[a];
-                    across.abs() > wide && own.abs() > noise && own * across > 0.0
-                }
-                _ => false,
+                    across.abs() > wide && own * across > 0.0
+                };
+                !(before && spread(i - k, j)) && !(after && spread(i, j + k))
             };
-            let (left, up) = ((u > 0).then(|| i - 1), (v > 0).then(|| i - w));
-            if u + 1 < w && member(i + 1) {
-                let own = depth[i + 1] - depth[i];
-                if own.abs() <= limit
-                    && !spread(left, Some(i + 1), own)
-                    && !spread(Some(i), (u + 2 < w).then(|| i + 2), own)
-                {
-                    sets.union(i as u32, (i + 1) as u32);
-                }
+            if u + 1 < w && member(i + 1) && joined(i + 1, 1, u > 0, u + 2 < w) {
+                sets.union(i as u32, (i + 1) as u32);
             }
-            if v + 1 < h && member(i + w) {
-                let own = depth[i + w] - depth[i];
-                if own.abs() <= limit
-                    && !spread(up, Some(i + w), own)
-                    && !spread(Some(i), (v + 2 < h).then(|| i + 2 * w), own)
-                {
-                    sets.union(i as u32, (i + w) as u32);
-                }
+            if v + 1 < h && member(i + w) && joined(i + w, w, v > 0, v + 2 < h) {
+                sets.union(i as u32, (i + w) as u32);
             }
         }
     }
