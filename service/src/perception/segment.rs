@@ -649,7 +649,8 @@ pub fn segment(
                     let across = depth[b] - depth[a];
                     across.abs() > wide && own * across > 0.0
                 };
-                !(before && spread(i - k, j)) && !(after && spread(i, j + k))
+                let cut = (before && spread(i - k, j)) || (after && spread(i, j + k));
+                !cut
             };
             if u + 1 < w && member(i + 1) && joined(i + 1, 1, u > 0, u + 2 < w) {
                 sets.union(i as u32, (i + 1) as u32);
