@@ -362,6 +362,36 @@ mod tests {
         );
     }
 
+    /// Checks that the structured method's efforts along `directions` agree with clarabel's
+    /// to 2e-5, and their supporting normals to 1e-2; returns its solves by method.
+    fn agree_with_clarabel(
+        case: usize,
+        model: &Model,
+        target: usize,
+        at: Option<[f64; 3]>,
+        directions: &[[f64; 3]],
+    ) -> (usize, usize) {
+        let mut fast = Problem::new(model, target, Rows::ForceTorque, at, 1000.0).unwrap();
+        let mut slow = Problem::new(model, target, Rows::ForceTorque, at, 1000.0).unwrap();
+        slow.clarabel_only();
+        for &d in directions {
+            let (a, b) = (fast.along(d).unwrap(), slow.along(d).unwrap());
+            match (a.effort.newtons, b.effort.newtons) {
+                (Some(x), Some(y)) => assert!(
+                    (x - y).abs() <= 2e-5 * y.max(1.0),
+                    "case {case} along {d:?}: {x} N structured, {y} N clarabel"
+                ),
+                (x, y) => assert_eq!(x.is_none(), y.is_none(), "case {case} along {d:?}"),
+            }
+            if let (Some(u), Some(v)) = (a.normal, b.normal) {
+                let apart = Vector3::from(u) - Vector3::from(v);
+                assert!(apart.norm() < 1e-2, "case {case} along {d:?}: {u:?} {v:?}");
+            }
+        }
+        assert_eq!(slow.solves_by_method(), (0, 0), "case {case}");
+        fast.solves_by_method()
+    }
+
     #[test]
     fn the_structured_solver_agrees_with_clarabel_where_it_applies() {
         // The stacked boxes pulled at the centre of mass and at a grasp point, with the top
@@ -398,32 +428,16 @@ mod tests {
             (pressed, 0, None),
         ];
         for (case, (model, target, at)) in cases.into_iter().enumerate() {
-            let mut fast = Problem::new(&model, target, Rows::ForceTorque, at, 1000.0).unwrap();
-            let mut slow = Problem::new(&model, target, Rows::ForceTorque, at, 1000.0).unwrap();
-            slow.clarabel_only();
-            for d in manifold::fibonacci(64) {
-                let (a, b) = (fast.along(d).unwrap(), slow.along(d).unwrap());
-                match (a.effort.newtons, b.effort.newtons) {
-                    (Some(x), Some(y)) => assert!(
-                        (x - y).abs() <= 2e-5 * y.max(1.0),
-                        "case {case} along {d:?}: {x} N structured, {y} N clarabel"
-                    ),
-                    (x, y) => assert_eq!(x.is_none(), y.is_none(), "case {case} along {d:?}"),
-                }
-                if let (Some(u), Some(v)) = (a.normal, b.normal) {
-                    let apart = Vector3::from(u) - Vector3::from(v);
-                    assert!(apart.norm() < 1e-2, "case {case} along {d:?}: {u:?} {v:?}");
-                }
-            }
-            // Where it does not converge clarabel answers (checked above all the same); that
-            // is the exception.
-            let (structured, fallbacks) = fast.solves_by_method();
+            let directions = manifold::fibonacci(64);
+            // Where it does not converge clarabel answers (checked all the same); that is
+            // the exception.
+            let (structured, fallbacks) =
+                agree_with_clarabel(case, &model, target, at, &directions);
             assert_eq!(structured + fallbacks, 64, "case {case}");
             assert!(
                 structured >= 58,
                 "case {case}: {fallbacks} of 64 left to clarabel"
             );
-            assert_eq!(slow.solves_by_method(), (0, 0), "case {case}");
         }
     }
 
@@ -954,25 +968,12 @@ mod tests {
     #[test]
     fn the_structured_solver_answers_where_its_duals_grow_large() {
         // Pushing the slab down and sideways, under the box's edge: the target's duals reach
-        // 40 and the cones' 100, and the residuals must be measured against them.
-        let model = box_on_a_slab();
-        let mut fast = Problem::new(&model, 1, Rows::ForceTorque, None, 1000.0).unwrap();
-        let mut slow = Problem::new(&model, 1, Rows::ForceTorque, None, 1000.0).unwrap();
-        slow.clarabel_only();
-        for d in manifold::fibonacci(8)
-            .into_iter()
-            .chain(manifold::fibonacci(64))
-        {
-            let (a, b) = (fast.along(d).unwrap(), slow.along(d).unwrap());
-            match (a.effort.newtons, b.effort.newtons) {
-                (Some(x), Some(y)) => assert!(
-                    (x - y).abs() <= 2e-5 * y.max(1.0),
-                    "along {d:?}: {x} N structured, {y} N clarabel"
-                ),
-                (x, y) => assert_eq!(x.is_none(), y.is_none(), "along {d:?}"),
-            }
-        }
-        // Every direction by the structured method: none left to clarabel.
-        assert_eq!(fast.solves_by_method(), (72, 0));
+        // 40 and the cones' 100. With an absolute dual test and one refinement, the solve
+        // along the last of the 8 samples (61° down) stalled and was left to clarabel; either
+        // the relative test or the refinements answer it.
+        // Along the search's 8 samples and 64 more: every one by the structured method.
+        let directions = [manifold::fibonacci(8), manifold::fibonacci(64)].concat();
+        let solves = agree_with_clarabel(0, &box_on_a_slab(), 1, None, &directions);
+        assert_eq!(solves, (72, 0));
     }
 }
