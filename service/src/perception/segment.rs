@@ -634,7 +634,8 @@ pub fn segment(
             // A pair with the step `own` is not joined when it is part of a step spread over
             // two pixels (smoothing, a mixed pixel): it rises beyond what noise gives, the
             // same way as the pixels either side of it, two apart, which differ beyond the
-            // 2-pixel jump. The pair next to a cut step, rising no more than noise, is.
+            // 2-pixel jump. Nor when it is a plateau of two mixed pixels in a step spread over
+            // three. The pair next to a cut step, rising no more than noise, is joined.
             // `before` and `after`: whether the pixels before the pair and after it exist.
             let joined = |j: usize, k: usize, before: bool, after: bool| {
                 let own = depth[j] - z;
@@ -642,7 +643,17 @@ pub fn segment(
                     return false;
                 }
                 if own.abs() <= noise {
-                    return true;
+                    // A plateau of two mixed pixels: between two steps the same way, beyond
+                    // noise each, beyond the 3-pixel jump together.
+                    if !(before && after) {
+                        return true;
+                    }
+                    let (rise, fall) = (z - depth[i - k], depth[j + k] - depth[j]);
+                    let plateau = rise.abs() > noise
+                        && fall.abs() > noise
+                        && rise * fall > 0.0
+                        && (rise + fall).abs() > jump.at(z, 3);
+                    return !plateau;
                 }
                 let wide = jump.at(z, 2);
                 let spread = |a: usize, b: usize| {

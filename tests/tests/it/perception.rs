@@ -72,9 +72,6 @@ fn a_plank_across_two_blocks_is_three_objects_though_its_far_edge_is_a_step_over
 }
 
 #[test]
-#[ignore = "fails: the three objects are found, but the plank's region takes in part of \
-            the blocks' tops beyond its far edge (its area 48 % over), so the plank \
-            weighs 60 % over and the far block 64 % under"]
 fn a_plank_across_two_blocks_weighs_as_a_plank_not_as_the_space_under_it() {
     let scene = plank_across_blocks();
     let params = PerceptionParams::default();
