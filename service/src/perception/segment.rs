@@ -15,7 +15,10 @@
 //!    A box on another box, a log against a log, a plank leaning on a block all meet at one.
 //! 5. Regions: connected pixels that are neither ground nor crease nor across a depth jump
 //!    (the step between neighbours is larger than the noise and the surface's slope
-//!    allow). Regions smaller than `min_area_m2` are fragments.
+//!    allow). A step smeared over two or three pixels by a mixed pixel is a jump too: the
+//!    pair that rises with it beyond noise, or the plateau of two mixed pixels between its
+//!    two halves (a plank's edge seen from beyond, where no crease shows). Regions smaller
+//!    than `min_area_m2` are fragments.
 //! 6. Crease and fragment pixels join the adjacent region they continue without a jump,
 //!    growing outward pixel by pixel; what no region reaches is left unlabelled.
 //! 7. Regions whose common boundary is, on average over all its pixel pairs, not concave
