@@ -89,7 +89,11 @@ impl Default for Workspace {
 impl Workspace {
     /// Whether `p` is inside.
     pub fn contains(&self, p: [f32; 3]) -> bool {
-        (0..3).all(|k| (self.min_m[k]..=self.max_m[k]).contains(&(p[k] as f64)))
+        // Every axis tested (no early exit), so that loops over points vectorise; NaN fails.
+        (0..3).fold(true, |inside, k| {
+            let x = p[k] as f64;
+            inside & (x >= self.min_m[k]) & (x <= self.max_m[k])
+        })
     }
 }
 
@@ -397,16 +401,15 @@ fn in_world(
 
 /// The points inside the workspace (the others NaN), and which they are.
 fn crop(points: &[[f32; 3]], workspace: &Workspace) -> (Vec<bool>, Vec<[f32; 3]>) {
-    points
+    // (A point without data, NaN, is in no box.) Two passes without branches, where one
+    // unzipping pass took 1.2 ms at 848×480.
+    let inside: Vec<bool> = points.iter().map(|&p| workspace.contains(p)).collect();
+    let cropped = points
         .iter()
-        .map(|&p| {
-            if !p[0].is_nan() && workspace.contains(p) {
-                (true, p)
-            } else {
-                (false, [f32::NAN; 3])
-            }
-        })
-        .unzip()
+        .zip(&inside)
+        .map(|(&p, &keep)| if keep { p } else { [f32::NAN; 3] })
+        .collect();
+    (inside, cropped)
 }
 
 /// The stages after segmentation: the objects, their contacts, and what of them is hidden.
