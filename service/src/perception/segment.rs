@@ -623,63 +623,77 @@ pub fn segment(
             }
         },
     );
-    // Regions.
-    let mut sets = UnionFind::new(n);
+    // Regions: the runs of members joined along each row, then the runs joined down the
+    // image (a union-find over some ten thousand runs, not over every pixel).
     let member = |i: usize| object[i] && !crease[i];
+    // Pixels i and j = i + k (k: 1 rightwards, w downwards). A pair with the step `own` is
+    // not joined when it is part of a step spread over two pixels (smoothing, a mixed
+    // pixel): it rises beyond what noise gives, the same way as the pixels either side of
+    // it, two apart, which differ beyond the 2-pixel jump. Nor when it is a plateau of two
+    // mixed pixels in a step spread over three. The pair next to a cut step, rising no more
+    // than noise, is joined. `before` and `after`: whether the pixels before the pair and
+    // after it exist.
+    let joined = |i: usize, k: usize, before: bool, after: bool| {
+        let (z, j) = (depth[i], i + k);
+        let (limit, noise) = (jump.at(z, 1), jump.noise(z));
+        let own = depth[j] - z;
+        if own.abs() > limit {
+            return false;
+        }
+        if own.abs() <= noise {
+            // A plateau of two mixed pixels: between two steps the same way, beyond noise
+            // each, beyond the 3-pixel jump together.
+            if !(before && after) {
+                return true;
+            }
+            let (rise, fall) = (z - depth[i - k], depth[j + k] - depth[j]);
+            let plateau = rise.abs() > noise
+                && fall.abs() > noise
+                && rise * fall > 0.0
+                && (rise + fall).abs() > jump.at(z, 3);
+            return !plateau;
+        }
+        let wide = jump.at(z, 2);
+        let spread = |a: usize, b: usize| {
+            let across = depth[b] - depth[a];
+            across.abs() > wide && own * across > 0.0
+        };
+        let cut = (before && spread(i - k, j)) || (after && spread(i, j + k));
+        !cut
+    };
+    let mut run_of = vec![NONE; n];
+    let mut found = 0u32;
     for v in 0..h {
         for u in 0..w {
             let i = v * w + u;
             if !member(i) {
                 continue;
             }
-            let z = depth[i];
-            let (limit, noise) = (jump.at(z, 1), jump.noise(z));
-            // A pair with the step `own` is not joined when it is part of a step spread over
-            // two pixels (smoothing, a mixed pixel): it rises beyond what noise gives, the
-            // same way as the pixels either side of it, two apart, which differ beyond the
-            // 2-pixel jump. Nor when it is a plateau of two mixed pixels in a step spread over
-            // three. The pair next to a cut step, rising no more than noise, is joined.
-            // `before` and `after`: whether the pixels before the pair and after it exist.
-            let joined = |j: usize, k: usize, before: bool, after: bool| {
-                let own = depth[j] - z;
-                if own.abs() > limit {
-                    return false;
-                }
-                if own.abs() <= noise {
-                    // A plateau of two mixed pixels: between two steps the same way, beyond
-                    // noise each, beyond the 3-pixel jump together.
-                    if !(before && after) {
-                        return true;
-                    }
-                    let (rise, fall) = (z - depth[i - k], depth[j + k] - depth[j]);
-                    let plateau = rise.abs() > noise
-                        && fall.abs() > noise
-                        && rise * fall > 0.0
-                        && (rise + fall).abs() > jump.at(z, 3);
-                    return !plateau;
-                }
-                let wide = jump.at(z, 2);
-                let spread = |a: usize, b: usize| {
-                    let across = depth[b] - depth[a];
-                    across.abs() > wide && own * across > 0.0
-                };
-                let cut = (before && spread(i - k, j)) || (after && spread(i, j + k));
-                !cut
+            run_of[i] = if u > 0 && run_of[i - 1] != NONE && joined(i - 1, 1, u > 1, u + 1 < w) {
+                run_of[i - 1]
+            } else {
+                found += 1;
+                found - 1
             };
-            if u + 1 < w && member(i + 1) && joined(i + 1, 1, u > 0, u + 2 < w) {
-                sets.union(i as u32, (i + 1) as u32);
-            }
-            if v + 1 < h && member(i + w) && joined(i + w, w, v > 0, v + 2 < h) {
-                sets.union(i as u32, (i + w) as u32);
+        }
+    }
+    let mut sets = UnionFind::new(found as usize);
+    for v in 0..h.saturating_sub(1) {
+        for u in 0..w {
+            let i = v * w + u;
+            let (a, b) = (run_of[i], run_of[i + w]);
+            if a != NONE && b != NONE && joined(i, w, v > 0, v + 2 < h) {
+                sets.union(a, b);
             }
         }
     }
     // Region areas (each pixel sees (z/fx)² of a surface facing the camera).
-    let roots: Vec<u32> = (0..n)
-        .map(|i| if member(i) { sets.find(i as u32) } else { NONE })
+    let roots: Vec<u32> = run_of
+        .iter()
+        .map(|&r| if r == NONE { NONE } else { sets.find(r) })
         .collect();
     // Along runs of one root (regions are runs along rows), as in [`for_runs`].
-    let mut area = vec![0.0f64; n];
+    let mut area = vec![0.0f64; found as usize];
     for (root, run) in runs(&roots) {
         if root != NONE {
             let seen: f64 = depth[run]
@@ -689,7 +703,7 @@ pub fn segment(
             area[root as usize] += seen;
         }
     }
-    let mut id_of_root = vec![0u32; n];
+    let mut id_of_root = vec![0u32; found as usize];
     let mut count = 0;
     for (root, run) in runs(&roots) {
         if root != NONE && area[root as usize] >= params.min_area_m2 {
