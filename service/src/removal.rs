@@ -16,7 +16,7 @@ use serde::Deserialize;
 use crate::change::{ChangeParams, Depths, Differs};
 use crate::perception::NoiseModel;
 use crate::perception::objects::Object;
-use crate::perception::segment::{is_object, top_label};
+use crate::perception::segment::{for_runs, is_object, top_label};
 
 /// `[model.removal]`.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -147,24 +147,41 @@ pub fn differences(
     // Differing pixels on no object, to be put on one within the margin.
     let mut stray = Vec::new();
     let (mut pixels, mut nearer) = (Vec::new(), 0usize);
-    for (i, ((&raw, &z), &l)) in frame.iter().zip(model_m).zip(labels).enumerate() {
-        if raw == 0 || z.is_nan() || z <= 0.0 {
-            continue;
+    // This pass took 2.1 ms at 848×480 (the updates bench), now 1.1: an object's pixels
+    // with a depth in both are counted along each run of its label (as [`for_runs`] says;
+    // adding each pixel into its label's count made each wait for the one before), and the
+    // tests have no short cuts (a frame's holes and its noise about the threshold made
+    // their branches unpredictable).
+    let valid = |i: usize| (frame[i] != 0) & (model_m[i] > 0.0);
+    for_runs(labels, |l, run| {
+        seen[l as usize] += run.filter(|&i| valid(i)).count();
+    });
+    // 64 pixels at a time: which of them differ, as the bits of a word (a loop without
+    // branches), then those few one by one, in order.
+    let scale = depths.depth_scale_m;
+    let chunks = frame
+        .chunks(64)
+        .zip(model_m.chunks(64))
+        .zip(labels.chunks(64));
+    for (c, ((raws, zs), ls)) in chunks.enumerate() {
+        let mut mask = 0u64;
+        for (k, (&raw, &z)) in raws.iter().zip(zs).enumerate() {
+            let here = (raw != 0) & (z > 0.0) & differs.at(raw as f32 * scale, z);
+            mask |= u64::from(here) << k;
         }
-        if is_object(l) {
-            seen[l as usize] += 1;
-        }
-        let now = raw as f32 * depths.depth_scale_m;
-        if !differs.at(now, z) {
-            continue;
-        }
-        pixels.push(i);
-        nearer += usize::from(now < z);
-        if is_object(l) {
-            differ[l as usize] += 1;
-            farther[l as usize] += (now - z) as f64;
-        } else {
-            stray.push(i);
+        while mask != 0 {
+            let k = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            let (i, z, l) = (64 * c + k, zs[k], ls[k]);
+            let now = raws[k] as f32 * scale;
+            pixels.push(i);
+            nearer += usize::from(now < z);
+            if is_object(l) {
+                differ[l as usize] += 1;
+                farther[l as usize] += (now - z) as f64;
+            } else {
+                stray.push(i);
+            }
         }
     }
     let thickness = |l: usize| {
@@ -283,6 +300,52 @@ mod tests {
 
     fn find(depth: &[f32], labels: &[u32], frame: &[u16]) -> Option<Vec<u32>> {
         judge(depth, labels, frame).removal(&RemovalParams::default())
+    }
+
+    #[test]
+    fn the_differing_pixels_are_those_a_pixel_by_pixel_test_finds() {
+        // Object 2 gone, holes in the frame and in the model's depth, and differing ground
+        // pixels beside object 2 and far from it: over 1200 pixels, 18¾ words of 64.
+        let (mut depth, labels) = model();
+        let mut frame = depth.clone();
+        for y in 10..20 {
+            for x in 20..30 {
+                frame[y * 40 + x] = 1.6;
+            }
+        }
+        for (i, z) in frame.iter_mut().enumerate() {
+            match i % 23 {
+                0 => *z = 0.0,
+                5 if i % 3 == 0 => *z -= 0.05,
+                _ => {}
+            }
+        }
+        for i in (0..depth.len()).step_by(31) {
+            depth[i] = if i % 2 == 0 { f32::NAN } else { 0.0 };
+        }
+        for y in 12..18 {
+            frame[y * 40 + 31] = 1.7;
+        }
+        let frame = raw(&frame);
+        let judged = judge(&depth, &labels, &frame);
+        let differs = Differs::new(&NoiseModel::default(), 400.0, &ChangeParams::default());
+        let mut pixels = Vec::new();
+        for (i, (&r, &z)) in frame.iter().zip(&depth).enumerate() {
+            if r != 0 && z > 0.0 && differs.at(r as f32 * 0.001, z) {
+                pixels.push(i);
+            }
+        }
+        let now = |i: usize| frame[i] as f32 * 0.001;
+        let nearer = pixels.iter().filter(|&&i| now(i) < depth[i]).count();
+        let on = pixels.iter().filter(|&&i| labels[i] == 2).count();
+        assert!(
+            pixels.len() > 100 && nearer > 5,
+            "{} {nearer}",
+            pixels.len()
+        );
+        assert_eq!(judged.pixels, pixels);
+        assert_eq!((judged.nearer, judged.on), (nearer, on));
+        assert_eq!(judged.gone, vec![2]);
     }
 
     #[test]

@@ -444,7 +444,7 @@ pub(super) fn runs<T: Copy + PartialEq>(
 /// Calls `f(label, pixels)` for each run of consecutive pixels of one object label (not
 /// [`NONE`] or [`GROUND`]): a per-label sum taken along a run stays in registers, where adding
 /// each pixel into its label's sum in memory makes it wait for the pixel before.
-pub(super) fn for_runs(labels: &[u32], mut f: impl FnMut(u32, std::ops::Range<usize>)) {
+pub(crate) fn for_runs(labels: &[u32], mut f: impl FnMut(u32, std::ops::Range<usize>)) {
     for (l, run) in runs(labels) {
         if is_object(l) {
             f(l, run);
