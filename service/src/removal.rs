@@ -152,9 +152,8 @@ pub fn differences(
     // adding each pixel into its label's count made each wait for the one before), and the
     // tests have no short cuts (a frame's holes and its noise about the threshold made
     // their branches unpredictable).
-    let valid = |i: usize| (frame[i] != 0) & (model_m[i] > 0.0);
     for_runs(labels, |l, run| {
-        seen[l as usize] += run.filter(|&i| valid(i)).count();
+        seen[l as usize] += run.filter(|&i| has_depth(frame[i], model_m[i])).count();
     });
     // 64 pixels at a time: which of them differ, as the bits of a word (a loop without
     // branches), then those few one by one, in order.
@@ -166,7 +165,7 @@ pub fn differences(
     for (c, ((raws, zs), ls)) in chunks.enumerate() {
         let mut mask = 0u64;
         for (k, (&raw, &z)) in raws.iter().zip(zs).enumerate() {
-            let here = (raw != 0) & (z > 0.0) & differs.at(raw as f32 * scale, z);
+            let here = has_depth(raw, z) & differs.at(raw as f32 * scale, z);
             mask |= u64::from(here) << k;
         }
         while mask != 0 {
@@ -224,6 +223,12 @@ pub fn differences(
         on,
         beside,
     }
+}
+
+/// Whether a pixel has a depth in the frame (`raw`, 0: none) and in the model (`z`, NaN or
+/// 0: none), tested without short cuts.
+fn has_depth(raw: u16, z: f32) -> bool {
+    (raw != 0) & (z > 0.0)
 }
 
 #[cfg(test)]

@@ -624,7 +624,7 @@ pub fn segment(
         },
     );
     // Regions: the runs of members joined along each row, then the runs joined down the
-    // image (a union-find over some ten thousand runs, not over every pixel).
+    // image (a union-find over the runs, not over every pixel).
     let member = |i: usize| object[i] && !crease[i];
     // Pixels i and j = i + k (k: 1 rightwards, w downwards). A pair with the step `own` is
     // not joined when it is part of a step spread over two pixels (smoothing, a mixed
