@@ -222,6 +222,13 @@ impl PerceptionParams {
         within("objects.hidden_widths", o.hidden_widths, 0.0, 100.0)?;
         within("objects.slab_percentile", o.slab_percentile, 0.0, 100.0)?;
         within("objects.slab_min_m", o.slab_min_m, 0.0, 1.0)?;
+        within("objects.carve_margin_m", o.carve_margin_m, 0.0, 1.0)?;
+        if o.carve_edge_px > 64 {
+            return Err((
+                "objects.carve_edge_px".into(),
+                format!("must be at most 64, got {}", o.carve_edge_px),
+            ));
+        }
         within(
             "objects.cylinder_roundness",
             o.cylinder_roundness,
@@ -427,8 +434,18 @@ fn finish(
         points,
         view,
     } = cloud;
-    let (mut objects, columns) =
-        objects::describe(&segmentation, &points, &ground, &params.objects);
+    let sight = objects::Sight {
+        eye: view.eye,
+        depth_m: &depth_m,
+        width: view.width,
+    };
+    let (mut objects, columns) = objects::describe(
+        &segmentation,
+        &points,
+        &ground,
+        Some(sight),
+        &params.objects,
+    );
     laps.lap("objects");
     let contacts = contacts::find(
         &segmentation.labels,

@@ -14,10 +14,13 @@
 //! high) are its thickness unless it is seen to be thicker (its points reaching that far below
 //! its top plane), and none of its columns is longer (a plank across two blocks is not
 //! solid down to the ground between them, nor a plank leaning on a block down to the
-//! ground under its raised end). A column over-fills what curves away below its widest
-//! line (under a log's belly) and what is hollow (a pipe, a barrier's inside, a pallet
-//! between its stringers), and under-fills what an object hides of itself; the interval
-//! the mass is given in is meant to cover both (see [`ObjectParams::volume_band`]).
+//! ground under its raised end). Where the camera saw through a column (its ray to a point
+//! farther away passed under the column's top), the column is cleared below that ray
+//! ([`carve`]): a truss's inside, the space under a raised end or a pallet's deck. A column
+//! still over-fills what curves away below its widest line unseen (under a log's belly)
+//! and what is hollow and closed to the camera (a pipe, a barrier's inside), and
+//! under-fills what an object hides of itself; the interval the mass is given in is meant
+//! to cover both (see [`ObjectParams::volume_band`]).
 
 use nalgebra::{Matrix3, Vector3};
 use serde::Deserialize;
@@ -52,6 +55,16 @@ pub struct ObjectParams {
     /// Columns shorter than this, m, tell nothing of a slab's thickness: what seems to lie
     /// under them is a neighbour's surface guessed too high (its box reaches past it).
     pub slab_min_m: f64,
+    /// The camera's ray to a point seen this many pixels beyond the edge of something
+    /// nearer (in the image, along a row or a column) clears what it passes under
+    /// ([`carve`]); 0 (the default) clears nothing. 2 clears; it is off by default because
+    /// a ray from a changed region of the image may pass under an object outside it, which
+    /// is then no longer described as before ([`super::region`]), and its mechanics are not
+    /// taken over.
+    pub carve_edge_px: usize,
+    /// A ray clears a column only where it passes at least this far below the column's
+    /// top, and only up to this far short of the point it ends at (noise), m.
+    pub carve_margin_m: f64,
 }
 
 impl Default for ObjectParams {
@@ -65,6 +78,8 @@ impl Default for ObjectParams {
             occluder_step_m: 0.03,
             slab_percentile: 2.0,
             slab_min_m: 0.015,
+            carve_edge_px: 0,
+            carve_margin_m: 0.03,
         }
     }
 }
@@ -180,11 +195,14 @@ pub fn at_height(ground: &Plane, xy: [f64; 2], height: f64) -> [f64; 3] {
 }
 
 /// Describes every object of `seg`, from its `points` (world frame), resting on `ground`
-/// (world frame, normal up) or on each other; also returns every object's columns.
+/// (world frame, normal up) or on each other; also returns every object's columns. With
+/// the camera's centre `eye` (world frame), the columns are cleared where the camera saw
+/// through them ([`carve`]).
 pub fn describe(
     seg: &Segmentation,
     points: &[[f32; 3]],
     ground: &Plane,
+    sight: Option<Sight>,
     params: &ObjectParams,
 ) -> (Vec<Object>, Vec<Column>) {
     let n = seg.count as usize + 1;
@@ -324,6 +342,10 @@ pub fn describe(
             below_is,
             base: below.max(own),
         });
+    }
+    if let Some(sight) = sight.filter(|_| params.carve_edge_px > 0) {
+        let at: Vec<[i32; 2]> = seen_cells.iter().map(|&((_, i, j), _)| [i, j]).collect();
+        carve(&mut columns, &at, points, ground, &sight, cell, params);
     }
     let minor = |m: usize| hi[m][1] - lo[m][1];
     // Roundness: over the outer quarters of the minor axis, how far the top lies below the
@@ -568,6 +590,250 @@ pub fn hidden_shares(
         .collect()
 }
 
+/// Clears the columns the camera saw through. The ray from the camera's centre `eye` to a
+/// point seen (any label, the ground too) crosses only empty space on its way there, so a
+/// column it passes under by `carve_margin_m` or more (stopping that far short of the
+/// point) is not solid below the ray: its base rises to the ray. This is how the inside of
+/// a truss, the space under a pallet's deck, under a log's belly or under a plank's raised
+/// end is seen to be empty, where a column alone would fill it down to the ground. A
+/// closed hollow (a pipe, a barrier seen from the side) lets no ray in, and stays full.
+///
+/// A ray only clears a column inside a stretch of the same object it passes under (not the
+/// first cell of it nor the last), and inside the object's cells (not on its outline):
+/// there a ray grazing the object's edge or passing along its side crosses the part of a
+/// cell the object does not fill.
+///
+/// Of the rays that pass under a column, the one that clears the most of it passes just
+/// under the object, beside its outline in the image: so only the points seen
+/// `carve_edge_px` beyond an edge of something nearer by the margin cast rays, on every
+/// other row of the image (about 4 000 to 6 000 rays at 848×480; the objects stage takes
+/// some 1.2 ms longer for it).
+///
+/// `at` is each column's cell (i, j) of side `cell`; `points` are world points (NaN =
+/// none) of the image `sight` saw.
+fn carve(
+    columns: &mut [Column],
+    at: &[[i32; 2]],
+    points: &[[f32; 3]],
+    ground: &Plane,
+    sight: &Sight,
+    cell: f64,
+    params: &ObjectParams,
+) {
+    let (reach, margin) = (params.carve_edge_px, params.carve_margin_m);
+    let (eye, depth, width) = (sight.eye, sight.depth_m, sight.width);
+    if reach == 0 || columns.is_empty() || width == 0 || depth.len() != points.len() {
+        return;
+    }
+    // The columns by cell: a dense grid over them, each cell's columns a linked list, and
+    // the height a ray must pass below to pass under one of them (the highest top less the
+    // margin).
+    let (mut lo, mut hi) = ([i32::MAX; 2], [i32::MIN; 2]);
+    for &[i, j] in at {
+        lo = [lo[0].min(i), lo[1].min(j)];
+        hi = [hi[0].max(i), hi[1].max(j)];
+    }
+    let (ni, nj) = ((hi[0] - lo[0]) as usize + 1, (hi[1] - lo[1]) as usize + 1);
+    const END: u32 = u32::MAX;
+    let mut head = vec![END; ni * nj];
+    let mut next = vec![END; columns.len()];
+    let mut under = vec![f64::NEG_INFINITY; ni * nj];
+    for (k, (c, &[i, j])) in columns.iter().zip(at).enumerate() {
+        let g = (i - lo[0]) as usize * nj + (j - lo[1]) as usize;
+        next[k] = head[g];
+        head[g] = k as u32;
+        under[g] = under[g].max(c.top - margin);
+    }
+    // Whether each column is inside its object's cells (all four neighbours its own): a
+    // ray passing beside an object's side, along it, crosses the cells on its outline at
+    // any height, where the object fills only part of the cell.
+    let inner: Vec<bool> = (columns.iter().zip(at))
+        .map(|(c, &[i, j])| {
+            [(-1, 0), (1, 0), (0, -1), (0, 1)].iter().all(|&(di, dj)| {
+                let (gi, gj) = (i + di - lo[0], j + dj - lo[1]);
+                if gi < 0 || gj < 0 || gi as usize >= ni || gj as usize >= nj {
+                    return false;
+                }
+                let mut k = head[gi as usize * nj + gj as usize];
+                while k != END {
+                    if columns[k as usize].label == c.label {
+                        return true;
+                    }
+                    k = next[k as usize];
+                }
+                false
+            })
+        })
+        .collect();
+    let roof = under.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let h_eye = ground.distance(eye.map(|v| v as f32));
+    if roof <= 0.0 || h_eye <= roof {
+        return;
+    }
+    // The same over tiles of TILE × TILE cells, to pass over what no ray can be under.
+    const TILE: usize = 8;
+    let (ti, tj) = (ni.div_ceil(TILE), nj.div_ceil(TILE));
+    let mut tile_under = vec![f64::NEG_INFINITY; ti * tj];
+    for (g, &u) in under.iter().enumerate() {
+        let t = (g / nj) / TILE * tj + (g % nj) / TILE;
+        tile_under[t] = tile_under[t].max(u);
+    }
+    // Per ray, the columns it passes under, in order: (column, cell, object, ray height).
+    let mut passes: Vec<(u32, usize, u32, f64)> = Vec::new();
+    // Per object the ray passes under: its first and last cell.
+    let mut stretches: Vec<(u32, usize, usize)> = Vec::new();
+    // Positions in cells from the grid's corner: the eye, and where a cell's index is.
+    let (u_eye, v_eye) = (eye[0] / cell - lo[0] as f64, eye[1] / cell - lo[1] as f64);
+    // The points beyond an edge: of the rows and columns at least `reach` from the
+    // image's border, those with a neighbour `reach` away along the row or the column
+    // nearer by the margin (NaN compares false: no depth is nearer than nothing).
+    let height = depth.len() / width;
+    let mut rays = Vec::new();
+    let mut beyond = Vec::with_capacity(width);
+    if width > 2 * reach {
+        for y in (reach..height.saturating_sub(reach)).step_by(2) {
+            let row = |y: usize| &depth[y * width..][..width];
+            let (up, mid, down) = (row(y - reach), row(y), row(y + reach));
+            let inner = reach..width - reach;
+            beyond.clear();
+            beyond.extend(
+                (mid[inner.clone()].iter())
+                    .zip(&mid[..width - 2 * reach])
+                    .zip(&mid[2 * reach..])
+                    .zip(up[inner.clone()].iter().zip(&down[inner]))
+                    .map(|(((&d, &l), &r), (&u, &w))| {
+                        let near = d - margin as f32;
+                        (l < near) | (r < near) | (u < near) | (w < near)
+                    }),
+            );
+            let first = y * width + reach;
+            rays.extend(
+                (beyond.iter().enumerate())
+                    .filter(|(_, b)| **b)
+                    .map(|(x, _)| first + x),
+            );
+        }
+    }
+    for i in rays {
+        let p = &points[i];
+        if p[0].is_nan() {
+            continue;
+        }
+        let h_p = ground.distance(*p);
+        let to = [
+            p[0] as f64 - eye[0],
+            p[1] as f64 - eye[1],
+            p[2] as f64 - eye[2],
+        ];
+        let length = (to[0] * to[0] + to[1] * to[1] + to[2] * to[2]).sqrt();
+        if h_p >= roof || length <= margin {
+            continue;
+        }
+        // From where the ray falls below the roof to `margin` short of the point, within
+        // the grid (in cells, u along i and v along j).
+        let (du, dv) = (to[0] / cell, to[1] / cell);
+        let (mut t0, mut t1) = ((h_eye - roof) / (h_eye - h_p), 1.0 - margin / length);
+        for (start, d, n) in [(u_eye, du, ni), (v_eye, dv, nj)] {
+            // start + t d within [0, n].
+            if d.abs() < 1e-12 {
+                if !(0.0..n as f64).contains(&start) {
+                    t1 = t0;
+                }
+                continue;
+            }
+            let (ta, tb) = ((0.0 - start) / d, (n as f64 - start) / d);
+            t0 = t0.max(ta.min(tb));
+            t1 = t1.min(ta.max(tb));
+        }
+        let run = (du * du + dv * dv).sqrt() * (t1 - t0);
+        if !(t1 > t0 && run.is_finite()) {
+            continue;
+        }
+        // A cell at a time (`fine` steps in all), in stretches of a tile: one
+        // whose tiles the ray passes over throughout (it falls, so it is highest where the
+        // stretch starts) is skipped.
+        let fine = run.ceil().max(1.0) as usize;
+        let dt = (t1 - t0) / fine as f64;
+        let (su, sv, sh) = (du * dt, dv * dt, (h_p - h_eye) * dt);
+        let (mut u, mut v, mut h) = (u_eye + t0 * du, v_eye + t0 * dv, h_eye + t0 * (h_p - h_eye));
+        let tile_of = |u: f64, v: f64| {
+            let (i, j) = (
+                (u.max(0.0) as usize).min(ni - 1),
+                (v.max(0.0) as usize).min(nj - 1),
+            );
+            (i / TILE, j / TILE)
+        };
+        passes.clear();
+        let mut s = 0;
+        while s < fine {
+            let n = TILE.min(fine - s);
+            let (ia, ja) = tile_of(u, v);
+            let (ib, jb) = tile_of(u + su * n as f64, v + sv * n as f64);
+            let below = [(ia, ja), (ia, jb), (ib, ja), (ib, jb)]
+                .iter()
+                .map(|&(i, j)| tile_under[i * tj + j])
+                .fold(f64::NEG_INFINITY, f64::max);
+            if h >= below {
+                (u, v, h) = (u + su * n as f64, v + sv * n as f64, h + sh * n as f64);
+                s += n;
+                continue;
+            }
+            for _ in 0..n {
+                let (gi, gj) = (u as usize, v as usize);
+                if u >= 0.0 && v >= 0.0 && gi < ni && gj < nj {
+                    let g = gi * nj + gj;
+                    if h < under[g] {
+                        let mut k = head[g];
+                        while k != END {
+                            let c = &columns[k as usize];
+                            if h < c.top - margin {
+                                match passes.last_mut() {
+                                    Some(last) if last.0 == k => last.3 = last.3.max(h),
+                                    _ => passes.push((k, g, c.label, h)),
+                                }
+                            }
+                            k = next[k as usize];
+                        }
+                    }
+                }
+                (u, v, h) = (u + su, v + sv, h + sh);
+            }
+            s += n;
+        }
+        if passes.len() < 3 {
+            continue;
+        }
+        stretches.clear();
+        for &(_, g, l, _) in &passes {
+            match stretches.iter_mut().find(|s| s.0 == l) {
+                Some(s) => s.2 = g,
+                None => stretches.push((l, g, g)),
+            }
+        }
+        for &(k, g, l, h) in &passes {
+            let Some(&(_, first, last)) = stretches.iter().find(|s| s.0 == l) else {
+                continue;
+            };
+            if g != first && g != last && inner[k as usize] {
+                let c = &mut columns[k as usize];
+                c.base = c.base.max(h);
+            }
+        }
+    }
+}
+
+/// What the camera saw, for [`describe`] to clear what it saw through: its centre (world
+/// frame), and the depth image (m, NaN = none; row-major, `width` wide) the points are of.
+#[derive(Debug, Clone, Copy)]
+pub struct Sight<'a> {
+    /// The camera's centre, world frame, m.
+    pub eye: [f64; 3],
+    /// Depth per pixel, m.
+    pub depth_m: &'a [f32],
+    /// Image width, pixels.
+    pub width: usize,
+}
+
 /// The index of the grid cell (of side `cell`) holding coordinate `v`, ⌊v / cell⌋, for
 /// `v / cell` within i32. Once per pixel: f64::floor is a call to libm on the baseline
 /// x86-64 target (no SSE4.1), this is not.
@@ -722,6 +988,124 @@ mod tests {
         offset: 0.0,
     };
 
+    /// A 400 × 300 image (focal length 400 px) from a camera at `eye` looking at `at`, of
+    /// boxes (label, lower corner, upper corner) on the ground z = 0, by casting each
+    /// pixel's ray: the labels, the depth (along the optical axis) and the world points.
+    fn cast(
+        eye: [f64; 3],
+        at: [f64; 3],
+        boxes: &[(u32, [f64; 3], [f64; 3])],
+    ) -> (Segmentation, Vec<f32>, Vec<[f32; 3]>) {
+        let (w, h, f) = (400usize, 300usize, 400.0);
+        let (e, a) = (Vector3::from(eye), Vector3::from(at));
+        let forward = (a - e).normalize();
+        let right = forward.cross(&Vector3::z()).normalize();
+        let down = forward.cross(&right);
+        let (mut labels, mut depth, mut points) = (Vec::new(), Vec::new(), Vec::new());
+        for y in 0..h {
+            for x in 0..w {
+                let (u, v) = (
+                    (x as f64 + 0.5 - w as f64 / 2.0) / f,
+                    (y as f64 + 0.5 - h as f64 / 2.0) / f,
+                );
+                let d = forward + right * u + down * v;
+                // The ground, then each box by its slabs.
+                let mut hit = (if d.z < 0.0 { -e.z / d.z } else { f64::INFINITY }, GROUND);
+                for &(l, lo, hi) in boxes {
+                    let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
+                    for k in 0..3 {
+                        let (ta, tb) = ((lo[k] - e[k]) / d[k], (hi[k] - e[k]) / d[k]);
+                        t0 = t0.max(ta.min(tb));
+                        t1 = t1.min(ta.max(tb));
+                    }
+                    if t0 <= t1 && t0 < hit.0 {
+                        hit = (t0, l);
+                    }
+                }
+                let p = e + d * hit.0;
+                labels.push(hit.1);
+                depth.push(hit.0 as f32);
+                points.push([p.x as f32, p.y as f32, p.z as f32]);
+            }
+        }
+        let count = boxes.iter().map(|b| b.0).max().unwrap_or(0);
+        let n = labels.len();
+        let seg = Segmentation {
+            labels,
+            count,
+            creases: vec![false; n],
+        };
+        (seg, depth, points)
+    }
+
+    /// The volume of object 1 of `boxes` seen from `eye`, cleared where the camera saw
+    /// through it or not, and its columns.
+    fn seen_volume(
+        eye: [f64; 3],
+        boxes: &[(u32, [f64; 3], [f64; 3])],
+        clear: bool,
+    ) -> (f64, Vec<Column>) {
+        let (seg, depth, points) = cast(eye, [0.0, 0.0, 0.1], boxes);
+        let sight = Sight {
+            eye,
+            depth_m: &depth,
+            width: 400,
+        };
+        let (objects, columns) = describe(
+            &seg,
+            &points,
+            &FLAT,
+            Some(sight),
+            &ObjectParams {
+                carve_edge_px: if clear { 2 } else { 0 },
+                ..Default::default()
+            },
+        );
+        let one = objects
+            .iter()
+            .find(|o| o.label == 1)
+            .expect("object 1 seen");
+        (
+            one.volume_m3,
+            columns.into_iter().filter(|c| c.label == 1).collect(),
+        )
+    }
+
+    #[test]
+    fn what_the_camera_saw_through_under_a_raised_board_is_cleared_and_the_board_is_not() {
+        // A board 0.3 × 0.3 × 0.02 m held 0.18 m above the ground, seen obliquely: the
+        // camera sees the ground under its near half.
+        let board = [(1, [-0.15, -0.15, 0.18], [0.15, 0.15, 0.2])];
+        let eye = [-1.2, 0.0, 1.0];
+        let (full, _) = seen_volume(eye, &board, false);
+        let (cleared, columns) = seen_volume(eye, &board, true);
+        // Without clearing, every column reaches the ground (0.3 × 0.3 × 0.2 m, less the
+        // cells on its edge that no pixel's point fell in).
+        assert!((full - 0.018).abs() < 0.1 * 0.018, "{full}");
+        // The ray grazing the board's near lower edge (from 1.05 m away and 0.82 m above
+        // it) falls its 0.18 m over the 0.23 m behind it: under the board, a wedge of
+        // 0.3 × 0.23 × 0.18 / 2 = 0.0062 m³ is seen to be empty. Not all of it is cleared
+        // (a ray clears only 3 cm below the board's top, stops 3 cm short of the ground,
+        // and clears nothing on the board's outline), and nothing beyond it.
+        let gone = full - cleared;
+        assert!(gone > 0.004 && gone <= 0.0062, "{cleared} of {full}");
+        // Nothing of the board itself is cleared: no column's base rises into it.
+        let highest = columns.iter().map(|c| c.base).fold(0.0, f64::max);
+        assert!(highest <= 0.18 + 1e-9, "{highest}");
+    }
+
+    #[test]
+    fn a_solid_box_seen_obliquely_keeps_its_volume() {
+        // A block 0.3 × 0.3 × 0.2 m on the ground: rays pass over its edges and down its
+        // sides, never under it.
+        let block = [(1, [-0.15, -0.15, 0.0], [0.15, 0.15, 0.2])];
+        for eye in [[-1.2, 0.0, 1.0], [-0.9, -0.7, 0.9], [0.2, 1.1, 0.6]] {
+            let (full, _) = seen_volume(eye, &block, false);
+            let (cleared, _) = seen_volume(eye, &block, true);
+            assert!(cleared == full, "from {eye:?}: {cleared} of {full}");
+        }
+    }
+
     #[test]
     fn a_plank_across_two_blocks_is_a_slab_not_solid_down_to_the_ground() {
         // Blocks 1 and 2 (0.2 × 0.4 × 0.15 m) 0.4 m apart; plank 3 (0.8 × 0.2 × 0.025 m)
@@ -734,7 +1118,7 @@ mod tests {
             (3, [0.0, 0.0, 0.8, 0.2], &plank),
         ]);
         let volume = |params: &ObjectParams| {
-            let (objects, _) = describe(&seg, &points, &FLAT, params);
+            let (objects, _) = describe(&seg, &points, &FLAT, None, params);
             objects.iter().map(|o| o.volume_m3).collect::<Vec<_>>()
         };
         let v = volume(&ObjectParams::default());
@@ -771,7 +1155,7 @@ mod tests {
             (2, [0.8, -0.1, 1.0, 0.3], &block),
             (1, [0.0, 0.0, 0.9, 0.2], &plank),
         ]);
-        let (objects, _) = describe(&seg, &points, &FLAT, &ObjectParams::default());
+        let (objects, _) = describe(&seg, &points, &FLAT, None, &ObjectParams::default());
         // Along the slope, 0.9 m / cos 10°, by 0.2 m, by 0.025 m; its thickness is the 2nd
         // percentile of its columns, which on a slope lies a little way up from the foot
         // (here the 2nd of 90 cells along it, 1.5 cm, 2.6 mm higher).
@@ -787,6 +1171,7 @@ mod tests {
             &seg,
             &points,
             &FLAT,
+            None,
             &ObjectParams {
                 slab_percentile: 100.0,
                 ..Default::default()
@@ -810,7 +1195,7 @@ mod tests {
             (2, [0.1, 0.0, 0.4, 0.3], &lower),
             (1, [0.0, 0.0, 0.22, 0.2], &block),
         ]);
-        let (objects, columns) = describe(&seg, &points, &FLAT, &ObjectParams::default());
+        let (objects, columns) = describe(&seg, &points, &FLAT, None, &ObjectParams::default());
         let short = columns
             .iter()
             .filter(|c| c.label == 1 && c.below > 0.1)
