@@ -682,8 +682,9 @@ fn carve(
     let mut passes: Vec<(u32, usize, u32, f64)> = Vec::new();
     // Per object the ray passes under: its first and last cell.
     let mut stretches: Vec<(u32, usize, usize)> = Vec::new();
-    // Positions in cells from the grid's corner: the eye, and where a cell's index is.
-    let (u_eye, v_eye) = (eye[0] / cell - lo[0] as f64, eye[1] / cell - lo[1] as f64);
+    // The eye in cells, and from the grid's corner.
+    let e_cells = [eye[0] / cell, eye[1] / cell];
+    let (u_eye, v_eye) = (e_cells[0] - lo[0] as f64, e_cells[1] - lo[1] as f64);
     // The points beyond an edge: of the rows and columns at least `reach` from the
     // image's border, those with a neighbour `reach` away along the row or the column
     // nearer by the margin (NaN compares false: no depth is nearer than nothing).
@@ -732,7 +733,8 @@ fn carve(
         // From where the ray falls below the roof to `margin` short of the point, within
         // the grid (in cells, u along i and v along j).
         let (du, dv) = (to[0] / cell, to[1] / cell);
-        let (mut t0, mut t1) = ((h_eye - roof) / (h_eye - h_p), 1.0 - margin / length);
+        let end = 1.0 - margin / length;
+        let (mut t0, mut t1) = ((h_eye - roof) / (h_eye - h_p), end);
         for (start, d, n) in [(u_eye, du, ni), (v_eye, dv, nj)] {
             // start + t d within [0, n].
             if d.abs() < 1e-12 {
@@ -745,60 +747,73 @@ fn carve(
             t0 = t0.max(ta.min(tb));
             t1 = t1.min(ta.max(tb));
         }
-        let run = (du * du + dv * dv).sqrt() * (t1 - t0);
-        if !(t1 > t0 && run.is_finite()) {
+        // A cell along the ground a step, counted back from the end: where a ray looks
+        // depends on the ray alone, not on the grid or the roof (which change with the
+        // rest of the image), so the same rays clear an object the same way.
+        let dt = 1.0 / (du * du + dv * dv).sqrt();
+        if !(t1 > t0 && dt.is_finite()) {
             continue;
         }
-        // A cell at a time (`fine` steps in all), in stretches of a tile: one
-        // whose tiles the ray passes over throughout (it falls, so it is highest where the
-        // stretch starts) is skipped.
-        let fine = run.ceil().max(1.0) as usize;
-        let dt = (t1 - t0) / fine as f64;
-        let (su, sv, sh) = (du * dt, dv * dt, (h_p - h_eye) * dt);
-        let (mut u, mut v, mut h) = (u_eye + t0 * du, v_eye + t0 * dv, h_eye + t0 * (h_p - h_eye));
-        let tile_of = |u: f64, v: f64| {
-            let (i, j) = (
-                (u.max(0.0) as usize).min(ni - 1),
-                (v.max(0.0) as usize).min(nj - 1),
-            );
-            (i / TILE, j / TILE)
+        let (farthest, nearest) = (
+            ((end - t0) / dt).floor() as usize,
+            ((end - t1) / dt).ceil().max(0.0) as usize,
+        );
+        if nearest > farthest {
+            continue;
+        }
+        // Step k's cell (i, j) from the grid's corner (maybe outside it) and height.
+        let step = |k: usize| {
+            let t = end - k as f64 * dt;
+            (
+                cell_index(e_cells[0] + t * du, 1.0) - lo[0],
+                cell_index(e_cells[1] + t * dv, 1.0) - lo[1],
+                h_eye + t * (h_p - h_eye),
+            )
+        };
+        let tile_of = |i: i32, j: i32| {
+            (
+                i.clamp(0, ni as i32 - 1) as usize / TILE,
+                j.clamp(0, nj as i32 - 1) as usize / TILE,
+            )
         };
         passes.clear();
-        let mut s = 0;
-        while s < fine {
-            let n = TILE.min(fine - s);
-            let (ia, ja) = tile_of(u, v);
-            let (ib, jb) = tile_of(u + su * n as f64, v + sv * n as f64);
+        // From the farthest step down, TILE steps at a time: where the ray passes over
+        // every tile those steps cross (it falls, so it is highest at the first of them),
+        // they are skipped.
+        let mut k = farthest as isize;
+        while k >= nearest as isize {
+            let lowest = (k - TILE as isize + 1).max(nearest as isize);
+            let (ia, ja, h) = step(k as usize);
+            let (ib, jb, _) = step(lowest as usize);
+            let ((ia, ja), (ib, jb)) = (tile_of(ia, ja), tile_of(ib, jb));
             let below = [(ia, ja), (ia, jb), (ib, ja), (ib, jb)]
                 .iter()
                 .map(|&(i, j)| tile_under[i * tj + j])
                 .fold(f64::NEG_INFINITY, f64::max);
-            if h >= below {
-                (u, v, h) = (u + su * n as f64, v + sv * n as f64, h + sh * n as f64);
-                s += n;
-                continue;
-            }
-            for _ in 0..n {
-                let (gi, gj) = (u as usize, v as usize);
-                if u >= 0.0 && v >= 0.0 && gi < ni && gj < nj {
-                    let g = gi * nj + gj;
-                    if h < under[g] {
-                        let mut k = head[g];
-                        while k != END {
-                            let c = &columns[k as usize];
-                            if h < c.top - margin {
-                                match passes.last_mut() {
-                                    Some(last) if last.0 == k => last.3 = last.3.max(h),
-                                    _ => passes.push((k, g, c.label, h)),
-                                }
+            if h < below {
+                for s in (lowest..=k).rev() {
+                    let (gi, gj, h) = step(s as usize);
+                    if gi < 0 || gj < 0 || gi as usize >= ni || gj as usize >= nj {
+                        continue;
+                    }
+                    let g = gi as usize * nj + gj as usize;
+                    if h >= under[g] {
+                        continue;
+                    }
+                    let mut c = head[g];
+                    while c != END {
+                        let column = &columns[c as usize];
+                        if h < column.top - margin {
+                            match passes.last_mut() {
+                                Some(last) if last.0 == c => last.3 = last.3.max(h),
+                                _ => passes.push((c, g, column.label, h)),
                             }
-                            k = next[k as usize];
                         }
+                        c = next[c as usize];
                     }
                 }
-                (u, v, h) = (u + su, v + sv, h + sh);
             }
-            s += n;
+            k = lowest - 1;
         }
         if passes.len() < 3 {
             continue;
