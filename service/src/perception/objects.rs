@@ -57,10 +57,7 @@ pub struct ObjectParams {
     pub slab_min_m: f64,
     /// The camera's ray to a point seen this many pixels beyond the edge of something
     /// nearer (in the image, along a row or a column) clears what it passes under
-    /// ([`carve`]); 0 (the default) clears nothing. 2 clears; it is off by default because
-    /// a ray from a changed region of the image may pass under an object outside it, which
-    /// is then no longer described as before ([`super::region`]), and its mechanics are not
-    /// taken over.
+    /// ([`carve`]); 0 clears nothing.
     pub carve_edge_px: usize,
     /// A ray clears a column only where it passes at least this far below the column's
     /// top, and only up to this far short of the point it ends at (noise), m.
@@ -78,7 +75,7 @@ impl Default for ObjectParams {
             occluder_step_m: 0.03,
             slab_percentile: 2.0,
             slab_min_m: 0.015,
-            carve_edge_px: 0,
+            carve_edge_px: 2,
             carve_margin_m: 0.03,
         }
     }
@@ -607,7 +604,7 @@ pub fn hidden_shares(
 /// under the object, beside its outline in the image: so only the points seen
 /// `carve_edge_px` beyond an edge of something nearer by the margin cast rays, on every
 /// other row of the image (about 4 000 to 6 000 rays at 848×480; the objects stage takes
-/// some 1.2 ms longer for it).
+/// some 1.6 ms longer for it).
 ///
 /// `at` is each column's cell (i, j) of side `cell`; `points` are world points (NaN =
 /// none) of the image `sight` saw.
@@ -778,13 +775,13 @@ fn carve(
         };
         passes.clear();
         // From the farthest step down, TILE steps at a time: where the ray passes over
-        // every tile those steps cross (it falls, so it is highest at the first of them),
+        // every tile those steps cross (it falls, so it is lowest at the last of them),
         // they are skipped.
         let mut k = farthest as isize;
         while k >= nearest as isize {
             let lowest = (k - TILE as isize + 1).max(nearest as isize);
-            let (ia, ja, h) = step(k as usize);
-            let (ib, jb, _) = step(lowest as usize);
+            let (ia, ja, _) = step(k as usize);
+            let (ib, jb, h) = step(lowest as usize);
             let ((ia, ja), (ib, jb)) = (tile_of(ia, ja), tile_of(ib, jb));
             let below = [(ia, ja), (ia, jb), (ib, ja), (ib, jb)]
                 .iter()
@@ -1107,6 +1104,11 @@ mod tests {
         // Nothing of the board itself is cleared: no column's base rises into it.
         let highest = columns.iter().map(|c| c.base).fold(0.0, f64::max);
         assert!(highest <= 0.18 + 1e-9, "{highest}");
+        // A tall box elsewhere (it raises the highest top and widens the grid) changes
+        // nothing under the board: the same rays clear it the same way.
+        let tall = (2, [0.5, 0.4, 0.0], [0.7, 0.6, 0.5]);
+        let (with_tall, _) = seen_volume(eye, &[board[0], tall], true);
+        assert_eq!(with_tall, cleared);
     }
 
     #[test]
