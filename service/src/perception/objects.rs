@@ -192,9 +192,9 @@ pub fn at_height(ground: &Plane, xy: [f64; 2], height: f64) -> [f64; 3] {
 }
 
 /// Describes every object of `seg`, from its `points` (world frame), resting on `ground`
-/// (world frame, normal up) or on each other; also returns every object's columns. With
-/// the camera's centre `eye` (world frame), the columns are cleared where the camera saw
-/// through them ([`carve`]).
+/// (world frame, normal up) or on each other; also returns every object's columns. Given
+/// what the camera saw (`sight`), the columns are cleared where it saw through them
+/// ([`carve`]).
 pub fn describe(
     seg: &Segmentation,
     points: &[[f32; 3]],
@@ -603,8 +603,8 @@ pub fn hidden_shares(
 /// Of the rays that pass under a column, the one that clears the most of it passes just
 /// under the object, beside its outline in the image: so only the points seen
 /// `carve_edge_px` beyond an edge of something nearer by the margin cast rays, on every
-/// other row of the image (about 4 000 to 6 000 rays at 848×480; the objects stage takes
-/// some 1.6 ms longer for it).
+/// other row of the image (3 700 to 6 100 rays on the first three simulated piles at
+/// 848×480; the objects stage takes 1.6 to 2 ms longer for it on the perception bench).
 ///
 /// `at` is each column's cell (i, j) of side `cell`; `points` are world points (NaN =
 /// none) of the image `sight` saw.
