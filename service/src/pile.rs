@@ -205,6 +205,10 @@ pub fn assess_model_reusing(
 
 /// Assesses each body of `targets` (in that order) on [`MechanicsParams::threads`] threads,
 /// each taking the next target when it is done with one (their solve times differ a lot).
+/// The calling thread is one of them: it starts at once, and a helper that the scheduler is
+/// slow to start (on this project's 2-core machines, one started up to 2 ms late) only
+/// takes what is left when it does, so several threads never take longer than one by more
+/// than a thread's start.
 fn solve(
     model: &Model,
     targets: &[usize],
@@ -222,24 +226,22 @@ fn solve(
         return targets.iter().map(|&t| one(t)).collect();
     }
     let next = std::sync::atomic::AtomicUsize::new(0);
+    let work = || {
+        let mut mine = Vec::new();
+        loop {
+            let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let Some(&t) = targets.get(k) else { break };
+            mine.push((k, one(t)));
+        }
+        mine
+    };
     let mut done: Vec<(usize, Result<Assessment, MechanicsError>)> = std::thread::scope(|scope| {
-        let workers: Vec<_> = (0..threads)
-            .map(|_| {
-                scope.spawn(|| {
-                    let mut mine = Vec::new();
-                    loop {
-                        let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        let Some(&t) = targets.get(k) else { break };
-                        mine.push((k, one(t)));
-                    }
-                    mine
-                })
-            })
-            .collect();
-        workers
-            .into_iter()
-            .flat_map(|w| w.join().expect("an assessment thread"))
-            .collect()
+        let helpers: Vec<_> = (1..threads).map(|_| scope.spawn(work)).collect();
+        let mut done = work();
+        for h in helpers {
+            done.extend(h.join().expect("an assessment thread"));
+        }
+        done
     });
     done.sort_by_key(|d| d.0);
     done.into_iter().map(|d| d.1).collect()

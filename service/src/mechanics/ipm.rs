@@ -28,6 +28,12 @@
 //! A problem's buffers are allocated by its first solve and kept for the next (a solve
 //! allocates nothing), and each elimination runs block by block over the contacts.
 //!
+//! A contact's columns are [I; [r]×] B on each of its bodies (B its normal and tangents, r
+//! the arm from the body's centre of mass), and every product with them is taken in that
+//! form: S is summed per pair of bodies in contact from M = B H⁻¹ Bᵀ and r × M (a third of
+//! the products of the 6 × 3 blocks), and its Cholesky factor is computed within S's
+//! envelope (a row is zero before the first body its body touches), in sums of four.
+//!
 //! S is dense, so this pays only up to [`MAX_BODIES`] bodies. One object's least effort
 //! (36 solves) takes 0.33–0.36 of clarabel's time with 1–3 bodies (the mechanics bench);
 //! per solve it took 0.55–0.62 of clarabel's at 7–13 bodies but 2.2 times it at 30 (the
@@ -36,9 +42,6 @@
 //! Its efforts agree with clarabel's to 3e-5 (relative), and the supporting normals to 4e-3.
 
 use nalgebra::{Matrix3, SMatrix, Vector3};
-
-/// A contact's columns in its bodies' equilibrium rows (the first `per` rows are used).
-type Block = SMatrix<f64, 6, 3>;
 
 /// The most bodies a problem solved this way has (beyond, clarabel's sparse factors win).
 /// With 24 (was 16) the bench's 30-object wall at hops 3, whose neighbourhoods have up to
@@ -70,13 +73,35 @@ const SOLVED: f64 = 1e-12;
 /// iterations on the bench's objects).
 const STEP_FRACTION: f64 = 0.99;
 
+/// a · b, in four independent sums (a single running sum makes every product wait for the
+/// one before).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..4 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    (acc[0] + acc[2]) + (acc[1] + acc[3]) + tail
+}
+
 /// One contact: its columns in the rows of the body its normal points into (`a`) and of the
 /// other body (`b`, when it is in the model).
 #[derive(Debug, Clone)]
 pub struct ContactColumns {
     pub a: usize,
-    pub on_a: Block,
-    pub b: Option<(usize, Block)>,
+    /// The force's directions, world frame: the normal and the two tangents, as columns.
+    /// A contact force x (a, β1, β2) is f = basis · x on body `a`.
+    pub basis: Matrix3<f64>,
+    /// From body `a`'s centre of mass to the point: f's torque on `a` is arm_a × f.
+    pub arm_a: Vector3<f64>,
+    /// The other body and the arm from its centre of mass: it takes −f, and −arm_b × f.
+    pub b: Option<(usize, Vector3<f64>)>,
     pub mu: f64,
     pub bound: Option<f64>,
 }
@@ -514,26 +539,39 @@ impl Structured {
         for r in 0..per {
             out[t0 + r] += alpha * self.column[r] * x.lambda;
         }
-        for (c, f) in self.contacts.iter().zip(&x.f) {
-            let va = c.on_a * f;
-            for r in 0..per {
-                out[per * c.a + r] += alpha * va[r];
+        // A contact's columns are [I; [arm]×] · basis (the force and its torque; without
+        // torque rows, the force alone).
+        let add = |out: &mut [f64], i: usize, arm: &Vector3<f64>, f: &Vector3<f64>, k: f64| {
+            let rows = &mut out[per * i..per * i + per];
+            for r in 0..3 {
+                rows[r] += k * f[r];
             }
-            if let Some((b, on_b)) = &c.b {
-                let vb = on_b * f;
-                for r in 0..per {
-                    out[per * b + r] += alpha * vb[r];
+            if per == 6 {
+                let t = arm.cross(f);
+                for r in 0..3 {
+                    rows[3 + r] += k * t[r];
                 }
+            }
+        };
+        for (c, x) in self.contacts.iter().zip(&x.f) {
+            let f = c.basis * x;
+            add(out, c.a, &c.arm_a, &f, alpha);
+            if let Some((b, arm_b)) = &c.b {
+                add(out, *b, arm_b, &f, -alpha);
             }
         }
     }
 
-    /// The rows of body `i` in `y`, padded to 6.
-    fn rows_of(&self, y: &[f64], i: usize) -> SMatrix<f64, 6, 1> {
-        let per = self.per;
-        let mut v = SMatrix::<f64, 6, 1>::zeros();
-        v.as_mut_slice()[..per].copy_from_slice(&y[per * i..per * i + per]);
-        v
+    /// What body `i`'s rows of `y` ask of a force at `arm` from its centre of mass:
+    /// y_f + y_τ × arm ([I; [arm]×]ᵀ y, as (a × b)·c = (b × c)·a).
+    fn pulled(&self, y: &[f64], i: usize, arm: &Vector3<f64>) -> Vector3<f64> {
+        let rows = &y[self.per * i..self.per * i + self.per];
+        let v = Vector3::new(rows[0], rows[1], rows[2]);
+        if self.per == 6 {
+            v + Vector3::new(rows[3], rows[4], rows[5]).cross(arm)
+        } else {
+            v
+        }
     }
 
     /// Eᵀ y at λ, and at contact k.
@@ -543,11 +581,11 @@ impl Structured {
     }
 
     fn et_contact(&self, y: &[f64], c: &ContactColumns) -> Vector3<f64> {
-        let mut v = c.on_a.transpose() * self.rows_of(y, c.a);
-        if let Some((b, on_b)) = &c.b {
-            v += on_b.transpose() * self.rows_of(y, *b);
+        let mut v = self.pulled(y, c.a, &c.arm_a);
+        if let Some((b, arm_b)) = &c.b {
+            v -= self.pulled(y, *b, arm_b);
         }
-        v
+        c.basis.tr_mul(&v)
     }
 
     /// out += alpha · (Eᵀ y + Gᵀ z).
@@ -903,17 +941,56 @@ struct Kkt {
     h_inv: Vec<Matrix3<f64>>,
     /// Lower Cholesky factor of S, row-major n × n.
     chol: Vec<f64>,
+    /// Row i of S, and so of its factor, is zero before column `first[i]`: the first row
+    /// of the first body that body i's contacts join it to (its envelope).
+    first: Vec<usize>,
     n: usize,
+    /// S's nonzero blocks, a body's rows by a body's columns (the first below or on the
+    /// diagonal): every body's own, then one per pair of bodies in contact.
+    blocks: Vec<(usize, usize)>,
+    /// Per contact, the indices in `blocks` of its bodies' own and of their pair's.
+    block_of: Vec<[usize; 3]>,
+    /// The blocks' values while S is summed (the first `per` rows and columns used).
+    sums: Vec<SMatrix<f64, 6, 6>>,
 }
 
 impl Kkt {
     fn new(p: &Structured) -> Self {
         let n = p.rows();
+        // The first body each body's rows reach: itself, or one joined to it by a contact.
+        let mut first_body: Vec<usize> = (0..n / p.per).collect();
+        for c in &p.contacts {
+            if let Some((b, _)) = c.b {
+                let (lo, hi) = (c.a.min(b), c.a.max(b));
+                first_body[hi] = first_body[hi].min(lo);
+            }
+        }
+        let bodies = n / p.per;
+        let mut blocks: Vec<(usize, usize)> = (0..bodies).map(|i| (i, i)).collect();
+        let block_of = p
+            .contacts
+            .iter()
+            .map(|c| match c.b {
+                Some((b, _)) => {
+                    let pair = (c.a.max(b), c.a.min(b));
+                    let k = blocks.iter().position(|&x| x == pair).unwrap_or_else(|| {
+                        blocks.push(pair);
+                        blocks.len() - 1
+                    });
+                    [c.a, b, k]
+                }
+                None => [c.a, c.a, c.a],
+            })
+            .collect();
         Self {
             h_lambda: 0.0,
             h_inv: vec![Matrix3::zeros(); p.contacts.len()],
             chol: vec![0.0; n * n],
+            first: (0..n).map(|r| p.per * first_body[r / p.per]).collect(),
             n,
+            sums: vec![SMatrix::zeros(); blocks.len()],
+            blocks,
+            block_of,
         }
     }
 
@@ -934,32 +1011,76 @@ impl Kkt {
             }
             self.h_inv[k] = hi;
         }
-        // S = E H⁻¹ Eᵀ, its lower triangle (all the factorisation reads).
-        let s = &mut self.chol;
-        s.fill(0.0);
-        let mut add = |i: usize, j: usize, m: &SMatrix<f64, 6, 6>| {
-            // Row r of the block is column r of mᵀ: contiguous, as the rows of S are.
-            let t = m.transpose();
-            for r in 0..per {
-                let row = &mut s[(per * i + r) * n + per * j..][..per];
-                for (v, &x) in row.iter_mut().zip(&t.as_slice()[6 * r..6 * r + per]) {
-                    *v += x;
-                }
+        // S = E H⁻¹ Eᵀ, its lower triangle (all the factorisation reads). A contact's
+        // columns are P_i · basis on body i, with P_i = [I; R_i] and R_i = [arm_i]× (and
+        // −P_b on its other body), so with M = basis H⁻¹ basisᵀ (3 × 3) its blocks are
+        // P_i M P_jᵀ = [M, (R_j M)ᵀ; R_i M, R_i (R_j M)ᵀ], negated between its two bodies.
+        let sums = &mut self.sums;
+        sums.fill(SMatrix::zeros());
+        // R m, column by column.
+        let cross = |arm: &Vector3<f64>, m: &Matrix3<f64>| {
+            Matrix3::from_columns(&[
+                arm.cross(&m.column(0).into_owned()),
+                arm.cross(&m.column(1).into_owned()),
+                arm.cross(&m.column(2).into_owned()),
+            ])
+        };
+        // P_i M P_jᵀ into `to`, times k; R_i M and R_j M given where there are torque rows.
+        let add = |to: &mut SMatrix<f64, 6, 6>,
+                   m: &Matrix3<f64>,
+                   r: Option<(&Vector3<f64>, &Matrix3<f64>, &Matrix3<f64>)>,
+                   k: f64| {
+            let mut tl = to.fixed_view_mut::<3, 3>(0, 0);
+            tl += m * k;
+            if let Some((arm_i, rm_i, rm_j)) = r {
+                let rm_j_t = rm_j.transpose();
+                let mut tr = to.fixed_view_mut::<3, 3>(0, 3);
+                tr += rm_j_t * k;
+                let mut bl = to.fixed_view_mut::<3, 3>(3, 0);
+                bl += rm_i * k;
+                let mut br = to.fixed_view_mut::<3, 3>(3, 3);
+                br += cross(arm_i, &rm_j_t) * k;
             }
         };
-        let col = SMatrix::<f64, 6, 1>::from_column_slice(&p.column);
-        add(p.target, p.target, &(col * col.transpose() / self.h_lambda));
-        for (c, hi) in p.contacts.iter().zip(&self.h_inv) {
-            let ma = c.on_a * hi;
-            add(c.a, c.a, &(ma * c.on_a.transpose()));
-            if let Some((b, on_b)) = &c.b {
-                let ab = ma * on_b.transpose();
+        for ((c, hi), &[ia, ib, iab]) in p.contacts.iter().zip(&self.h_inv).zip(&self.block_of) {
+            let m = c.basis * hi * c.basis.transpose();
+            let rm_a = (per == 6).then(|| cross(&c.arm_a, &m));
+            let torque = |arm, rm| rm_a.as_ref().map(|_| (arm, rm, rm));
+            add(
+                &mut sums[ia],
+                &m,
+                rm_a.as_ref().and_then(|rm| torque(&c.arm_a, rm)),
+                1.0,
+            );
+            let Some((b, arm_b)) = &c.b else { continue };
+            let rm_b = (per == 6).then(|| cross(arm_b, &m));
+            add(
+                &mut sums[ib],
+                &m,
+                rm_b.as_ref().and_then(|rm| torque(arm_b, rm)),
+                1.0,
+            );
+            // The pair's block: the rows of the later body, the columns of the earlier.
+            let r = rm_a.as_ref().zip(rm_b.as_ref()).map(|(rm_a, rm_b)| {
                 if c.a > *b {
-                    add(c.a, *b, &ab);
+                    (&c.arm_a, rm_a, rm_b)
                 } else {
-                    add(*b, c.a, &ab.transpose());
+                    (arm_b, rm_b, rm_a)
                 }
-                add(*b, *b, &(on_b * hi * on_b.transpose()));
+            });
+            add(&mut sums[iab], &m, r, -1.0);
+        }
+        // Into S, with the λ column's block, col colᵀ / H_λ, on the target's rows.
+        let col = SMatrix::<f64, 6, 1>::from_column_slice(&p.column);
+        sums[p.target] += col * col.transpose() / self.h_lambda;
+        let s = &mut self.chol;
+        s.fill(0.0);
+        for (&(i, j), m) in self.blocks.iter().zip(sums.iter()) {
+            for r in 0..per {
+                let row = &mut s[(per * i + r) * n + per * j..][..per];
+                for (c, v) in row.iter_mut().enumerate() {
+                    *v = m[(r, c)];
+                }
             }
         }
         // The scale of a pivot too small to trust: the contacts' and λ's, without the slack
@@ -971,20 +1092,28 @@ impl Kkt {
         for (r, pair) in ws.chunks_exact(2).enumerate() {
             s[r * n + r] += pair[0] * pair[0] + pair[1] * pair[1];
         }
-        // In-place Cholesky, lower, row by row (the dot products run over contiguous rows).
-        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+        // In-place Cholesky, lower, column by column (the dot products run over contiguous
+        // rows), within the envelope: a row's factor is zero where S's row is, before
+        // `first`, so neither the products nor the rows that start after column j are
+        // touched.
+        let first = &self.first;
         for j in 0..n {
             let (done, below) = s.split_at_mut((j + 1) * n);
             let row_j = &mut done[j * n..j * n + j + 1];
-            let d = row_j[j] - dot(&row_j[..j], &row_j[..j]);
+            let fj = first[j];
+            let d = row_j[j] - dot(&row_j[fj..j], &row_j[fj..j]);
             if d.is_nan() || d <= 1e-13 * scale {
                 return Err(Failure::Singular);
             }
             let d = d.sqrt();
             row_j[j] = d;
+            let inv = 1.0 / d;
             let row_j = &row_j[..j];
-            for row_i in below.chunks_exact_mut(n) {
-                row_i[j] = (row_i[j] - dot(&row_i[..j], row_j)) / d;
+            for (row_i, &fi) in below.chunks_exact_mut(n).zip(&first[j + 1..]) {
+                if fi <= j {
+                    let lo = fi.max(fj);
+                    row_i[j] = (row_i[j] - dot(&row_i[lo..j], &row_j[lo..j])) * inv;
+                }
             }
         }
         Ok(())
@@ -992,20 +1121,19 @@ impl Kkt {
 
     /// b ← S⁻¹ b.
     fn s_solve(&self, b: &mut [f64]) {
-        let (n, l) = (self.n, &self.chol);
+        let (n, l, first) = (self.n, &self.chol, &self.first);
         for i in 0..n {
-            let mut v = b[i];
-            for k in 0..i {
-                v -= l[i * n + k] * b[k];
-            }
+            let f = first[i];
+            let v = b[i] - dot(&l[i * n + f..i * n + i], &b[f..i]);
             b[i] = v / l[i * n + i];
         }
+        // Lᵀ, by rows of L: once b[i] is final, its column's part leaves the rows above.
         for i in (0..n).rev() {
-            let mut v = b[i];
-            for k in i + 1..n {
-                v -= l[k * n + i] * b[k];
+            b[i] /= l[i * n + i];
+            let (f, v) = (first[i], b[i]);
+            for (bk, &lik) in b[f..i].iter_mut().zip(&l[i * n + f..i * n + i]) {
+                *bk -= lik * v;
             }
-            b[i] = v / l[i * n + i];
         }
     }
 

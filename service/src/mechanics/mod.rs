@@ -367,12 +367,12 @@ mod tests {
     fn agree_with_clarabel(
         case: usize,
         model: &Model,
-        target: usize,
+        (target, rows): (usize, Rows),
         at: Option<[f64; 3]>,
         directions: &[[f64; 3]],
     ) -> (usize, usize) {
-        let mut fast = Problem::new(model, target, Rows::ForceTorque, at, 1000.0).unwrap();
-        let mut slow = Problem::new(model, target, Rows::ForceTorque, at, 1000.0).unwrap();
+        let mut fast = Problem::new(model, target, rows, at, 1000.0).unwrap();
+        let mut slow = Problem::new(model, target, rows, at, 1000.0).unwrap();
         slow.clarabel_only();
         for &d in directions {
             let (a, b) = (fast.along(d).unwrap(), slow.along(d).unwrap());
@@ -427,17 +427,21 @@ mod tests {
             (bounded, 0, Some([0.1, 0.1, 0.2])),
             (pressed, 0, None),
         ];
-        for (case, (model, target, at)) in cases.into_iter().enumerate() {
-            let directions = manifold::fibonacci(64);
-            // Where it does not converge clarabel answers (checked all the same); that is
-            // the exception.
-            let (structured, fallbacks) =
-                agree_with_clarabel(case, &model, target, at, &directions);
-            assert_eq!(structured + fallbacks, 64, "case {case}");
-            assert!(
-                structured >= 58,
-                "case {case}: {fallbacks} of 64 left to clarabel"
-            );
+        // With force and torque rows (the pile model) and with force rows only (the paper
+        // model, whose contacts' torques are not in the problem).
+        for rows in [Rows::ForceTorque, Rows::Force] {
+            for (case, (model, target, at)) in cases.iter().enumerate() {
+                let directions = manifold::fibonacci(64);
+                // Where it does not converge clarabel answers (checked all the same); that
+                // is the exception.
+                let (structured, fallbacks) =
+                    agree_with_clarabel(case, model, (*target, rows), *at, &directions);
+                assert_eq!(structured + fallbacks, 64, "case {case}, {rows:?}");
+                assert!(
+                    structured >= 58,
+                    "case {case}, {rows:?}: {fallbacks} of 64 left to clarabel"
+                );
+            }
         }
     }
 
@@ -973,7 +977,13 @@ mod tests {
         // the relative test or the refinements answer it.
         // Along the search's 8 samples and 64 more: every one by the structured method.
         let directions = [manifold::fibonacci(8), manifold::fibonacci(64)].concat();
-        let solves = agree_with_clarabel(0, &box_on_a_slab(), 1, None, &directions);
+        let solves = agree_with_clarabel(
+            0,
+            &box_on_a_slab(),
+            (1, Rows::ForceTorque),
+            None,
+            &directions,
+        );
         assert_eq!(solves, (72, 0));
     }
 }

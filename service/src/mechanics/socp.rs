@@ -23,7 +23,7 @@ use clarabel::solver::{
     DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SecondOrderConeT, SolverStatus,
     SupportedConeT, ZeroConeT,
 };
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, Vector3};
 
 use super::ipm::{self, ContactColumns, Slack, Structured};
 use super::{Effort, G, MechanicsError, Model, Other};
@@ -72,12 +72,22 @@ pub struct Hit {
     pub normal: Option<[f64; 3]>,
 }
 
+/// A sparse matrix as (row, column, value) triplets.
+#[derive(Debug, Clone)]
+struct Triplets {
+    rows: usize,
+    columns: usize,
+    ri: Vec<usize>,
+    ci: Vec<usize>,
+    vals: Vec<f64>,
+}
+
 /// One object's SOCP, ready to be solved along any direction.
 pub struct Problem {
     /// clarabel, built when first needed (the structured method answers most problems).
     solver: Option<DefaultSolver<f64>>,
-    /// What clarabel is built from: A, q and the cones (b is `b`).
-    pending: (CscMatrix<f64>, Vec<f64>, Vec<SupportedConeT<f64>>),
+    /// What clarabel is built from: A (as triplets), q and the cones (b is `b`).
+    pending: (Triplets, Vec<f64>, Vec<SupportedConeT<f64>>),
     /// The unscaled values of A's λ column (column 0: the target's rows, in row order).
     lambda_rows: usize,
     target_row0: usize,
@@ -283,15 +293,26 @@ impl Problem {
         let (mut ri, mut ci, mut vals) = (Vec::new(), Vec::new(), Vec::new());
         let mut b = Vec::new();
         // Each contact's columns in its bodies' rows, for the structured method.
-        let mut columns: Vec<ContactColumns> = model
+        let columns: Vec<ContactColumns> = model
             .contacts
             .iter()
-            .map(|c| ContactColumns {
-                a: c.a,
-                on_a: Default::default(),
-                b: None,
-                mu: c.mu,
-                bound: c.max_normal_n,
+            .map(|c| {
+                let n = Vector3::from(c.normal);
+                let (t1, t2) = tangents(n);
+                let arm = |i: usize| {
+                    Vector3::from(c.point) - Vector3::from(model.bodies[i].centre_of_mass)
+                };
+                ContactColumns {
+                    a: c.a,
+                    basis: Matrix3::from_columns(&[n, t1, t2]),
+                    arm_a: arm(c.a),
+                    b: match c.b {
+                        Other::Body(j) => Some((j, arm(j))),
+                        Other::Fixed => None,
+                    },
+                    mu: c.mu,
+                    bound: c.max_normal_n,
+                }
             })
             .collect();
         // Equilibrium (zero cone). The λ column first: every target row, zeros kept, so
@@ -320,18 +341,9 @@ impl Problem {
                 let n = Vector3::from(c.normal);
                 let (t1, t2) = tangents(n);
                 let lever = Vector3::from(c.point) - c_i;
-                let block = if sign > 0.0 {
-                    &mut columns[k].on_a
-                } else {
-                    &mut columns[k].b.get_or_insert((i, Default::default())).1
-                };
                 for (v, axis) in [n, t1, t2].iter().enumerate() {
                     let f = axis * sign;
                     let torque = lever.cross(&f);
-                    for row in 0..3 {
-                        block[(row, v)] = f[row];
-                        block[(row + 3, v)] = torque[row];
-                    }
                     for row in 0..3 {
                         ri.push(r0 + row);
                         ci.push(1 + 3 * k + v);
@@ -386,7 +398,6 @@ impl Problem {
             b.extend([0.0, 0.0, 0.0]);
             cones.push(SecondOrderConeT(3));
         }
-        let a = CscMatrix::new_from_triplets(b.len(), nx, ri, ci, vals);
         let mut q = vec![0.0; nx];
         q[0] = -1.0;
         if let Some(cost) = relax {
@@ -406,7 +417,17 @@ impl Problem {
             });
         Ok(Self {
             solver: None,
-            pending: (a, q, cones),
+            pending: (
+                Triplets {
+                    rows: b.len(),
+                    columns: nx,
+                    ri,
+                    ci,
+                    vals,
+                },
+                q,
+                cones,
+            ),
             lambda_rows: per_body,
             target_row0,
             rows,
@@ -460,7 +481,17 @@ impl Problem {
     /// clarabel's solver of this problem, built the first time.
     fn clarabel(&mut self) -> Result<&mut DefaultSolver<f64>, MechanicsError> {
         if self.solver.is_none() {
-            let (a, q, cones) = &self.pending;
+            let (t, q, cones) = &self.pending;
+            // Sorting the triplets into columns is most of building the problem, and most
+            // objects never need clarabel.
+            let a = CscMatrix::new_from_triplets(
+                t.rows,
+                t.columns,
+                t.ri.clone(),
+                t.ci.clone(),
+                t.vals.clone(),
+            );
+            let a = &a;
             let p = CscMatrix::zeros((q.len(), q.len()));
             let settings = DefaultSettings {
                 verbose: false,
