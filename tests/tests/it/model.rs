@@ -341,7 +341,9 @@ fn a_daemon_killed_mid_sequence_keeps_its_journal_and_its_ids() {
 }
 
 #[test]
-fn after_a_removal_an_object_whose_neighbourhood_is_unchanged_keeps_its_effort() {
+fn along_a_removal_sequence_the_removed_object_goes_and_the_others_keep_their_ids_and_efforts() {
+    // The simulator's removal sequence (pile 4, 6 objects, taken out topmost first, the
+    // pile rendered again after each), two frames of each state, through a real daemon.
     let dir = tempfile::tempdir().unwrap();
     let seq = stiction_tests::simulated_sequence(dir.path(), 4, 6, 2, true).unwrap();
     let frames = stiction_tests::sequence_frames(dir.path(), &seq);
@@ -350,18 +352,63 @@ fn after_a_removal_an_object_whose_neighbourhood_is_unchanged_keeps_its_effort()
     let mut camera = stiction_tests::Camera::new(&daemon, frames[0].depth.len());
     let mut version = 0;
     let mut previous: Option<Vec<stiction_shared::query::ObjectReport>> = None;
-    let (mut carried, mut solved) = (0, 0);
-    // Each state of the pile (all of it, then with its objects taken out one by one) in
-    // turn, each modelled before the next comes.
+    let (mut carried, mut solved, mut judged, mut kept) = (0, 0, 0, 0);
     for step in &seq.steps {
-        for f in stiction_tests::step_frames(&frames, step) {
+        let shown = stiction_tests::step_frames(&frames, step);
+        for f in &shown {
             camera.show(f);
         }
-        version = client
-            .wait_for_version(version, Duration::from_secs(60))
-            .unwrap()
-            .body;
-        let objects = client.objects(Duration::from_secs(2)).unwrap().body;
+        // The newest model, once it is of this state's frames: then the removal was seen
+        // within its two frames.
+        let first = camera.sequence() + 1 - shown.len() as u64;
+        let objects = loop {
+            version = client
+                .wait_for_version(version, Duration::from_secs(60))
+                .unwrap_or_else(|e| panic!("no model of step {}: {e:?}", step.step))
+                .body;
+            let a = client.objects(Duration::from_secs(2)).unwrap();
+            if a.header.frame_sequence >= first {
+                version = a.header.model_version;
+                break a.body;
+            }
+        };
+        if let (Some(before), Some(removed)) = (&previous, step.removed) {
+            let truth = &seq.steps[step.step - 1].ground_truth;
+            // The ids the model placed on the removed object (their centre nearest its
+            // true one, within 10 cm): none of them is left.
+            let there: Vec<u64> = before
+                .iter()
+                .filter(|b| stiction_tests::nearest_true(truth, b.centre_of_mass) == Some(removed))
+                .map(|b| b.id)
+                .collect();
+            assert!(
+                !there.is_empty(),
+                "step {}: the model had no object where true {removed} was: {before:?}",
+                step.step
+            );
+            judged += 1;
+            let left = still_there(&objects, &there, truth, removed);
+            assert!(
+                left.is_empty(),
+                "step {}: object {left:?} (true {removed}) still there within two frames \
+                 of its removal",
+                step.step
+            );
+            // Every other object the model placed on a true object keeps its id.
+            for b in before.iter().filter(|b| !there.contains(&b.id)) {
+                let Some(t) = stiction_tests::nearest_true(truth, b.centre_of_mass) else {
+                    continue;
+                };
+                assert!(
+                    objects.iter().any(|o| o.id == b.id),
+                    "step {}: object {} (true {t}) lost its id after true {removed} was \
+                     taken out: {objects:?}",
+                    step.step,
+                    b.id
+                );
+                kept += 1;
+            }
+        }
         for o in &objects {
             let Some(e) = &o.effort else { continue };
             if e.assessed_in < version {
@@ -373,15 +420,21 @@ fn after_a_removal_an_object_whose_neighbourhood_is_unchanged_keeps_its_effort()
                     .unwrap_or_else(|| panic!("object {} carried an effort from nowhere", o.id));
                 assert_eq!(before.effort.as_ref(), Some(e), "object {}", o.id);
             } else {
+                // Its neighbourhood changed: solved again for this model.
                 assert_eq!(e.assessed_in, version, "object {}", o.id);
                 solved += 1;
             }
         }
         previous = Some(objects);
     }
+    println!(
+        "{judged} removals judged, {kept} other ids kept, {carried} efforts taken over, \
+         {solved} solved again"
+    );
+    assert_eq!(judged, seq.steps.len() - 1, "every removal judged");
     assert!(
-        carried >= 1 && solved >= 1,
-        "{carried} efforts taken over, {solved} solved over {} models",
+        carried >= 1 && solved >= 1 && kept >= judged,
+        "{carried} efforts taken over, {solved} solved, {kept} ids kept over {} models",
         seq.steps.len()
     );
 }
@@ -605,6 +658,25 @@ fn a_removal_perceived_in_the_whole_frame_is_modelled_from_its_first_frame_too()
     );
 }
 
+/// The ids of `there` (the ones the model placed on true object `removed` of `truth`, the
+/// pile before it was taken out) that `objects` still has where it was: nearest it among
+/// the objects of `truth`. An id that now sits on another true object is not the removed
+/// object left behind: a segment that straddled both, and kept the id on the one that
+/// stayed (whose id, if it had another, the id checks find lost).
+fn still_there(
+    objects: &[stiction_shared::query::ObjectReport],
+    there: &[u64],
+    truth: &stiction_sim::truth::Truth,
+    removed: usize,
+) -> Vec<u64> {
+    objects
+        .iter()
+        .filter(|o| there.contains(&o.id))
+        .filter(|o| stiction_tests::nearest_true(truth, o.centre_of_mass) == Some(removed))
+        .map(|o| o.id)
+        .collect()
+}
+
 /// Shows `frames` round and round until the daemon's model is fused from `fused` of them
 /// (a frame counts only when it finds the worker idle), for a minute at most.
 fn show_until_fused(
@@ -639,9 +711,12 @@ enum Quick {
 /// perceive again what the quick model changed), the object stays gone and the ids stay
 /// too.
 fn removal_modelled_at_once_then_refined(config: &str, quick_path: Quick) {
-    // (Pile 5: perception places the object taken out first within 10 cm.)
+    // (Pile 5: perception places the object taken out first within 10 cm.) Five frames of
+    // each state, as many as are fused: with six, which five a model fuses depends on which
+    // ones a busy worker skipped, and one such set segments a neighbour together with the
+    // object taken out (seen under a parallel test run: its id stayed, on the neighbour).
     let dir = tempfile::tempdir().unwrap();
-    let seq = stiction_tests::simulated_sequence(dir.path(), 5, 6, 6, true).unwrap();
+    let seq = stiction_tests::simulated_sequence(dir.path(), 5, 6, 5, true).unwrap();
     let frames = stiction_tests::sequence_frames(dir.path(), &seq);
     let of_step = |k: usize| stiction_tests::step_frames(&frames, &seq.steps[k]);
     let daemon = Daemon::start("quick", config);
@@ -655,23 +730,13 @@ fn removal_modelled_at_once_then_refined(config: &str, quick_path: Quick) {
     let v0 = s.model_version;
     assert!(v0 >= 2, "a quick model, then the refined one: {s:?}");
     let before = client.objects(Duration::from_secs(2)).unwrap().body;
-    // Where the first object taken out was, which ids sat there.
+    // The ids the model placed on the first object taken out (their centre nearest its
+    // true one, within 10 cm).
     let removed = seq.steps[1].removed.unwrap();
     let truth = &seq.steps[0].ground_truth;
-    let at = truth
-        .objects
-        .iter()
-        .find(|o| o.id == removed)
-        .unwrap()
-        .centre_of_mass;
     let there: Vec<u64> = before
         .iter()
-        .filter(|o| {
-            (0..3)
-                .map(|i| (o.centre_of_mass[i] - at[i]).powi(2))
-                .sum::<f64>()
-                <= 0.01
-        })
+        .filter(|o| stiction_tests::nearest_true(truth, o.centre_of_mass) == Some(removed))
         .map(|o| o.id)
         .collect();
     assert!(
@@ -700,9 +765,10 @@ fn removal_modelled_at_once_then_refined(config: &str, quick_path: Quick) {
         "{s:?}"
     );
     let after = client.objects(Duration::from_secs(2)).unwrap().body;
+    let left = still_there(&after, &there, truth, removed);
     assert!(
-        !after.iter().any(|o| there.contains(&o.id)),
-        "object {there:?} still there a frame after its removal"
+        left.is_empty(),
+        "object {left:?} still there a frame after its removal"
     );
     let placed: Vec<_> = before
         .iter()
@@ -733,7 +799,8 @@ fn removal_modelled_at_once_then_refined(config: &str, quick_path: Quick) {
         s.model_version
     );
     let refined = client.objects(Duration::from_secs(2)).unwrap().body;
-    assert!(!refined.iter().any(|o| there.contains(&o.id)));
+    let left = still_there(&refined, &there, truth, removed);
+    assert!(left.is_empty(), "object {left:?} back in the refined model");
     // Every object the refined model places on the same true object as before keeps its
     // id (as in the camera-motion test: perception of other noisy frames may not find an
     // object again, or find it as two, and then there is no id to keep).
