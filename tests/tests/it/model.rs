@@ -402,9 +402,10 @@ fn along_a_removal_sequence_the_removed_object_goes_and_the_others_keep_their_id
                 assert!(
                     objects.iter().any(|o| o.id == b.id),
                     "step {}: object {} (true {t}) lost its id after true {removed} was \
-                     taken out: {objects:?}",
+                     taken out: the model has {:?}",
                     step.step,
-                    b.id
+                    b.id,
+                    objects.iter().map(|o| o.id).collect::<Vec<_>>()
                 );
                 kept += 1;
             }
