@@ -1002,8 +1002,13 @@ impl Kkt {
         for (k, (c, w2)) in p.contacts.iter().zip(&w.q2).enumerate() {
             // H_k = D W⁻² D with D = diag(μ, 1, 1), so H_k⁻¹ = D⁻¹ W² D⁻¹ without inverting
             // (W² is well computed where W⁻² is not).
-            let di = Matrix3::from_diagonal(&Vector3::new(1.0 / c.mu, 1.0, 1.0));
-            let mut hi = di * w2 * di;
+            // (D⁻¹ only scales the normal's row and column.)
+            let mut hi = *w2;
+            let inv_mu = 1.0 / c.mu;
+            for j in 0..3 {
+                hi[(0, j)] *= inv_mu;
+                hi[(j, 0)] *= inv_mu;
+            }
             if let Some((_, wb)) = bounded.next_if(|(j, _)| **j == k) {
                 // The bound adds e₀e₀ᵀ / w_b²: Sherman–Morrison.
                 let col = hi.column(0).into_owned();
@@ -1074,7 +1079,10 @@ impl Kkt {
         let col = SMatrix::<f64, 6, 1>::from_column_slice(&p.column);
         sums[p.target] += col * col.transpose() / self.h_lambda;
         let s = &mut self.chol;
-        s.fill(0.0);
+        // Only S's envelope below the diagonal is read: zero it, then write the blocks.
+        for (i, &f) in self.first.iter().enumerate() {
+            s[i * n + f..=i * n + i].fill(0.0);
+        }
         for (&(i, j), m) in self.blocks.iter().zip(sums.iter()) {
             for r in 0..per {
                 let row = &mut s[(per * i + r) * n + per * j..][..per];
