@@ -564,6 +564,7 @@ impl Structured {
 
     /// What body `i`'s rows of `y` ask of a force at `arm` from its centre of mass:
     /// y_f + y_τ × arm ([I; [arm]×]ᵀ y, as (a × b)·c = (b × c)·a).
+    #[inline(always)]
     fn pulled(&self, y: &[f64], i: usize, arm: &Vector3<f64>) -> Vector3<f64> {
         let rows = &y[self.per * i..self.per * i + self.per];
         let v = Vector3::new(rows[0], rows[1], rows[2]);
@@ -580,6 +581,7 @@ impl Structured {
         (0..self.per).map(|r| self.column[r] * y[t0 + r]).sum()
     }
 
+    #[inline(always)]
     fn et_contact(&self, y: &[f64], c: &ContactColumns) -> Vector3<f64> {
         let mut v = self.pulled(y, c.a, &c.arm_a);
         if let Some((b, arm_b)) = &c.b {
