@@ -1,17 +1,20 @@
-//! The hold test under rapier's two friction models: the simulator's (`Simplified`, one
-//! friction constraint per contact manifold plus a separate twist limit) and `Coulomb` (one
-//! per contact point). Prints how far every body's centre of mass moved after holding each
-//! force for `HOLD_S`.
+//! The hold test under three physics: rapier's default friction (`Simplified`, one friction
+//! constraint per contact manifold plus a separate twist limit), under which piles settle;
+//! rapier's `Coulomb` model (one cone per contact point); and the hold test's own
+//! ([`Scene::for_hold`]: Coulomb, with every body 30 times as hard to turn about the
+//! vertical). Prints how far every body's centre of mass moved after holding each force for
+//! `HOLD_S`.
 //!
 //!     cargo run --release -p stiction-sim --example friction -- SEED ID DX,DY,DZ N1,N2,...
 //!     cargo run --release -p stiction-sim --example friction -- box
 //!
 //! `box` is the analytic case of MECHANICS.md: 10 kg on the ground at μ = 0.5, pulled
-//! sideways, breaks away at μ m g = 49.05 N. The simplified model reproduces it; rapier's
-//! Coulomb model lets the box slide from about 45 N. On a pile the simplified model holds an
-//! object that must slide and turn at once far harder than Coulomb friction would (seed 2,
-//! object 1 along +x: 176 N; under the Coulomb model it slides from about 35 N), and a pile
-//! settled under it creeps under the other.
+//! sideways, breaks away at μ m g = 49.05 N. The simplified model and the hold test's
+//! physics reproduce it; plain Coulomb lets the box slide from about 45 N, because it tilts
+//! each corner's friction off the slip (see [`stiction_sim::physics::HOLD_YAW_INERTIA`]).
+//! On a pile the simplified model holds an object that must slide and turn at once far
+//! harder than Coulomb friction would (seed 2, object 1 along +x: 176 N; about 35 N under
+//! Coulomb), and a pile settled under it creeps under the others (`truth` settles it again).
 use rapier3d::prelude::*;
 use stiction_sim::physics::{HOLD_S, Scene};
 
@@ -46,21 +49,28 @@ fn main() {
         let d = numbers(d);
         (pile.scene, target, [d[0], d[1], d[2]], numbers(n))
     };
-    for model in [FrictionModel::Simplified, FrictionModel::Coulomb] {
-        println!("{model:?} friction, moved mm (by id):");
+    let mut simplified = scene.fork();
+    simplified.world.integration_parameters.friction_model = FrictionModel::Simplified;
+    let mut coulomb = scene.fork();
+    coulomb.world.integration_parameters.friction_model = FrictionModel::Coulomb;
+    for (name, physics) in [
+        ("simplified friction", simplified),
+        ("Coulomb friction", coulomb),
+        ("the hold test's physics", scene.for_hold()),
+    ] {
+        println!("{name}, moved mm (by id):");
         for &newtons in &forces {
             println!(
                 "  {newtons:>7.1} N: {}",
-                hold(&scene, target, direction, newtons, model)
+                hold(&physics, target, direction, newtons)
             );
         }
     }
 }
 
-/// The hold test of `Scene::hold`, under friction `model`: each body's displacement.
-fn hold(scene: &Scene, target: usize, d: [f64; 3], newtons: f64, model: FrictionModel) -> String {
+/// The hold test of `Scene::hold` in `scene`'s physics: each body's displacement.
+fn hold(scene: &Scene, target: usize, d: [f64; 3], newtons: f64) -> String {
     let mut trial = scene.fork();
-    trial.world.integration_parameters.friction_model = model;
     let h = trial.bodies[target].handle;
     let start: Vec<_> = trial
         .bodies

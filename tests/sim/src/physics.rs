@@ -34,6 +34,22 @@ pub const SETTLED_SPEED_M_S: f64 = 1e-4;
 pub const BREAKAWAY_DISPLACEMENT_M: f64 = 0.005;
 /// How long the hold test holds each force, s.
 pub const HOLD_S: f64 = 1.0;
+/// The friction model of the hold test: one Coulomb cone at every contact point. rapier's
+/// default ("simplified": one friction constraint per contact manifold, with a separate twist
+/// limit) gives the analytic cases, but holds an object that must slide and turn at once far
+/// harder than Coulomb friction at its points would (`--example friction`: 176 N where the
+/// pile model's bound from the same contacts is 54 N). Piles still settle under the default.
+pub const HOLD_FRICTION: FrictionModel = FrictionModel::Coulomb;
+/// How many times its own inertia about the vertical every body has in the hold test.
+/// rapier solves a point's friction as `K⁻¹·v` capped at the cone, K the point's effective
+/// mass. Off the centre of mass, turning about the contact's normal couples K's two tangent
+/// directions: the friction tilts off the slip, the tilts of a face's points cancel, and the
+/// analytic box (MECHANICS.md) slides at 0.86–0.90 μmg under rapier's Coulomb model
+/// (`--example friction`). A static limit does not depend on inertia. ×30 about the vertical,
+/// the normal of ground and of flat-lying faces, leaves that coupling small: the box slides
+/// at μmg to 0.2 %, while tipping, about horizontal axes, is unaffected (the column case of
+/// [`crate::validate`]).
+pub const HOLD_YAW_INERTIA: f64 = 30.0;
 
 /// How deep two bodies overlap.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -69,6 +85,8 @@ pub struct Scene {
     pub bodies: Vec<Body>,
     /// The id the next object gets.
     next_id: usize,
+    /// Whether the world has the hold test's physics ([`Scene::for_hold`]).
+    hold_physics: bool,
 }
 
 impl std::fmt::Debug for Scene {
@@ -190,6 +208,7 @@ impl Scene {
             ground_friction,
             bodies: Vec::new(),
             next_id: 1,
+            hold_physics: false,
         }
     }
 
@@ -363,13 +382,58 @@ impl Scene {
             ground_friction: self.ground_friction,
             bodies: self.bodies.clone(),
             next_id: self.next_id,
+            hold_physics: self.hold_physics,
         }
     }
 
-    /// Holds a constant force of `newtons` along `direction` (unit, world) at body
-    /// `target`'s centre of mass for [`HOLD_S`]; returns how far its centre of mass moved.
-    pub fn hold(&self, target: usize, direction: [f64; 3], newtons: f64) -> f64 {
+    /// A copy of the world (see [`Scene::fork`]) with the physics of the hold test: rapier's
+    /// Coulomb friction ([`HOLD_FRICTION`]), and every body [`HOLD_YAW_INERTIA`] times as hard
+    /// to turn about the vertical as it is.
+    /// A world that has them already is only copied.
+    pub fn for_hold(&self) -> Scene {
         let mut trial = self.fork();
+        if trial.hold_physics {
+            return trial;
+        }
+        trial.hold_physics = true;
+        trial.world.integration_parameters.friction_model = HOLD_FRICTION;
+        for b in &trial.bodies {
+            let rb = &mut trial.world.bodies[b.handle];
+            let own = rb.mass_properties().local_mprops;
+            // The vertical in the body's frame, and the body's inertia about it.
+            let up = rb.rotation().inverse() * Vector::Z;
+            let frame = own.principal_inertia_local_frame;
+            let along = frame.inverse() * up;
+            let inertia: Real = (0..3)
+                .map(|i| {
+                    let inv = own.inv_principal_inertia[i];
+                    if inv > 0.0 {
+                        along[i] * along[i] / inv
+                    } else {
+                        0.0
+                    }
+                })
+                .sum();
+            // Massless, at the centre of mass: inertia about the vertical alone, so tipping
+            // (about horizontal axes) is as quick as it was.
+            rb.set_additional_mass_properties(
+                MassProperties::with_principal_inertia_frame(
+                    own.local_com,
+                    0.0,
+                    Vector::new(0.0, 0.0, (HOLD_YAW_INERTIA as Real - 1.0) * inertia),
+                    Rotation::from_rotation_arc(Vector::Z, up),
+                ),
+                true,
+            );
+        }
+        trial
+    }
+
+    /// Holds a constant force of `newtons` along `direction` (unit, world) at body
+    /// `target`'s centre of mass for [`HOLD_S`], in the hold test's physics
+    /// ([`Scene::for_hold`]); returns how far its centre of mass moved.
+    pub fn hold(&self, target: usize, direction: [f64; 3], newtons: f64) -> f64 {
+        let mut trial = self.for_hold();
         let h = trial.bodies[target].handle;
         let start = trial.world.bodies[h].center_of_mass();
         let force = v(direction[0], direction[1], direction[2]) * newtons as Real;
@@ -384,9 +448,10 @@ impl Scene {
         (trial.world.bodies[h].center_of_mass() - start).length() as f64
     }
 
-    /// How far each body's centre of mass moves in [`HOLD_S`] with no force applied, m.
+    /// How far each body's centre of mass moves in [`HOLD_S`] with no force applied, in the
+    /// hold test's physics, m.
     pub fn drift(&self) -> Vec<f64> {
-        let mut trial = self.fork();
+        let mut trial = self.for_hold();
         // Sleeping bodies do not move at all: wake them all, so creep shows.
         trial.world.wake_up_all(true);
         let start: Vec<Vector> = trial

@@ -94,7 +94,7 @@ pub fn generate(catalogue: &Catalogue, seed: u64, objects: usize) -> Result<Pile
 /// body stays where it is even when what held it moves away. So after it comes to rest the
 /// whole pile is woken and settled again, until a round moves nothing more than
 /// [`WAKE_TOLERANCE_M`].
-fn settle(scene: &mut Scene, context: &str) -> Result<f64, PileError> {
+pub(crate) fn settle(scene: &mut Scene, context: &str) -> Result<f64, PileError> {
     let not_settled = |scene: &Scene| {
         let (i, speed) = scene.fastest();
         let kind = &scene.bodies[i].item.kind;

@@ -76,6 +76,14 @@ pub struct Truth {
     pub seed: u64,
     /// Simulated seconds to settle.
     pub settle_s: f64,
+    /// Simulated seconds to settle again under the hold test's physics
+    /// ([`crate::physics::Scene::for_hold`]), which every figure below is of; `None` when
+    /// it did not (the objects' `drift_m` then show what still moves).
+    #[serde(default)]
+    pub resettle_s: Option<f64>,
+    /// The hold test's friction model.
+    #[serde(default)]
+    pub hold_friction: String,
     /// How the engine combines friction.
     pub friction_rule: String,
     /// The ground's friction coefficient.
@@ -109,8 +117,15 @@ fn contact_truth(scene: &Scene, c: &Contact) -> ContactTruth {
 
 /// The truth of a pile; with `cap_n`, also the breakaway forces along the 13 test
 /// directions (each to `tolerance_n`), measured on two threads.
+///
+/// The pile settled under rapier's default friction, whose twist limit holds up some
+/// objects that Coulomb friction at their points would not; under the hold test's physics
+/// they would creep, and their hold tests measure the creep. So the pile settles again under
+/// that physics first, and the positions, contacts and breakaways are all of that state.
 pub fn truth(pile: &Pile, cap_n: Option<f64>, tolerance_n: f64) -> Truth {
-    let s = &pile.scene;
+    let mut held = pile.scene.for_hold();
+    let resettle_s = crate::pile::settle(&mut held, " under the hold test's physics").ok();
+    let s = &held;
     let drift = s.drift();
     let objects = s
         .bodies
@@ -169,6 +184,12 @@ pub fn truth(pile: &Pile, cap_n: Option<f64>, tolerance_n: f64) -> Truth {
         schema: SCHEMA.into(),
         seed: pile.seed,
         settle_s: pile.settle_s,
+        resettle_s,
+        hold_friction: format!(
+            "{:?}, inertia about the vertical x{}",
+            crate::physics::HOLD_FRICTION,
+            crate::physics::HOLD_YAW_INERTIA
+        ),
         friction_rule: "geometric mean: sqrt(mu_a * mu_b)".into(),
         ground_friction: s.ground_friction,
         objects,

@@ -66,6 +66,14 @@ pub fn stacked_boxes() -> Scene {
     s
 }
 
+/// A settled 10 kg column (0.2 × 0.2 × 0.6 m) standing on the ground.
+pub fn column_on_ground() -> Scene {
+    let mut s = Scene::new(MU);
+    s.add(&block(10.0, [0.2, 0.2, 0.6]), at(0.0, 0.0, 0.3005));
+    s.settle(0.5, 5.0).expect("one column settles");
+    s
+}
+
 /// Bisection tolerance of the validation, N.
 pub const BISECTION_N: f64 = 0.02;
 /// Force cap of the validation, N.
@@ -93,6 +101,11 @@ pub fn run() -> Vec<Check> {
             name: "box on the ground, at elevation atan mu: mu m g / sqrt(1 + mu^2)",
             expected_n: MU * 10.0 * G / (1.0 + MU * MU).sqrt(),
             measured_n: measure(&single, 0, [a.cos(), 0.0, a.sin()]),
+        },
+        Check {
+            name: "column pulled sideways at its centre of mass tips: m g (w / 2) / (h / 2)",
+            expected_n: 10.0 * G * 0.1 / 0.3,
+            measured_n: measure(&column_on_ground(), 0, [1.0, 0.0, 0.0]),
         },
         Check {
             name: "free box on top, bottom box pulled sideways: mu (m1 + m2) g",

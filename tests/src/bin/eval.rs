@@ -773,7 +773,7 @@ fn mechanics(
         "relaxed",
         "time s"
     );
-    let mut all = Vec::new();
+    let (mut all, mut signed) = (Vec::new(), Vec::new());
     let (mut capped_both, mut mismatched_cap, mut failed, mut relaxed) = (0, 0, 0, 0);
     for seed in first..first + piles {
         let started = std::time::Instant::now();
@@ -802,6 +802,7 @@ fn mechanics(
             match (c.truth_n, c.model_n) {
                 (Some(t), Ok(Some(m))) => {
                     errors.push((m - t).abs() / t.max(1e-9));
+                    signed.push((m - t) / t.max(1e-9));
                     if verbose && (m - t).abs() > 0.15 * t {
                         let o = truth.objects.iter().find(|o| o.id == c.object).unwrap();
                         println!(
@@ -848,6 +849,17 @@ fn mechanics(
         all.len(),
         100.0 * at(0.5),
         100.0 * at(0.9)
+    );
+    signed.sort_by(f64::total_cmp);
+    let over = signed.iter().filter(|&&e| e > 0.0).count();
+    println!(
+        "signed (model - truth) / truth: p10 {:+.1} %, p50 {:+.1} %, p90 {:+.1} %; the model is \
+         over the truth in {over} of {} ({:.0} %)",
+        100.0 * quantile(&signed, 0.1),
+        100.0 * quantile(&signed, 0.5),
+        100.0 * quantile(&signed, 0.9),
+        signed.len(),
+        100.0 * over as f64 / signed.len().max(1) as f64
     );
     ExitCode::SUCCESS
 }
