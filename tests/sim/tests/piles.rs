@@ -1,5 +1,6 @@
 //! Settled piles are physical: nothing overlaps, every object rests on something, and every
-//! point of the contact graph lies on the surfaces of both objects it joins.
+//! point of the contact graph lies on the surfaces of both objects it joins; their truth is
+//! of a pile that stands under the hold tests' physics.
 
 use rapier3d::prelude::*;
 use stiction_sim::catalogue::Catalogue;
@@ -63,4 +64,28 @@ fn settled_piles_rest_on_real_contacts_without_overlapping() {
         );
     }
     assert!(stacked_piles >= 6, "only {stacked_piles} of 8 piles stack");
+}
+
+#[test]
+fn a_truth_is_of_a_pile_that_stands_under_the_hold_tests_physics() {
+    // Pile 17 settled under rapier's default friction has a brick that the hold tests'
+    // Coulomb friction lets slide away (40 mm in a second): its hold tests would measure
+    // that creep. The truth settles the pile again under the hold physics first.
+    let pile = pile::generate(&Catalogue::builtin(), 17, 10).unwrap();
+    let creep = pile.scene.drift().into_iter().fold(0.0, f64::max);
+    assert!(
+        creep > 0.01,
+        "the case is gone: the most creep is {creep} m"
+    );
+    let truth = stiction_sim::truth::truth(&pile, None, 0.05);
+    assert!(truth.resettle_s.is_some(), "the pile did not settle again");
+    for o in &truth.objects {
+        assert!(
+            o.drift_m < 0.001,
+            "object {} ({}) creeps {} m",
+            o.id,
+            o.kind,
+            o.drift_m
+        );
+    }
 }
