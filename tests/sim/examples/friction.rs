@@ -1,7 +1,7 @@
 //! The hold test under three physics: rapier's default friction (`Simplified`, one friction
 //! constraint per contact manifold plus a separate twist limit), under which piles settle;
 //! rapier's `Coulomb` model (one cone per contact point); and the hold test's own
-//! ([`Scene::for_hold`]: Coulomb, with every body 30 times as hard to turn about the
+//! ([`Scene::for_hold`]: Coulomb, with every body 10 times as hard to turn about the
 //! vertical). Prints how far every body's centre of mass moved after holding each force for
 //! `HOLD_S`.
 //!

@@ -45,11 +45,17 @@ pub const HOLD_FRICTION: FrictionModel = FrictionModel::Coulomb;
 /// mass. Off the centre of mass, turning about the contact's normal couples K's two tangent
 /// directions: the friction tilts off the slip, the tilts of a face's points cancel, and the
 /// analytic box (MECHANICS.md) slides at 0.86–0.90 μmg under rapier's Coulomb model
-/// (`--example friction`). A static limit does not depend on inertia. ×30 about the vertical,
+/// (`--example friction`). A static limit does not depend on inertia. ×10 about the vertical,
 /// the normal of ground and of flat-lying faces, leaves that coupling small: the box slides
-/// at μmg to 0.2 %, while tipping, about horizontal axes, is unaffected (the column case of
+/// at μmg to 0.25 %, while tipping, about horizontal axes, is unaffected (the column case of
 /// [`crate::validate`]).
-pub const HOLD_YAW_INERTIA: f64 = 30.0;
+///
+/// But the hold test is dynamic: a breakaway that turns the body about the vertical reaches
+/// [`BREAKAWAY_DISPLACEMENT_M`] within [`HOLD_S`] only under a larger excess force the more
+/// inertia it has. ×30 slid the box at μmg to 0.1 %, but over piles 1–8 its breakaways were
+/// above ×10's by 5 % or more in 15 % of the hold tests (by up to 40 %, in turning
+/// mechanisms); ×10 balances the two.
+pub const HOLD_YAW_INERTIA: f64 = 10.0;
 
 /// How deep two bodies overlap.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -428,7 +428,7 @@ fn guard_keeps_the_best_within_ten_times_its_claim(
 fn the_best_extraction_is_never_a_sliver_whose_true_effort_dwarfs_the_claim() {
     // In simulated piles 9 and 24 the object the model finds cheapest when objects only
     // partly seen are not kept from the best is a sliver of an object the hold tests find
-    // far harder to pull (claimed at 3.1 and 0.3 N, taking 107 and 78 N). Found by a scan of
+    // far harder to pull (claimed at 3.1 and 0.3 N, taking 103 and 78 N). Found by a scan of
     // piles 1-40 once the segmentation's larger min_area_m2 had removed the slivers of
     // piles 3 and 4 that this test used before.
     guard_keeps_the_best_within_ten_times_its_claim(&[9, 24], |p| {
@@ -444,7 +444,7 @@ fn the_best_extraction_is_never_a_sliver_whose_true_effort_dwarfs_the_claim() {
 fn the_best_extraction_is_never_an_object_on_a_knife_edge_as_perceived() {
     // In simulated piles 10 and 21, without `min_effort_share`, the best is a barrier
     // perceived 4 cm thick that tips at 2.2 N (true 40 N), and a sliver of a truss claimed at
-    // 0.2 N (true 85 N): both claims are under 5 % of the object's perceived weight
+    // 0.2 N (true 77 N): both claims are under 5 % of the object's perceived weight
     // (`stiction-eval end-to-end --min-effort-share 0`, piles 1-40).
     guard_keeps_the_best_within_ten_times_its_claim(&[10, 21], |p| {
         stiction_service::mechanics::MechanicsParams {
