@@ -52,9 +52,9 @@ pub const HOLD_FRICTION: FrictionModel = FrictionModel::Coulomb;
 ///
 /// But the hold test is dynamic: a breakaway that turns the body about the vertical reaches
 /// [`BREAKAWAY_DISPLACEMENT_M`] within [`HOLD_S`] only under a larger excess force the more
-/// inertia it has. ×30 slid the box at μmg to 0.1 %, but over piles 1–8 its breakaways were
-/// above ×10's by 5 % or more in 15 % of the hold tests (by up to 40 %, in turning
-/// mechanisms); ×10 balances the two.
+/// inertia it has. ×30 slid the box at μmg to 0.1 %, but over piles 1–20 its breakaways and
+/// ×10's differed by 5 % or more in 14 % of 2 600 hold tests, almost all of them higher at
+/// ×30 (median −0.9 %, p10 −6.2 % at ×10 against ×30); ×10 balances the two.
 pub const HOLD_YAW_INERTIA: f64 = 10.0;
 
 /// How deep two bodies overlap.

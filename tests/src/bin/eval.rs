@@ -801,8 +801,9 @@ fn mechanics(
 
             match (c.truth_n, c.model_n) {
                 (Some(t), Ok(Some(m))) => {
-                    errors.push((m - t).abs() / t.max(1e-9));
-                    signed.push((m - t) / t.max(1e-9));
+                    let error = (m - t) / t.max(1e-9);
+                    errors.push(error.abs());
+                    signed.push(error);
                     if verbose && (m - t).abs() > 0.15 * t {
                         let o = truth.objects.iter().find(|o| o.id == c.object).unwrap();
                         println!(
