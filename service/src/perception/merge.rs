@@ -501,6 +501,10 @@ pub(super) struct Part {
     along: (f64, f64),
     /// Extent across (along the second axis), m.
     width: f64,
+    /// The width of a uniform strip with the same spread across, √(12 σ²), m: a board's
+    /// width even where a few of its pixels reach further (the ends of a pallet's
+    /// stringers, seen in the gaps beside a deck board, joined to it).
+    spread: f64,
 }
 
 /// A normal whose horizontal component across a part's axis lies in this range slopes
@@ -593,7 +597,9 @@ pub(super) fn parts(labels: &[u32], count: u32, points: &[[f32; 3]]) -> Vec<Opti
             second - centroid[l] * sum.transpose()
         })
         .collect();
-    let axes: Vec<Option<(Vector3<f64>, Vector3<f64>)>> = (0..n)
+    // Per region: its major axis, its second axis and its spread across.
+    type Axes = (Vector3<f64>, Vector3<f64>, f64);
+    let axes: Vec<Option<Axes>> = (0..n)
         .map(|l| {
             if l == 0 || pixels[l] < 10 {
                 return None;
@@ -601,15 +607,17 @@ pub(super) fn parts(labels: &[u32], count: u32, points: &[[f32; 3]]) -> Vec<Opti
             let e = scatter[l].symmetric_eigen();
             let mut order = [0, 1, 2];
             order.sort_by(|&a, &b| e.eigenvalues[b].total_cmp(&e.eigenvalues[a]));
+            let variance_across = e.eigenvalues[order[1]].max(0.0) / pixels[l] as f64;
             Some((
                 e.eigenvectors.column(order[0]).into_owned(),
                 e.eigenvectors.column(order[1]).into_owned(),
+                (12.0 * variance_across).sqrt(),
             ))
         })
         .collect();
     let mut extent = vec![(f64::INFINITY, f64::NEG_INFINITY, 0.0f64, 0.0f64); n];
     for_runs(labels, |l, range| {
-        let Some((a, b)) = axes[l as usize] else {
+        let Some((a, b, _)) = axes[l as usize] else {
             return;
         };
         let c = centroid[l as usize];
@@ -626,11 +634,12 @@ pub(super) fn parts(labels: &[u32], count: u32, points: &[[f32; 3]]) -> Vec<Opti
     });
     (0..n)
         .map(|l| {
-            axes[l].map(|(axis, _)| Part {
+            axes[l].map(|(axis, _, spread)| Part {
                 centroid: centroid[l],
                 axis,
                 along: (extent[l].0, extent[l].1),
                 width: extent[l].3 - extent[l].2,
+                spread,
             })
         })
         .collect()
@@ -646,6 +655,12 @@ impl Part {
     fn slender(&self, ratio: f64) -> bool {
         self.length() >= ratio * self.width
     }
+
+    /// Whether it is at least `ratio` times longer than its spread across
+    /// ([`Part::spread`]): slender but for a few pixels beside it.
+    fn mostly_slender(&self, ratio: f64) -> bool {
+        self.length() >= ratio * self.spread.min(self.width)
+    }
 }
 
 /// Step 9: the visible parts of one compound object — a pallet's deck boards, a truss's
@@ -655,7 +670,9 @@ impl Part {
 /// by side is rarer than a pallet. An end that disappears behind a closer region may fall
 /// short of the other's: the rest of the part is hidden. Parts parallel within
 /// `parts_exact_deg` (a truss's chords, a pallet's boards) need not have their ends aligned
-/// at all: loose debris is hardly ever that parallel.
+/// at all: loose debris is hardly ever that parallel. Slender is judged by the spread
+/// across ([`Part::mostly_slender`]), so that a deck board joined to the stringer ends seen
+/// beside it still counts.
 pub(super) fn merge_parts(
     mut seg: Segmentation,
     carried: Carried,
@@ -691,7 +708,7 @@ pub(super) fn merge_parts(
     let found = regions.into_boundaries();
     let cos_parallel = params.parts_parallel_deg.to_radians().cos();
     let cos_exact = params.parts_exact_deg.to_radians().cos();
-    let slender = |p: &Part| p.length() >= params.parts_min_length_m && p.slender(3.0);
+    let slender = |p: &Part| p.length() >= params.parts_min_length_m && p.mostly_slender(3.0);
     // One end of each: aligned, or the one that falls short is hidden.
     let end_ok = |a: f64, b: f64, a_hidden: bool, b_hidden: bool, max_side: bool| {
         let (short_a, short_b) = if max_side {
@@ -758,6 +775,34 @@ mod tests {
             .collect();
         between.sort_unstable_by_key(|(k, _)| *k);
         (between, &b.bbox)
+    }
+
+    /// A deck board 0.6 × 0.1 m seen every centimetre, joined to the ends of two stringers
+    /// beside it (4 cm along, 12 cm across, at its two ends) as region 1: its extent across
+    /// is 0.22 m, more than a third of its length, but its spread across is a board's.
+    #[test]
+    fn a_board_with_stringer_ends_beside_it_is_mostly_slender() {
+        let mut points = Vec::new();
+        for i in 0..60 {
+            for j in 0..10 {
+                points.push([i as f32 * 0.01, j as f32 * 0.01, 0.1]);
+            }
+        }
+        for i in (0..4).chain(56..60) {
+            for j in 10..22 {
+                points.push([i as f32 * 0.01, j as f32 * 0.01, 0.1]);
+            }
+        }
+        let labels = vec![1u32; points.len()];
+        let part = parts(&labels, 1, &points)[1].expect("a part of 696 pixels");
+        assert!((part.length() - 0.59).abs() < 1e-6, "{}", part.length());
+        assert!((part.width - 0.21).abs() < 1e-6, "{}", part.width);
+        assert!(!part.slender(3.0));
+        assert!(part.mostly_slender(3.0), "spread across {}", part.spread);
+        // The board alone: a uniform strip's spread is its width (sampled every centimetre,
+        // 10 samples over 9 cm: √(12 σ²) = 0.0995 m).
+        let board = parts(&labels[..600], 1, &points[..600])[1].expect("a board");
+        assert!((board.spread - 0.0995).abs() < 1e-3, "{}", board.spread);
     }
 
     #[test]

@@ -112,7 +112,8 @@ pub struct SegmentParams {
     pub parts_end_m: f64,
     /// ...are at most this far apart across, m...
     pub parts_max_gap_m: f64,
-    /// ...and at least this long (and three times longer than wide), m...
+    /// ...and at least this long (and three times longer than their spread across: a
+    /// uniform strip's width with the same variance), m...
     pub parts_min_length_m: f64,
     /// ...and alike: all round or all flat. A part is round when more than this share of
     /// its pixels have a normal sloping across its axis (a horizontal component across it
