@@ -3,7 +3,7 @@
 //! hold-test breakaway the physics engine measured.
 
 use stiction_service::mechanics::{Body, Contact, Local, MechanicsParams, Model, Other};
-use stiction_sim::truth::Truth;
+use stiction_sim::truth::{ContactTruth, Truth};
 
 /// One object and direction, both ways.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -20,6 +20,57 @@ pub struct Compared {
     pub relaxed: bool,
     /// Then, the id of the object that needed the most slack.
     pub unbalanced: Option<usize>,
+}
+
+/// What an object's true contacts with other objects are, named as perception's contact
+/// kinds are (a normal within 60° of the vertical supports or loads): what the effort of
+/// the `pile` model rests on besides the object's own weight and supports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Situation {
+    /// Nothing rests on it and nothing is beside it: only its supports.
+    Alone,
+    /// Nothing rests on it, but something touches its side.
+    Beside,
+    /// Something rests on it.
+    Loaded,
+}
+
+impl Situation {
+    /// Every situation, in order.
+    pub const ALL: [Situation; 3] = [Situation::Alone, Situation::Beside, Situation::Loaded];
+
+    /// Its name in the eval's table.
+    pub fn name(self) -> &'static str {
+        match self {
+            Situation::Alone => "alone on its supports",
+            Situation::Beside => "something beside it",
+            Situation::Loaded => "something on it",
+        }
+    }
+}
+
+/// The situation of object `id` among a pile's true `contacts`.
+pub fn situation(contacts: &[ContactTruth], id: usize) -> Situation {
+    let mut beside = false;
+    for c in contacts {
+        // The normal into this object, when the contact is with another object.
+        let into = if c.object == id && c.with.as_u64().is_some() {
+            c.normal[2]
+        } else if c.with.as_u64() == Some(id as u64) {
+            -c.normal[2]
+        } else {
+            continue;
+        };
+        if into <= -0.5 {
+            return Situation::Loaded;
+        }
+        beside |= into < 0.5;
+    }
+    if beside {
+        Situation::Beside
+    } else {
+        Situation::Alone
+    }
 }
 
 /// The `pile` model of a pile's truth: every object a body, every true contact point a
@@ -452,4 +503,42 @@ pub fn end_to_end(
         .and_then(|t| least.get(&t).map(|&n| (t, n)));
     out.least = least;
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn contact(object: usize, with: Option<usize>, normal: [f64; 3]) -> ContactTruth {
+        ContactTruth {
+            object,
+            with: with.map_or_else(|| "ground".into(), |id| id.into()),
+            points: vec![[0.0; 3]],
+            normal,
+            friction: 0.5,
+        }
+    }
+
+    /// Box 1 on the ground with box 2 on it; box 3 on the ground leaning on box 1's side;
+    /// box 4 on the ground alone. The normal is into `object`, whichever way round the
+    /// contact is named.
+    #[test]
+    fn an_object_is_loaded_beside_something_or_alone_by_its_contacts_with_other_objects() {
+        let up = [0.0, 0.0, 1.0];
+        let contacts = [
+            contact(1, None, up),
+            contact(2, Some(1), up),
+            contact(3, None, up),
+            contact(1, Some(3), [0.95, 0.0, 0.3]),
+            contact(4, None, up),
+        ];
+        assert_eq!(situation(&contacts, 1), Situation::Loaded);
+        assert_eq!(situation(&contacts, 2), Situation::Alone);
+        assert_eq!(situation(&contacts, 3), Situation::Beside);
+        assert_eq!(situation(&contacts, 4), Situation::Alone);
+        // Named the other way round, with the normal into the lower object: still a load.
+        let flipped = [contact(1, None, up), contact(1, Some(2), [0.0, 0.0, -1.0])];
+        assert_eq!(situation(&flipped, 1), Situation::Loaded);
+        assert_eq!(situation(&flipped, 2), Situation::Alone);
+    }
 }

@@ -774,6 +774,9 @@ fn mechanics(
         "time s"
     );
     let (mut all, mut signed) = (Vec::new(), Vec::new());
+    // Signed errors by the object's situation in the pile.
+    let mut by_situation: std::collections::BTreeMap<mechanics_eval::Situation, Vec<f64>> =
+        Default::default();
     let (mut capped_both, mut mismatched_cap, mut failed, mut relaxed) = (0, 0, 0, 0);
     for seed in first..first + piles {
         let started = std::time::Instant::now();
@@ -804,6 +807,10 @@ fn mechanics(
                     let error = (m - t) / t.max(1e-9);
                     errors.push(error.abs());
                     signed.push(error);
+                    by_situation
+                        .entry(mechanics_eval::situation(&truth.contacts, c.object))
+                        .or_default()
+                        .push(error);
                     if verbose && (m - t).abs() > 0.15 * t {
                         let o = truth.objects.iter().find(|o| o.id == c.object).unwrap();
                         println!(
@@ -862,6 +869,36 @@ fn mechanics(
         signed.len(),
         100.0 * over as f64 / signed.len().max(1) as f64
     );
+    // Where the error comes from: an object alone on its supports is a determinate problem;
+    // with something on it or beside it, the contact forces are not determined by
+    // equilibrium, and the model (an upper bound) takes the most favourable ones.
+    println!(
+        "\nby the object's true contacts with others (support or load: normal within 60° of the vertical)"
+    );
+    println!(
+        "{:>22} | {:>5} | {:>6} {:>6} | {:>6} {:>6} {:>6} | {:>5}",
+        "situation", "n", "med %", "p90 %", "p10 %", "p50 %", "p90 %", "over"
+    );
+    for situation in mechanics_eval::Situation::ALL {
+        let Some(errors) = by_situation.get_mut(&situation) else {
+            continue;
+        };
+        errors.sort_by(f64::total_cmp);
+        let mut absolute: Vec<f64> = errors.iter().map(|e| e.abs()).collect();
+        absolute.sort_by(f64::total_cmp);
+        let over = errors.iter().filter(|&&e| e > 0.0).count();
+        println!(
+            "{:>22} | {:>5} | {:>6.1} {:>6.1} | {:>+6.1} {:>+6.1} {:>+6.1} | {:>4.0}%",
+            situation.name(),
+            errors.len(),
+            100.0 * quantile(&absolute, 0.5),
+            100.0 * quantile(&absolute, 0.9),
+            100.0 * quantile(errors, 0.1),
+            100.0 * quantile(errors, 0.5),
+            100.0 * quantile(errors, 0.9),
+            100.0 * over as f64 / errors.len().max(1) as f64
+        );
+    }
     ExitCode::SUCCESS
 }
 
