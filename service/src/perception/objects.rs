@@ -22,7 +22,7 @@
 //! under-fills what an object hides of itself; the interval the mass is given in is meant
 //! to cover both (see [`ObjectParams::volume_band`]).
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
 use serde::Deserialize;
 
 use super::plane::Plane;
@@ -105,7 +105,9 @@ pub struct Object {
     pub top_normal: [f64; 3],
     /// How its top falls away across its minor axis: over the outer quarters of its width,
     /// the median drop below the highest point of the same slice across it, over half its
-    /// width. About 0 for a flat top, about 0.3 for a cylinder lying down.
+    /// width, but no more than its curvature across (a flat top tilted sideways falls away
+    /// without curving). About 0 for a flat top, tilted or not, about 0.3 for a cylinder
+    /// lying down.
     pub roundness: f64,
     /// The fitted primitive.
     pub shape: Shape,
@@ -370,6 +372,20 @@ pub fn describe(
             drops[li].push(ridge[&(l, slice(a))] - h);
         }
     }
+    // A flat top tilted across (a plank leaning sideways, a board on an uneven bed) also
+    // falls away below its upper edge: what is round must be curved too. The curvature
+    // across: c₃ of the top h = c₀ + c₁ a + c₂ b + c₃ b² fitted over the seen cells (a
+    // along the object, b across), 0 for any flat top however tilted; for a cylinder's
+    // top, h = r − b²/2r, −c₃ times half the width is 1/2.
+    type Normal = (Matrix4<f64>, Vector4<f64>);
+    let mut fit: Vec<Normal> = vec![(Matrix4::zeros(), Vector4::zeros()); n];
+    for &((l, i, j), h) in &seen_cells {
+        let li = l as usize;
+        let (a, b) = frame(li, centre_of(i), centre_of(j));
+        let v = Vector4::new(1.0, a, b, b * b);
+        fit[li].0 += v * v.transpose();
+        fit[li].1 += v * h;
+    }
     let roundness: Vec<f64> = drops
         .iter_mut()
         .enumerate()
@@ -378,7 +394,12 @@ pub fn describe(
                 return 0.0;
             }
             d.sort_by(f64::total_cmp);
-            d[d.len() / 2] / (minor(l) / 2.0)
+            let falls = d[d.len() / 2] / (minor(l) / 2.0);
+            let (m, r) = &fit[l];
+            let curved = m
+                .cholesky()
+                .map_or(falls, |c| -c.solve(r)[3] * minor(l) / 2.0);
+            falls.min(curved)
         })
         .collect();
     // A cuboid is a slab: as thick everywhere as where it rests. Where it stands on its
@@ -1198,6 +1219,32 @@ mod tests {
             solid[0].volume_m3 > 3.0 * expected,
             "{}",
             solid[0].volume_m3
+        );
+    }
+
+    #[test]
+    fn a_plank_tilted_sideways_is_a_cuboid_and_a_log_a_cylinder() {
+        // Plank 1 (0.8 × 0.2 m) tilted 25° across its width, resting on its lower edge;
+        // log 2 (radius 0.08 m) lying along x, 0.5 m away.
+        let slope = 25f64.to_radians().tan();
+        let plank = move |_: f64, y: f64| 0.02 + y * slope;
+        let r = 0.08;
+        let log = move |_: f64, y: f64| r + (r * r - (y - 0.6).powi(2)).max(0.0).sqrt();
+        let (seg, points) = from_above(&[
+            (1, [0.0, 0.0, 0.8, 0.2], &plank),
+            (2, [0.0, 0.6 - r, 0.8, 0.6 + r], &log),
+        ]);
+        let (objects, _) = describe(&seg, &points, &FLAT, None, &ObjectParams::default());
+        let of = |l: u32| objects.iter().find(|o| o.label == l).expect("seen");
+        // The plank falls away 0.2 m × tan 25° = 9 cm across, over its lower three quarters
+        // more than a quarter of its half width, but it does not curve.
+        assert!(of(1).roundness.abs() < 0.05, "{}", of(1).roundness);
+        assert_eq!(of(1).shape, Shape::Cuboid);
+        assert!(of(2).roundness > 0.25, "{}", of(2).roundness);
+        assert!(
+            matches!(of(2).shape, Shape::Cylinder { radius_m, .. } if (radius_m - r).abs() < 0.01),
+            "{:?}",
+            of(2).shape
         );
     }
 
