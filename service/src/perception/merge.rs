@@ -509,7 +509,7 @@ pub(super) struct Part {
 
 /// A normal whose horizontal component across a part's axis lies in this range slopes
 /// across it, as on a round object's flanks (a flat one's top is near 0, its sides near 1).
-const ROUND_ACROSS: std::ops::RangeInclusive<f32> = 0.25..=0.85;
+pub(super) const ROUND_ACROSS: std::ops::RangeInclusive<f32> = 0.25..=0.85;
 
 /// Whether each region of `parts` is round: more than `share` of its pixels have a normal
 /// sloping across its axis ([`ROUND_ACROSS`]). A part whose axis is near vertical has no

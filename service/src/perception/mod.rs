@@ -235,6 +235,12 @@ impl PerceptionParams {
             0.0,
             10.0,
         )?;
+        within(
+            "objects.cylinder_sloped_share",
+            o.cylinder_sloped_share,
+            0.0,
+            1.0,
+        )?;
         let [b0, b1] = o.volume_band;
         if !(b0 > 0.0 && b0 <= 1.0 && b1 >= 1.0 && b1.is_finite()) {
             return Err((
@@ -438,6 +444,7 @@ fn finish(
         eye: view.eye,
         depth_m: &depth_m,
         width: view.width,
+        normals: &normals,
     };
     let (mut objects, columns) = objects::describe(
         &segmentation,

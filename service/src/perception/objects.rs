@@ -25,6 +25,7 @@
 use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
 use serde::Deserialize;
 
+use super::merge::ROUND_ACROSS;
 use super::plane::Plane;
 use super::segment::{GROUND, NONE, Segmentation, for_runs};
 
@@ -39,8 +40,12 @@ pub struct ObjectParams {
     /// The volume lies within [volume × band₀, volume × band₁]: the mass interval's
     /// allowance for what the camera cannot see.
     pub volume_band: [f64; 2],
-    /// An object whose [`Object::roundness`] exceeds this is fitted with a cylinder.
+    /// An object whose [`Object::roundness`] exceeds this is fitted with a cylinder...
     pub cylinder_roundness: f64,
+    /// ...when at least this share of its pixels with a normal have one sloping across it,
+    /// as a cylinder's flanks do (a box's top and sides are level or upright; see
+    /// [`Sight::normals`]).
+    pub cylinder_sloped_share: f64,
     /// An object may reach this many times its minor width below its lowest seen point
     /// (a camera looking straight down sees no sides; one looking obliquely sees a plank's
     /// edge and nothing under it).
@@ -72,6 +77,7 @@ impl Default for ObjectParams {
             volume_band: [0.6, 1.3],
             hidden_widths: 1.0,
             cylinder_roundness: 0.25,
+            cylinder_sloped_share: 0.3,
             occluder_step_m: 0.03,
             slab_percentile: 2.0,
             slab_min_m: 0.015,
@@ -409,9 +415,39 @@ pub fn describe(
     // It is at least as thick as it is seen to be: how far its points reach below its top
     // plane (the 98th percentile: a block's side seen obliquely, a plank's edge).
     // The primitive each object is fitted with: a cuboid unless its top is round.
+    // A box seen obliquely can seem to fall away and curve at its edges (its sides' points
+    // in the cells of its outline). Its normals say otherwise: of its pixels with a normal,
+    // few slope across it, as a cylinder's flanks do (the band of the segmentation's rule
+    // for round parts).
+    let normals = sight.as_ref().map_or(&[][..], |s| s.normals);
+    let mut sloped = vec![(0usize, 0usize); n];
+    if normals.len() == seg.labels.len() {
+        for_runs(&seg.labels, |l, run| {
+            let li = l as usize;
+            if li >= n {
+                return;
+            }
+            let [cx, cy] = yaw[li];
+            let (mut with, mut slope) = (0usize, 0usize);
+            for q in &normals[run] {
+                if q[0].is_nan() {
+                    continue;
+                }
+                with += 1;
+                let across = (-(q[0] as f64) * cy + q[1] as f64 * cx).abs();
+                slope += usize::from(ROUND_ACROSS.contains(&(across as f32)));
+            }
+            sloped[li].0 += with;
+            sloped[li].1 += slope;
+        });
+    }
     let cuboid: Vec<bool> = roundness
         .iter()
-        .map(|&r| r <= params.cylinder_roundness)
+        .zip(&sloped)
+        .map(|(&r, &(with, slope))| {
+            r <= params.cylinder_roundness
+                || (with > 0 && (slope as f64) < params.cylinder_sloped_share * with as f64)
+        })
         .collect();
     let mut depths: Vec<Vec<f32>> = vec![Vec::new(); n];
     for_runs(&seg.labels, |l, run| {
@@ -865,6 +901,9 @@ pub struct Sight<'a> {
     pub depth_m: &'a [f32],
     /// Image width, pixels.
     pub width: usize,
+    /// Per-pixel unit normals (NaN where none), or empty where they are not known (then
+    /// the top's shape alone decides cylinder or cuboid).
+    pub normals: &'a [[f32; 3]],
 }
 
 /// The index of the grid cell (of side `cell`) holding coordinate `v`, ⌊v / cell⌋, for
@@ -1083,6 +1122,7 @@ mod tests {
             eye,
             depth_m: &depth,
             width: 400,
+            normals: &[],
         };
         let (objects, columns) = describe(
             &seg,
@@ -1246,6 +1286,57 @@ mod tests {
             "{:?}",
             of(2).shape
         );
+    }
+
+    #[test]
+    fn a_round_top_is_a_cylinder_only_where_its_normals_slope_across() {
+        // Log 1 (radius 0.08 m) lying along x: its top falls away and curves.
+        let r = 0.08;
+        let log = move |_: f64, y: f64| r + (r * r - (y - r).powi(2)).max(0.0).sqrt();
+        let (seg, points) = from_above(&[(1, [0.0, 0.0, 0.8, 2.0 * r], &log)]);
+        let shape = |normals: &[[f32; 3]]| {
+            let depth = vec![1.0f32; points.len()];
+            let sight = Sight {
+                eye: [0.0, 0.0, 2.0],
+                depth_m: &depth,
+                width: points.len(),
+                normals,
+            };
+            let params = ObjectParams {
+                carve_edge_px: 0,
+                ..Default::default()
+            };
+            let (objects, _) = describe(&seg, &points, &FLAT, Some(sight), &params);
+            objects[0].shape
+        };
+        // Its own normals, (0, y − r, h − r) / r: most slope across it.
+        let round: Vec<[f32; 3]> = points
+            .iter()
+            .map(|p| {
+                [
+                    0.0,
+                    (p[1] - r as f32) / r as f32,
+                    (p[2] - r as f32) / r as f32,
+                ]
+            })
+            .collect();
+        assert!(
+            matches!(shape(&round), Shape::Cylinder { .. }),
+            "{:?}",
+            shape(&round)
+        );
+        // A box's: level on top, upright at its sides (here the outer fifth each side).
+        let boxy: Vec<[f32; 3]> = points
+            .iter()
+            .map(|p| match p[1] as f64 {
+                y if y < 0.2 * r => [0.0, -1.0, 0.0],
+                y if y > 1.8 * r => [0.0, 1.0, 0.0],
+                _ => [0.0, 0.0, 1.0],
+            })
+            .collect();
+        assert_eq!(shape(&boxy), Shape::Cuboid);
+        // Without normals the top's shape alone decides.
+        assert!(matches!(shape(&[]), Shape::Cylinder { .. }));
     }
 
     #[test]
