@@ -3,6 +3,7 @@
 //! hold-test breakaway the physics engine measured.
 
 use stiction_service::mechanics::{Body, Contact, Local, MechanicsParams, Model, Other};
+use stiction_service::perception::contacts::Kind;
 use stiction_sim::truth::{ContactTruth, Truth};
 
 /// One object and direction, both ways.
@@ -22,9 +23,9 @@ pub struct Compared {
     pub unbalanced: Option<usize>,
 }
 
-/// What an object's true contacts with other objects are, named as perception's contact
-/// kinds are (a normal within 60° of the vertical supports or loads): what the effort of
-/// the `pile` model rests on besides the object's own weight and supports.
+/// What an object's true contacts with other objects are, of perception's contact kinds
+/// ([`Kind::of_normal_z`]: a normal within 60° of the vertical supports or loads): what the
+/// effort of the `pile` model rests on besides the object's own weight and supports.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Situation {
     /// Nothing rests on it and nothing is beside it: only its supports.
@@ -61,10 +62,11 @@ pub fn situation(contacts: &[ContactTruth], id: usize) -> Situation {
         } else {
             continue;
         };
-        if into <= -0.5 {
-            return Situation::Loaded;
+        match Kind::of_normal_z(into) {
+            Kind::Load => return Situation::Loaded,
+            Kind::Side => beside = true,
+            Kind::Support => {}
         }
-        beside |= into < 0.5;
     }
     if beside {
         Situation::Beside

@@ -368,29 +368,26 @@ pub fn describe(
         let r = ridge.entry((l, slice(a))).or_insert(f64::NEG_INFINITY);
         *r = r.max(h);
     }
-    let mut drops: Vec<Vec<f64>> = vec![Vec::new(); n];
-    for &((l, i, j), h) in &seen_cells {
-        let li = l as usize;
-        let (a, b) = frame(li, centre_of(i), centre_of(j));
-        let (b0, b1) = (lo[li][1], hi[li][1]);
-        let quarter = (b1 - b0) / 4.0;
-        if b < b0 + quarter || b > b1 - quarter {
-            drops[li].push(ridge[&(l, slice(a))] - h);
-        }
-    }
     // A flat top tilted across (a plank leaning sideways, a board on an uneven bed) also
     // falls away below its upper edge: what is round must be curved too. The curvature
     // across: c₃ of the top h = c₀ + c₁ a + c₂ b + c₃ b² fitted over the seen cells (a
     // along the object, b across), 0 for any flat top however tilted; for a cylinder's
-    // top, h = r − b²/2r, −c₃ times half the width is 1/2.
+    // top, h = r − b²/2r, −c₃ times half the width is 1/2. Its normal equations are summed
+    // in the same pass as the drops.
     type Normal = (Matrix4<f64>, Vector4<f64>);
     let mut fit: Vec<Normal> = vec![(Matrix4::zeros(), Vector4::zeros()); n];
+    let mut drops: Vec<Vec<f64>> = vec![Vec::new(); n];
     for &((l, i, j), h) in &seen_cells {
         let li = l as usize;
         let (a, b) = frame(li, centre_of(i), centre_of(j));
         let v = Vector4::new(1.0, a, b, b * b);
         fit[li].0 += v * v.transpose();
         fit[li].1 += v * h;
+        let (b0, b1) = (lo[li][1], hi[li][1]);
+        let quarter = (b1 - b0) / 4.0;
+        if b < b0 + quarter || b > b1 - quarter {
+            drops[li].push(ridge[&(l, slice(a))] - h);
+        }
     }
     let roundness: Vec<f64> = drops
         .iter_mut()
@@ -408,47 +405,48 @@ pub fn describe(
             falls.min(curved)
         })
         .collect();
+    // The primitive each object is fitted with: a cuboid unless its top is round, and its
+    // normals slope across it. A box seen obliquely can seem to fall away and curve at its
+    // edges (its sides' points in the cells of its outline); its normals say otherwise: of
+    // its pixels with a normal, few slope across it, as a cylinder's flanks do (the band of
+    // the segmentation's rule for round parts). Only objects whose top is round are counted.
+    let round_top: Vec<bool> = roundness
+        .iter()
+        .map(|&r| r > params.cylinder_roundness)
+        .collect();
+    let normals = sight.as_ref().map_or(&[][..], |s| s.normals);
+    // Per object: pixels with a normal, and of those, sloping across it.
+    let mut sloped = vec![(0usize, 0usize); n];
+    if normals.len() == seg.labels.len() {
+        for_runs(&seg.labels, |l, run| {
+            let li = l as usize;
+            if !round_top[li] {
+                return;
+            }
+            let [cx, cy] = yaw[li].map(|c| c as f32);
+            // Along the run in registers (see [`for_runs`]).
+            let (mut with, mut slope) = (0usize, 0usize);
+            for q in normals[run].iter().filter(|q| !q[0].is_nan()) {
+                with += 1;
+                slope += usize::from(ROUND_ACROSS.contains(&(q[1] * cx - q[0] * cy).abs()));
+            }
+            sloped[li].0 += with;
+            sloped[li].1 += slope;
+        });
+    }
+    let cuboid: Vec<bool> = round_top
+        .iter()
+        .zip(&sloped)
+        .map(|(&round, &(with, slope))| {
+            !round || (with > 0 && (slope as f64) < params.cylinder_sloped_share * with as f64)
+        })
+        .collect();
     // A cuboid is a slab: as thick everywhere as where it rests. Where it stands on its
     // shortest columns (the percentile `slab_percentile` of its columns' lengths down to
     // what is below, against noise), that is its thickness, and no column of it reaches
     // lower (a plank across two blocks is not solid down to the ground between them).
     // It is at least as thick as it is seen to be: how far its points reach below its top
     // plane (the 98th percentile: a block's side seen obliquely, a plank's edge).
-    // The primitive each object is fitted with: a cuboid unless its top is round.
-    // A box seen obliquely can seem to fall away and curve at its edges (its sides' points
-    // in the cells of its outline). Its normals say otherwise: of its pixels with a normal,
-    // few slope across it, as a cylinder's flanks do (the band of the segmentation's rule
-    // for round parts).
-    let normals = sight.as_ref().map_or(&[][..], |s| s.normals);
-    let mut sloped = vec![(0usize, 0usize); n];
-    if normals.len() == seg.labels.len() {
-        for_runs(&seg.labels, |l, run| {
-            let li = l as usize;
-            if li >= n {
-                return;
-            }
-            let [cx, cy] = yaw[li];
-            let (mut with, mut slope) = (0usize, 0usize);
-            for q in &normals[run] {
-                if q[0].is_nan() {
-                    continue;
-                }
-                with += 1;
-                let across = (-(q[0] as f64) * cy + q[1] as f64 * cx).abs();
-                slope += usize::from(ROUND_ACROSS.contains(&(across as f32)));
-            }
-            sloped[li].0 += with;
-            sloped[li].1 += slope;
-        });
-    }
-    let cuboid: Vec<bool> = roundness
-        .iter()
-        .zip(&sloped)
-        .map(|(&r, &(with, slope))| {
-            r <= params.cylinder_roundness
-                || (with > 0 && (slope as f64) < params.cylinder_sloped_share * with as f64)
-        })
-        .collect();
     let mut depths: Vec<Vec<f32>> = vec![Vec::new(); n];
     for_runs(&seg.labels, |l, run| {
         let (Some(q), true) = (planes[l as usize], cuboid[l as usize]) else {

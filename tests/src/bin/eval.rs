@@ -788,6 +788,11 @@ fn mechanics(
             }
         };
         let compared = mechanics_eval::compare(&truth, params);
+        let situations: std::collections::HashMap<usize, mechanics_eval::Situation> = truth
+            .objects
+            .iter()
+            .map(|o| (o.id, mechanics_eval::situation(&truth.contacts, o.id)))
+            .collect();
         let mut errors = Vec::new();
         let (mut cb, mut f, mut rx) = (0, 0, 0);
         let mut unbalanced: std::collections::BTreeMap<usize, usize> = Default::default();
@@ -808,7 +813,7 @@ fn mechanics(
                     errors.push(error.abs());
                     signed.push(error);
                     by_situation
-                        .entry(mechanics_eval::situation(&truth.contacts, c.object))
+                        .entry(situations[&c.object])
                         .or_default()
                         .push(error);
                     if verbose && (m - t).abs() > 0.15 * t {
