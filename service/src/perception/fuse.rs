@@ -19,6 +19,20 @@ pub struct FusionParams {
     pub outlier_sigmas: f64,
     /// A pixel needs valid, agreeing samples in at least this share of the frames.
     pub min_agreeing: f64,
+    /// The tolerances counted in σ (smoothing, depth jumps, ground) take n fused frames to
+    /// shrink the noise by n to this power. Each fused pixel's noise does shrink by √n
+    /// (0.5, the default), but the edge-preserving smoothing after it does not gain as much
+    /// on the narrower band: on the simulated piles the smoothed depth's residual shrinks by
+    /// 1.5–1.9 over 5 frames, not 2.2 (the `noise_probe` example).
+    pub noise_exponent: f64,
+}
+
+impl FusionParams {
+    /// How many times smaller the noise of `frames` fused frames is taken to be than one
+    /// frame's: `frames` to the power [`FusionParams::noise_exponent`].
+    pub fn noise_shrink(&self, frames: usize) -> f64 {
+        (frames.max(1) as f64).powf(self.noise_exponent)
+    }
 }
 
 impl Default for FusionParams {
@@ -26,6 +40,7 @@ impl Default for FusionParams {
         Self {
             outlier_sigmas: 3.0,
             min_agreeing: 0.5,
+            noise_exponent: 0.5,
         }
     }
 }
@@ -212,6 +227,23 @@ mod tests {
         assert_eq!(fused.samples[1], 4, "the 1.9 m reading is an outlier");
         assert!((fused.depth_m[1] - 1.5).abs() < 1e-6);
         assert!(fused.depth_m[2].is_nan(), "seen once in five frames");
+    }
+
+    #[test]
+    fn fused_frames_shrink_the_noise_the_tolerances_allow_for_by_the_exponent() {
+        let root = FusionParams::default();
+        assert!((root.noise_shrink(5) - 5f64.sqrt()).abs() < 1e-12);
+        assert_eq!(root.noise_shrink(1), 1.0);
+        assert_eq!(root.noise_shrink(0), 1.0, "no frames count as one");
+        let quarter = FusionParams {
+            noise_exponent: 0.25,
+            ..root
+        };
+        assert!((quarter.noise_shrink(16) - 2.0).abs() < 1e-12);
+        let mut params = super::super::PerceptionParams::default();
+        params.fusion.noise_exponent = 0.6;
+        let (key, why) = params.check().unwrap_err();
+        assert_eq!(key, "fusion.noise_exponent", "{why}");
     }
 
     #[test]

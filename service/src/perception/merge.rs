@@ -829,7 +829,7 @@ mod tests {
             fx: 600.0,
             eye: [0.0; 3],
             noise: Default::default(),
-            frames: 1,
+            noise_shrink: 1.0,
         };
         let depth: Vec<f32> = (0..w * h).map(|i| 1.0 + 0.01 * (i % 7) as f32).collect();
         let found = Boundaries::find(&labels, 5, &depth, &view);

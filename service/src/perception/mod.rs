@@ -136,6 +136,7 @@ impl PerceptionParams {
         let f = &self.fusion;
         within("fusion.outlier_sigmas", f.outlier_sigmas, 0.5, 100.0)?;
         within("fusion.min_agreeing", f.min_agreeing, 0.0, 1.0)?;
+        within("fusion.noise_exponent", f.noise_exponent, 0.0, 0.5)?;
         let p = &self.plane;
         within("plane.iterations", p.iterations as f64, 1.0, 100_000.0)?;
         within("plane.stride", p.stride as f64, 1.0, 1000.0)?;
@@ -359,7 +360,7 @@ fn cloud(
         fx,
         eye: [0.0; 3],
         noise: params.noise,
-        frames: frames.len(),
+        noise_shrink: params.fusion.noise_shrink(frames.len()),
     };
     let seg = &params.segment;
     let depth_m = segment::smooth(

@@ -133,7 +133,7 @@ pub fn reanalyze(
         fx: header.intrinsics.fx as f64,
         eye: [0.0; 3],
         noise: params.noise,
-        frames: frames.len(),
+        noise_shrink: params.fusion.noise_shrink(frames.len()),
     };
     // The region's box, with room around it for the smoothing's and the normals'
     // neighbourhoods: inside the region, the box's pixels are as the whole frame's.

@@ -182,9 +182,9 @@ pub struct View {
     pub eye: [f64; 3],
     /// The depth noise of one frame.
     pub noise: NoiseModel,
-    /// How many frames were fused into the depth (1: a single frame): the noise shrinks by
-    /// the square root.
-    pub frames: usize,
+    /// How many times smaller the noise is than one frame's: 1 for a single frame, more
+    /// for fused frames ([`super::fuse::FusionParams::noise_shrink`]).
+    pub noise_shrink: f64,
 }
 
 impl View {
@@ -196,7 +196,7 @@ impl View {
     /// σ of one pixel's depth divided by the depth squared, after fusion, 1/m: the
     /// constant of [`View::sigma_m`], for loops over every pixel.
     pub fn sigma_per_z2(&self) -> f64 {
-        self.noise.sigma_m(1.0, self.fx) / (self.frames.max(1) as f64).sqrt()
+        self.noise.sigma_m(1.0, self.fx) / self.noise_shrink.max(1.0)
     }
 }
 
