@@ -106,7 +106,7 @@ impl Evaluated {
         analysis: &Analysis,
         params: &PerceptionParams,
     ) -> Vec<MassCheck> {
-        let [b0, b1] = params.objects.volume_band;
+        let [d0, _, d2] = params.objects.density_kg_m3;
         score
             .matches
             .iter()
@@ -114,10 +114,12 @@ impl Evaluated {
                 let o = analysis.objects.iter().find(|o| o.label == label)?;
                 let (true_kg, rho) = self.masses[&id];
                 let estimated_kg = o.volume_m3 * rho;
+                // The reported interval, at the true density instead of the prior's range.
+                let (low, high) = (o.mass_kg[0] / d0 * rho, o.mass_kg[2] / d2 * rho);
                 Some(MassCheck {
                     true_kg,
                     estimated_kg,
-                    inside: (b0 * estimated_kg..=b1 * estimated_kg).contains(&true_kg),
+                    inside: (low..=high).contains(&true_kg),
                     kind: self.kinds[&id].clone(),
                     labels: (id, label),
                 })

@@ -224,6 +224,7 @@ impl PerceptionParams {
         within("objects.slab_percentile", o.slab_percentile, 0.0, 100.0)?;
         within("objects.slab_min_m", o.slab_min_m, 0.0, 1.0)?;
         within("objects.carve_margin_m", o.carve_margin_m, 0.0, 1.0)?;
+        within("objects.hidden_reach", o.hidden_reach, 0.0, 10.0)?;
         if o.carve_edge_px > 64 {
             return Err((
                 "objects.carve_edge_px".into(),

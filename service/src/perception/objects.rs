@@ -67,6 +67,9 @@ pub struct ObjectParams {
     /// A ray clears a column only where it passes at least this far below the column's
     /// top, and only up to this far short of the point it ends at (noise), m.
     pub carve_margin_m: f64,
+    /// An end of an object that disappears under something nearer goes on under it
+    /// ([`reach_under`]), by at most this many times its seen length (0: never).
+    pub hidden_reach: f64,
 }
 
 impl Default for ObjectParams {
@@ -83,6 +86,7 @@ impl Default for ObjectParams {
             slab_min_m: 0.015,
             carve_edge_px: 2,
             carve_margin_m: 0.03,
+            hidden_reach: 1.0,
         }
     }
 }
@@ -290,14 +294,6 @@ pub fn describe(
     });
     // The cells seen, once (the grids have holes), in label and grid order.
     let seen_cells: Vec<((u32, i32, i32), f64)> = cells.iter().collect();
-    // What lies under a cell of object l: the highest other object whose box footprint
-    // covers the cell and whose top surface there is below this cell's top.
-    let covers = |m: usize, x: f64, y: f64| {
-        let d = Vector3::new(x, y, 0.0) - Vector3::new(centroid[m].x, centroid[m].y, 0.0);
-        let [cx, cy] = yaw[m];
-        let (a, b) = (d.x * cx + d.y * cy, -d.x * cy + d.y * cx);
-        (lo[m][0]..=hi[m][0]).contains(&a) && (lo[m][1]..=hi[m][1]).contains(&b)
-    };
     // An object seen down to some height reaches no lower than that: the lowest seen point
     // (the second percentile, against stray pixels) bounds every column from below.
     let bottom: Vec<f64> = heights
@@ -328,6 +324,51 @@ pub fn describe(
     let surface = |m: usize, x: f64, y: f64| match planes[m] {
         Some(p) => (p.x * x + p.y * y + p.z).clamp(bottom[m], top[m]),
         None => top[m],
+    };
+    // An end that disappears under something nearer goes on under it: each object's box
+    // grows along its major axis as far as it could be hidden there ([`reach_under`]), and
+    // its volume with it, as thick as where it is seen. (Ends: the pixels furthest along
+    // the axis either way.)
+    let mut grown = vec![[0.0f64; 2]; n];
+    if let Some(sight) = sight.as_ref().filter(|_| params.hidden_reach > 0.0) {
+        let mut ends = vec![[(f64::INFINITY, 0usize), (f64::NEG_INFINITY, 0usize)]; n];
+        for_runs(&seg.labels, |l, run| {
+            let li = l as usize;
+            let (c, [cx, cy]) = (centroid[li], yaw[li]);
+            let mut e = ends[li];
+            for (i, p) in run.clone().zip(&points[run]) {
+                let a = (p[0] as f64 - c.x) * cx + (p[1] as f64 - c.y) * cy;
+                if a < e[0].0 {
+                    e[0] = (a, i);
+                }
+                if a > e[1].0 {
+                    e[1] = (a, i);
+                }
+            }
+            ends[li] = e;
+        });
+        for l in 1..n {
+            let Some(plane) = planes[l].filter(|_| count[l] > 0) else {
+                continue;
+            };
+            let along = Along {
+                centre: centroid[l],
+                axis: yaw[l],
+                lo: lo[l],
+                hi: hi[l],
+                plane,
+            };
+            let ends = [ends[l][0].1, ends[l][1].1];
+            grown[l] = reach_under(l as u32, &along, ends, seg, points, ground, sight, params);
+        }
+    }
+    // What lies under a cell of object l: the highest other object whose box footprint
+    // covers the cell and whose top surface there is below this cell's top.
+    let covers = |m: usize, x: f64, y: f64| {
+        let d = Vector3::new(x, y, 0.0) - Vector3::new(centroid[m].x, centroid[m].y, 0.0);
+        let [cx, cy] = yaw[m];
+        let (a, b) = (d.x * cx + d.y * cy, -d.x * cy + d.y * cx);
+        (lo[m][0]..=hi[m][0]).contains(&a) && (lo[m][1]..=hi[m][1]).contains(&b)
     };
     let mut columns = Vec::with_capacity(seen_cells.len());
     for &((l, i, j), h) in &seen_cells {
@@ -543,7 +584,11 @@ pub fn describe(
             let [cx, cy] = yaw[l];
             let (ma, mb) = ((lo[l][0] + hi[l][0]) / 2.0, (lo[l][1] + hi[l][1]) / 2.0);
             let c = centroid[l];
-            let v = volume[l];
+            // The volume seen, and with the ends grown under what hides them, as thick as
+            // it is on average (its centre of mass moves with them).
+            let seen_v = volume[l];
+            let per_m = seen_v / (hi[l][0] - lo[l][0]).max(cell);
+            let v = seen_v + per_m * (grown[l][0] + grown[l][1]);
             let [d0, d1, d2] = params.density_kg_m3;
             let [b0, b1] = params.volume_band;
             Object {
@@ -573,11 +618,12 @@ pub fn describe(
                     Shape::Cuboid
                 },
                 centre_of_mass: if v > 0.0 {
-                    (moment[l] / v).into()
+                    (moment[l] / seen_v).into()
                 } else {
                     [c.x, c.y, c.z]
                 },
-                mass_kg: [v * b0 * d0, v * d1, v * b1 * d2],
+                // What is seen is there; what is grown under the occluders may not be.
+                mass_kg: [seen_v * b0 * d0, v * d1, v * b1 * d2],
                 hidden: 0.0,
                 seen_m2: seen[l] as f64 * cell * cell,
                 footprint: std::mem::take(&mut footprints[l]),
@@ -585,6 +631,107 @@ pub fn describe(
         })
         .collect();
     (objects, columns)
+}
+
+/// An object's extent along its major horizontal axis, and its top.
+struct Along {
+    /// Its centroid, world frame.
+    centre: Vector3<f64>,
+    /// Its major horizontal axis (x, y).
+    axis: [f64; 2],
+    /// Its extent along the axis and across it from the centroid, m.
+    lo: [f64; 2],
+    hi: [f64; 2],
+    /// Its top's plane: height above the ground = p.x·x + p.y·y + p.z.
+    plane: Vector3<f64>,
+}
+
+/// How far each end (the pixels `ends`, at the least and the most along the axis) of object
+/// `label` may go on unseen under something nearer, m: walking the image from the end
+/// pixel away from the other end, the camera's ray through each pixel meets the object's
+/// top plane at some point; where that point lies behind what the pixel shows (by more
+/// than `occluder_step_m`) and within the object's width of its axis, the object may be
+/// there, hidden. The walk stops where the pixel shows the ground, or something behind the
+/// plane (the object would be seen there: it ends, or goes on as another region), leaves
+/// the object's line or the image, or reaches `hidden_reach` times the seen length. A
+/// pixel without data, or showing another object at the plane (one lying on it, at the
+/// edge of what hides it), neither stops it nor grows it.
+#[allow(clippy::too_many_arguments)]
+fn reach_under(
+    label: u32,
+    along: &Along,
+    ends: [usize; 2],
+    seg: &Segmentation,
+    points: &[[f32; 3]],
+    ground: &Plane,
+    sight: &Sight,
+    params: &ObjectParams,
+) -> [f64; 2] {
+    let w = sight.width;
+    let h = seg.labels.len() / w.max(1);
+    let pixel = |i: usize| ((i % w) as f64, (i / w) as f64);
+    let ((u0, v0), (u1, v1)) = (pixel(ends[0]), pixel(ends[1]));
+    let span = (u1 - u0).hypot(v1 - v0);
+    if span < 2.0 {
+        return [0.0; 2];
+    }
+    let (du, dv) = ((u1 - u0) / span, (v1 - v0) / span);
+    let length = along.hi[0] - along.lo[0];
+    let reach = params.hidden_reach * length;
+    let (mid, half) = (
+        (along.lo[1] + along.hi[1]) / 2.0,
+        (along.hi[1] - along.lo[1]) / 2.0,
+    );
+    let [cx, cy] = along.axis;
+    let eye = Vector3::from(sight.eye);
+    // How far a point lies above the top plane: affine along a ray.
+    let q = along.plane;
+    let above = |x: Vector3<f64>| {
+        ground.distance([x.x as f32, x.y as f32, x.z as f32]) - (q.x * x.x + q.y * x.y + q.z)
+    };
+    let from_eye = above(eye);
+    let mut grown = [0.0f64; 2];
+    for (k, (u, v, sign, start)) in [(u0, v0, -1.0, along.lo[0]), (u1, v1, 1.0, along.hi[0])]
+        .into_iter()
+        .enumerate()
+    {
+        for step in 1.. {
+            let (x, y) = (u + sign * du * step as f64, v + sign * dv * step as f64);
+            if x < 0.0 || y < 0.0 || x > (w - 1) as f64 || y > (h - 1) as f64 {
+                break;
+            }
+            let i = y.round() as usize * w + x.round() as usize;
+            let l = seg.labels[i];
+            let p = points[i];
+            if l == label || l == NONE || p[0].is_nan() {
+                continue;
+            }
+            let seen = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            let at_seen = above(seen);
+            if (from_eye - at_seen).abs() < 1e-12 {
+                break;
+            }
+            // The ray eye + t (seen − eye) meets the plane at t; t = 1 is the point seen.
+            let t = from_eye / (from_eye - at_seen);
+            let range = (seen - eye).norm();
+            let behind = (t - 1.0) * range;
+            if l != GROUND && behind.abs() <= params.occluder_step_m {
+                // Something else at its top's level: resting on it, or on what it rests on.
+                continue;
+            }
+            if behind <= params.occluder_step_m {
+                break;
+            }
+            let d = eye + (seen - eye) * t - along.centre;
+            let (a, b) = (d.x * cx + d.y * cy, -d.x * cy + d.y * cx);
+            let by = sign * (a - start);
+            if (b - mid).abs() > half + params.grid_m || by > reach {
+                break;
+            }
+            grown[k] = grown[k].max(by);
+        }
+    }
+    grown
 }
 
 /// Per label (index = label, `count + 1` of them): the share of its outline pixels where it
@@ -1180,6 +1327,53 @@ mod tests {
             let (cleared, _) = seen_volume(eye, &block, true);
             assert!(cleared == full, "from {eye:?}: {cleared} of {full}");
         }
+    }
+
+    #[test]
+    fn a_board_goes_on_under_the_block_that_hides_its_end_as_far_as_it_could_be_hidden() {
+        // A board 1.0 × 0.1 × 0.03 m on the ground along x, seen from -x; a block lying
+        // across its far half (x from 0 to 0.4, 0.17 m tall) hides it from x = 0 on, and its
+        // shadow reaches x = 0.74 on the ground: the board may go on that far.
+        let eye = [-1.2, 0.0, 1.0];
+        let boxes = [
+            (1, [-0.5, -0.05, 0.0], [0.5, 0.05, 0.03]),
+            (2, [0.0, -0.15, 0.03], [0.4, 0.15, 0.2]),
+        ];
+        let (seg, depth, points) = cast(eye, [0.0, 0.0, 0.1], &boxes);
+        let sight = Sight {
+            eye,
+            depth_m: &depth,
+            width: 400,
+            normals: &[],
+        };
+        let board = |hidden_reach: f64| {
+            let params = ObjectParams {
+                hidden_reach,
+                ..Default::default()
+            };
+            let (objects, _) = describe(&seg, &points, &FLAT, Some(sight), &params);
+            objects
+                .into_iter()
+                .find(|o| o.label == 1)
+                .expect("the board")
+        };
+        let seen = board(0.0);
+        assert!((seen.box_size[0] - 0.5).abs() < 0.03, "{:?}", seen.box_size);
+        let litres = |o: &Object| o.volume_m3 * 1e3;
+        assert!((litres(&seen) - 1.5).abs() < 0.2, "{} l", litres(&seen));
+        // By at most its seen length (reach 1): to x = 0.5, its true end, 3 l. Its box and
+        // centre of mass stay the seen part's.
+        let grown = board(1.0);
+        assert!((litres(&grown) - 3.0).abs() < 0.4, "{} l", litres(&grown));
+        assert_eq!(grown.box_size, seen.box_size);
+        assert_eq!(grown.centre_of_mass, seen.centre_of_mass);
+        // What is seen is there, what is grown may not be: the lowest mass is the seen one's.
+        assert_eq!(grown.mass_kg[0], seen.mass_kg[0]);
+        assert!(grown.mass_kg[2] > 1.8 * seen.mass_kg[2]);
+        // Further, up to where the ground shows again beyond the block's shadow (0.74 m on,
+        // 1.24 m in all); its near end, on open ground, does not grow.
+        let far = board(3.0);
+        assert!((litres(&far) - 3.7).abs() < 0.4, "{} l", litres(&far));
     }
 
     #[test]
