@@ -68,7 +68,8 @@ pub struct ObjectParams {
     /// top, and only up to this far short of the point it ends at (noise), m.
     pub carve_margin_m: f64,
     /// An end of an object that disappears under something nearer goes on under it
-    /// ([`reach_under`]), by at most this many times its seen length (0: never).
+    /// ([`reach_under`]), by at most this many times its seen length (0: never): its
+    /// volume, expected and highest mass grow with it (its lowest mass is the seen part's).
     pub hidden_reach: f64,
 }
 
@@ -294,6 +295,14 @@ pub fn describe(
     });
     // The cells seen, once (the grids have holes), in label and grid order.
     let seen_cells: Vec<((u32, i32, i32), f64)> = cells.iter().collect();
+    // What lies under a cell of object l: the highest other object whose box footprint
+    // covers the cell and whose top surface there is below this cell's top.
+    let covers = |m: usize, x: f64, y: f64| {
+        let d = Vector3::new(x, y, 0.0) - Vector3::new(centroid[m].x, centroid[m].y, 0.0);
+        let [cx, cy] = yaw[m];
+        let (a, b) = (d.x * cx + d.y * cy, -d.x * cy + d.y * cx);
+        (lo[m][0]..=hi[m][0]).contains(&a) && (lo[m][1]..=hi[m][1]).contains(&b)
+    };
     // An object seen down to some height reaches no lower than that: the lowest seen point
     // (the second percentile, against stray pixels) bounds every column from below.
     let bottom: Vec<f64> = heights
@@ -325,10 +334,9 @@ pub fn describe(
         Some(p) => (p.x * x + p.y * y + p.z).clamp(bottom[m], top[m]),
         None => top[m],
     };
-    // An end that disappears under something nearer goes on under it: each object's box
-    // grows along its major axis as far as it could be hidden there ([`reach_under`]), and
-    // its volume with it, as thick as where it is seen. (Ends: the pixels furthest along
-    // the axis either way.)
+    // An end that disappears under something nearer goes on under it: along its major axis
+    // as far as it could be hidden there ([`reach_under`]); its volume grows with it, as
+    // thick as where it is seen. (Ends: the pixels furthest along the axis either way.)
     let mut grown = vec![[0.0f64; 2]; n];
     if let Some(sight) = sight.as_ref().filter(|_| params.hidden_reach > 0.0) {
         let mut ends = vec![[(f64::INFINITY, 0usize), (f64::NEG_INFINITY, 0usize)]; n];
@@ -362,14 +370,6 @@ pub fn describe(
             grown[l] = reach_under(l as u32, &along, ends, seg, points, ground, sight, params);
         }
     }
-    // What lies under a cell of object l: the highest other object whose box footprint
-    // covers the cell and whose top surface there is below this cell's top.
-    let covers = |m: usize, x: f64, y: f64| {
-        let d = Vector3::new(x, y, 0.0) - Vector3::new(centroid[m].x, centroid[m].y, 0.0);
-        let [cx, cy] = yaw[m];
-        let (a, b) = (d.x * cx + d.y * cy, -d.x * cy + d.y * cx);
-        (lo[m][0]..=hi[m][0]).contains(&a) && (lo[m][1]..=hi[m][1]).contains(&b)
-    };
     let mut columns = Vec::with_capacity(seen_cells.len());
     for &((l, i, j), h) in &seen_cells {
         let (x, y) = (centre_of(i), centre_of(j));
@@ -585,7 +585,9 @@ pub fn describe(
             let (ma, mb) = ((lo[l][0] + hi[l][0]) / 2.0, (lo[l][1] + hi[l][1]) / 2.0);
             let c = centroid[l];
             // The volume seen, and with the ends grown under what hides them, as thick as
-            // it is on average (its centre of mass moves with them).
+            // it is on average over its seen length. Its box and centre of mass stay the
+            // seen part's: they are what a model is matched with across camera moves
+            // (moving the centre with the ends renamed objects when the camera moved).
             let seen_v = volume[l];
             let per_m = seen_v / (hi[l][0] - lo[l][0]).max(cell);
             let v = seen_v + per_m * (grown[l][0] + grown[l][1]);
@@ -617,7 +619,7 @@ pub fn describe(
                 } else {
                     Shape::Cuboid
                 },
-                centre_of_mass: if v > 0.0 {
+                centre_of_mass: if seen_v > 0.0 {
                     (moment[l] / seen_v).into()
                 } else {
                     [c.x, c.y, c.z]
