@@ -89,7 +89,8 @@ pub struct MassCheck {
     pub true_kg: f64,
     /// Estimated volume × the true material's density, kg.
     pub estimated_kg: f64,
-    /// Whether the true mass lies in the interval the estimate gives with that density.
+    /// Whether the true mass lies in the object's reported mass interval, rescaled from the
+    /// prior's density range to the true density.
     pub inside: bool,
     /// The object's kind.
     pub kind: String,

@@ -268,9 +268,11 @@ pub fn describe(
             [angle.cos(), angle.sin()]
         })
         .collect();
-    // Extents along the horizontal axes, and the top height per grid cell.
+    // Extents along the horizontal axes (and the pixels at the least and the most along the
+    // major one: its ends), and the top height per grid cell.
     let mut lo = vec![[f64::INFINITY; 2]; n];
     let mut hi = vec![[f64::NEG_INFINITY; 2]; n];
+    let mut ends = vec![[0usize; 2]; n];
     let mut top = vec![f64::NEG_INFINITY; n];
     let mut heights: Vec<Vec<f32>> = vec![Vec::new(); n];
     let mut cells = Cells::new(&bounds);
@@ -278,12 +280,19 @@ pub fn describe(
         let li = l as usize;
         let (c, [cx, cy]) = (centroid[li], yaw[li]);
         let (mut lo_l, mut hi_l, mut top_l) = (lo[li], hi[li], top[li]);
+        let mut ends_l = ends[li];
         let h_l = &mut heights[li];
-        for p in &points[run] {
+        for (i, p) in run.clone().zip(&points[run]) {
             let q = p64(p);
             let h = ground.distance(*p);
             let d = q - c;
             let (a, b) = (d.x * cx + d.y * cy, -d.x * cy + d.y * cx);
+            if a < lo_l[0] {
+                ends_l[0] = i;
+            }
+            if a > hi_l[0] {
+                ends_l[1] = i;
+            }
             lo_l = [lo_l[0].min(a), lo_l[1].min(b)];
             hi_l = [hi_l[0].max(a), hi_l[1].max(b)];
             top_l = top_l.max(h);
@@ -291,7 +300,7 @@ pub fn describe(
             let e = cells.top_mut(l, grid_index(q.x), grid_index(q.y));
             *e = e.max(h);
         }
-        (lo[li], hi[li], top[li]) = (lo_l, hi_l, top_l);
+        (lo[li], hi[li], top[li], ends[li]) = (lo_l, hi_l, top_l, ends_l);
     });
     // The cells seen, once (the grids have holes), in label and grid order.
     let seen_cells: Vec<((u32, i32, i32), f64)> = cells.iter().collect();
@@ -336,25 +345,9 @@ pub fn describe(
     };
     // An end that disappears under something nearer goes on under it: along its major axis
     // as far as it could be hidden there ([`reach_under`]); its volume grows with it, as
-    // thick as where it is seen. (Ends: the pixels furthest along the axis either way.)
+    // thick as where it is seen.
     let mut grown = vec![[0.0f64; 2]; n];
     if let Some(sight) = sight.as_ref().filter(|_| params.hidden_reach > 0.0) {
-        let mut ends = vec![[(f64::INFINITY, 0usize), (f64::NEG_INFINITY, 0usize)]; n];
-        for_runs(&seg.labels, |l, run| {
-            let li = l as usize;
-            let (c, [cx, cy]) = (centroid[li], yaw[li]);
-            let mut e = ends[li];
-            for (i, p) in run.clone().zip(&points[run]) {
-                let a = (p[0] as f64 - c.x) * cx + (p[1] as f64 - c.y) * cy;
-                if a < e[0].0 {
-                    e[0] = (a, i);
-                }
-                if a > e[1].0 {
-                    e[1] = (a, i);
-                }
-            }
-            ends[li] = e;
-        });
         for l in 1..n {
             let Some(plane) = planes[l].filter(|_| count[l] > 0) else {
                 continue;
@@ -366,8 +359,9 @@ pub fn describe(
                 hi: hi[l],
                 plane,
             };
-            let ends = [ends[l][0].1, ends[l][1].1];
-            grown[l] = reach_under(l as u32, &along, ends, seg, points, ground, sight, params);
+            grown[l] = reach_under(
+                l as u32, &along, ends[l], seg, points, ground, sight, params,
+            );
         }
     }
     let mut columns = Vec::with_capacity(seen_cells.len());
