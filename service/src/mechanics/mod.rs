@@ -97,9 +97,12 @@ impl Model {
     /// that holds a kept body up (the contact normal into the kept body points up) becomes a
     /// fixed support; one that rests or leans on kept bodies presses on them with at most
     /// the weight it carries ([`paper::carried_weights`]), shared over its contact points
-    /// with them (a fixed body there would clamp them with unbounded force). Contacts
-    /// between far bodies are dropped. Returns the smaller model, the target's index in it,
-    /// and each of its bodies' index in `self`.
+    /// with them (a fixed body there would clamp them with unbounded force), and with no
+    /// friction to speak of ([`RIDE_ALONG_MU`]): whether it is held where it is, or would
+    /// ride along with what it rests on, is decided beyond the neighbourhood, and fixed there
+    /// it would hold the kept body back as nothing loose on it can. Contacts between far
+    /// bodies are dropped. Returns the smaller model, the target's index in it, and each of
+    /// its bodies' index in `self`.
     pub fn neighbourhood(&self, target: usize, hops: usize) -> (Model, usize, Vec<usize>) {
         let nb = self.bodies.len();
         let mut depth = vec![usize::MAX; nb];
@@ -139,6 +142,11 @@ impl Model {
             normal,
             max_normal_n: (normal[2] < SUPPORT_NORMAL_Z)
                 .then(|| carried[far] / boundary_points[far].max(1) as f64),
+            mu: if normal[2] < SUPPORT_NORMAL_Z {
+                RIDE_ALONG_MU.min(c.mu)
+            } else {
+                c.mu
+            },
             ..*c
         };
         let mut new_index = vec![usize::MAX; nb];
@@ -239,6 +247,14 @@ impl Model {
 /// A contact whose normal into a body rises at least this steeply (its z component) holds
 /// that body up: a support.
 pub const SUPPORT_NORMAL_Z: f64 = 0.5;
+
+/// The friction coefficient of a far body pressing on the neighbourhood
+/// ([`Model::neighbourhood`]): its weight, but not its friction. Not zero, so that every
+/// friction cone keeps an interior for the structured method; within 0.003 to 0.03 the
+/// mechanics eval's figures (40 piles) move by at most 0.4 points of p90, and clarabel
+/// agrees. With the full friction of the contact (before): median 5.2 %, p90 40.3 %; with
+/// this: 4.6 % and 37.0 % (hops 2, `stiction-eval mechanics --piles 40`).
+pub const RIDE_ALONG_MU: f64 = 0.01;
 
 /// The effort along one direction.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -887,7 +903,7 @@ mod tests {
     }
 
     #[test]
-    fn far_bodies_become_fixed_supports_or_loads_bounded_by_their_weight() {
+    fn far_bodies_become_fixed_supports_or_loads_bounded_by_their_weight_without_friction() {
         // Three boxes stacked; the third one is two contacts away from the bottom box.
         let mut m = stacked();
         m.bodies.push(Body {
@@ -914,7 +930,11 @@ mod tests {
         close(whole, MU * 17.0 * G);
         let (two, t2, _) = m.neighbourhood(0, 2);
         close(newtons(&two, t2, side), whole);
-        assert!(newtons(&one, t, side) >= whole * 0.999);
+        // The top box rides along with the middle one, as in the whole pile: it adds its
+        // weight, not its friction. Fixed with its friction, it held the middle box back,
+        // and the bottom one was pulled out from under it at μ (17 + 2) g.
+        assert!(fixed.iter().all(|c| c.mu <= RIDE_ALONG_MU));
+        close(newtons(&one, t, side), whole);
     }
 
     /// A pile as perceived (the updates bench's pile 4 after its first removal): an 8 kg
