@@ -37,8 +37,14 @@ pub struct ObjectParams {
     pub density_kg_m3: [f64; 3],
     /// Cell of the horizontal grid the volume is summed on, m.
     pub grid_m: f64,
-    /// The volume lies within [volume × band₀, volume × band₁]: the mass interval's
-    /// allowance for what the camera cannot see.
+    /// The volume lies within [seen × band₀, volume × band₁] (seen: without the ends grown
+    /// under what hides them): the mass interval's allowance for what the camera cannot
+    /// see. Calibrated on simulated piles 1–20 (`stiction-eval perception`): the 10th
+    /// percentile of true over seen volume, and the 90th of true over estimated volume, so
+    /// that the true mass lies in the interval for 80 % of the objects there (72 % and 85 %
+    /// on piles 21–40 and 41–60; [0.6, 1.3] before: 42, 36 and 38 %). The low end is that
+    /// low because hollow debris (a pipe, a barrier) looks solid; the high end, because a
+    /// segment can be a part of what is hidden.
     pub volume_band: [f64; 2],
     /// An object whose [`Object::roundness`] exceeds this is fitted with a cylinder...
     pub cylinder_roundness: f64,
@@ -78,7 +84,7 @@ impl Default for ObjectParams {
         Self {
             density_kg_m3: [400.0, 700.0, 2400.0],
             grid_m: 0.01,
-            volume_band: [0.6, 1.3],
+            volume_band: [0.18, 2.3],
             hidden_widths: 1.0,
             cylinder_roundness: 0.25,
             cylinder_sloped_share: 0.3,
