@@ -23,20 +23,10 @@ use clarabel::solver::{
     SupportedConeT, ZeroConeT,
 };
 use nalgebra::Vector3;
-use stiction_service::mechanics::{G, Model, Other};
+use stiction_service::mechanics::Model;
+use stiction_service::mechanics::socp::{Rows, equilibrium_rows};
 use stiction_sim::truth::Truth;
 use stiction_tests::mechanics_eval::{model_of, situation};
-
-/// Two unit tangents completing `n` (as the product's problem has them).
-fn tangents(n: Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
-    let helper = if n.x.abs() < 0.9 {
-        Vector3::x()
-    } else {
-        Vector3::y()
-    };
-    let t1 = n.cross(&helper).normalize();
-    (t1, n.cross(&t1))
-}
 
 /// The largest pull on `target` along `d` (at its centre of mass, force and torque rows
 /// for every body) with each contact's friction in its Coulomb cone (`capacity` `None`) or
@@ -49,36 +39,16 @@ fn solve(
     cap_n: f64,
 ) -> Option<(f64, Vec<f64>)> {
     let nc = model.contacts.len();
-    let (mut ri, mut ci, mut vals, mut b) = (vec![], vec![], vec![], vec![]);
+    let (entries, mut b) = equilibrium_rows(model, Rows::ForceTorque);
+    let (mut ri, mut ci, mut vals): (Vec<usize>, Vec<usize>, Vec<f64>) = (
+        entries.iter().map(|e| e.0).collect(),
+        entries.iter().map(|e| e.1).collect(),
+        entries.iter().map(|e| e.2).collect(),
+    );
     for row in 0..3 {
         ri.push(6 * target + row);
         ci.push(0);
         vals.push(d[row]);
-    }
-    for (i, body) in model.bodies.iter().enumerate() {
-        b.extend([0.0, 0.0, body.mass_kg * G, 0.0, 0.0, 0.0]);
-        let c_i = Vector3::from(body.centre_of_mass);
-        for (k, c) in model.contacts.iter().enumerate() {
-            let sign = if c.a == i {
-                1.0
-            } else if c.b == Other::Body(i) {
-                -1.0
-            } else {
-                continue;
-            };
-            let n = Vector3::from(c.normal);
-            let (t1, t2) = tangents(n);
-            let lever = Vector3::from(c.point) - c_i;
-            for (v, axis) in [n, t1, t2].iter().enumerate() {
-                let f = axis * sign;
-                let torque = lever.cross(&f);
-                for row in 0..3 {
-                    ri.extend([6 * i + row, 6 * i + 3 + row]);
-                    ci.extend([1 + 3 * k + v; 2]);
-                    vals.extend([f[row], torque[row]]);
-                }
-            }
-        }
     }
     let equilibrium = b.len();
     // 0 ≤ λ ≤ cap, the bounded normals, and (with fixed capacities) every normal ≥ 0.

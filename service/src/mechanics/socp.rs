@@ -178,6 +178,47 @@ fn tangents(n: Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
     (t1, n.cross(&t1))
 }
 
+/// The equilibrium rows of `model` as MECHANICS.md writes them: every body's force (and,
+/// with [`Rows::ForceTorque`], torque) rows, as (row, column, value) entries of the contact
+/// forces' columns (contact k's (a, β1, β2) are columns 1 + 3k, 2 + 3k, 3 + 3k: column 0 is
+/// left to the pull), and the right-hand side (each body's weight in its z-force row).
+pub fn equilibrium_rows(model: &Model, rows: Rows) -> (Vec<(usize, usize, f64)>, Vec<f64>) {
+    let per_body = rows.per_body();
+    let mut entries = Vec::new();
+    let mut b = Vec::with_capacity(per_body * model.bodies.len());
+    for (i, body) in model.bodies.iter().enumerate() {
+        let r0 = per_body * i;
+        b.extend([0.0, 0.0, body.mass_kg * G]);
+        if rows == Rows::ForceTorque {
+            b.extend([0.0, 0.0, 0.0]);
+        }
+        let c_i = Vector3::from(body.centre_of_mass);
+        for (k, c) in model.contacts.iter().enumerate() {
+            let sign = if c.a == i {
+                1.0
+            } else if c.b == Other::Body(i) {
+                -1.0
+            } else {
+                continue;
+            };
+            let n = Vector3::from(c.normal);
+            let (t1, t2) = tangents(n);
+            let lever = Vector3::from(c.point) - c_i;
+            for (v, axis) in [n, t1, t2].iter().enumerate() {
+                let f = axis * sign;
+                let torque = lever.cross(&f);
+                for row in 0..3 {
+                    entries.push((r0 + row, 1 + 3 * k + v, f[row]));
+                    if rows == Rows::ForceTorque {
+                        entries.push((r0 + 3 + row, 1 + 3 * k + v, torque[row]));
+                    }
+                }
+            }
+        }
+    }
+    (entries, b)
+}
+
 impl Problem {
     /// Builds the problem of pulling body `target` of `model` at `at` (its centre of mass
     /// when `None`), capped at `cap_n`. A pile that cannot stand as modelled is built
@@ -323,40 +364,13 @@ impl Problem {
             ci.push(0);
             vals.push(1.0);
         }
-        for (i, body) in model.bodies.iter().enumerate() {
-            let r0 = per_body * i;
-            b.extend([0.0, 0.0, body.mass_kg * G]);
-            if rows == Rows::ForceTorque {
-                b.extend([0.0, 0.0, 0.0]);
-            }
-            let c_i = Vector3::from(body.centre_of_mass);
-            for (k, c) in model.contacts.iter().enumerate() {
-                let sign = if c.a == i {
-                    1.0
-                } else if c.b == Other::Body(i) {
-                    -1.0
-                } else {
-                    continue;
-                };
-                let n = Vector3::from(c.normal);
-                let (t1, t2) = tangents(n);
-                let lever = Vector3::from(c.point) - c_i;
-                for (v, axis) in [n, t1, t2].iter().enumerate() {
-                    let f = axis * sign;
-                    let torque = lever.cross(&f);
-                    for row in 0..3 {
-                        ri.push(r0 + row);
-                        ci.push(1 + 3 * k + v);
-                        vals.push(f[row]);
-                        if rows == Rows::ForceTorque {
-                            ri.push(r0 + 3 + row);
-                            ci.push(1 + 3 * k + v);
-                            vals.push(torque[row]);
-                        }
-                    }
-                }
-            }
+        let (entries, rest) = equilibrium_rows(model, rows);
+        for (r, column, value) in entries {
+            ri.push(r);
+            ci.push(column);
+            vals.push(value);
         }
+        b.extend(rest);
         let equilibrium = per_body * nb;
         let slack0 = 1 + 3 * nc;
         let nslack = if relax.is_some() { 2 * equilibrium } else { 0 };
