@@ -232,6 +232,7 @@ impl Report {
             "mass_kg": {"min": o.mass_kg[0], "expected": o.mass_kg[1], "max": o.mass_kg[2]},
             "hidden": o.hidden,
             "seen_m2": o.seen_m2,
+            "grown": o.grown,
             "contacts": contacts,
         });
         let cap_n = self.cap_n;

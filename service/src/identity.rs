@@ -330,6 +330,7 @@ mod tests {
             mass_kg: [1.0; 3],
             hidden: 0.0,
             seen_m2: 0.01,
+            grown: 0.0,
             footprint,
         }
     }

@@ -60,13 +60,16 @@ pub fn model_of(
     (model, masses, labels)
 }
 
-/// How much of an object the camera saw ([`Object::hidden`], [`Object::seen_m2`]).
+/// How much of an object the camera saw ([`Object::hidden`], [`Object::seen_m2`],
+/// [`Object::grown`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Seen {
     /// The share of its outline out of view.
     pub hidden: f64,
     /// The area of its top seen, m².
     pub area_m2: f64,
+    /// How far it goes on under what hides it, as a share of its seen length.
+    pub grown: f64,
 }
 
 impl Seen {
@@ -77,6 +80,7 @@ impl Seen {
             .map(|o| Seen {
                 hidden: o.hidden,
                 area_m2: o.seen_m2,
+                grown: o.grown,
             })
             .collect()
     }
@@ -84,7 +88,9 @@ impl Seen {
     /// Whether too little was seen for `params` to trust its size and load
     /// ([`Assessment::partly_seen`]).
     pub fn partly(&self, params: &MechanicsParams) -> bool {
-        self.hidden > params.max_hidden || self.area_m2 < params.min_seen_m2
+        self.hidden > params.max_hidden
+            || self.area_m2 < params.min_seen_m2
+            || self.grown > params.max_grown
     }
 }
 
@@ -276,6 +282,24 @@ mod tests {
     }
 
     #[test]
+    fn an_object_going_on_under_what_hides_it_by_more_than_max_grown_is_only_partly_seen() {
+        let params = MechanicsParams::default();
+        let seen = |grown| Seen {
+            hidden: 0.0,
+            area_m2: 0.16,
+            grown,
+        };
+        assert!(!seen(0.0).partly(&params));
+        assert!(!seen(params.max_grown).partly(&params));
+        assert!(seen(params.max_grown + 0.01).partly(&params));
+        let off = MechanicsParams {
+            max_grown: 10.0,
+            ..params
+        };
+        assert!(!seen(2.0).partly(&off));
+    }
+
+    #[test]
     fn an_object_on_a_knife_edge_ranks_after_one_that_is_not() {
         // A 10 kg box standing square, and a 2 kg one whose centre of mass is 1 mm inside
         // the edge of its base: it tips at a push of some 0.2 N, 1 % of its weight.
@@ -290,6 +314,7 @@ mod tests {
         let seen = [Seen {
             hidden: 0.0,
             area_m2: 0.16,
+            grown: 0.0,
         }; 2];
         let params = MechanicsParams::default();
         let limits = params.limits;

@@ -133,6 +133,10 @@ pub struct MechanicsParams {
     /// So is one whose top is seen over less than this area, m²: a sliver of something
     /// larger, or too little to grasp.
     pub min_seen_m2: f64,
+    /// So is one whose ends go on under nearer objects by more than this share of its seen
+    /// length (a board under a block, seen only where it sticks out): what rests on it
+    /// there is unseen.
+    pub max_grown: f64,
     /// Threads a pile's objects are assessed on (0: one per core). Each object's solve is
     /// independent; the answers do not depend on it.
     pub threads: usize,
@@ -161,6 +165,7 @@ impl Default for MechanicsParams {
             friction: 0.5,
             max_hidden: 0.35,
             min_seen_m2: 0.015,
+            max_grown: 0.5,
             threads: 0,
             solver: Solver::Structured,
             hold_unbalanced: true,
@@ -218,6 +223,15 @@ impl MechanicsParams {
                 format!(
                     "must be an area between 0 and 1 m², got {}",
                     self.min_seen_m2
+                ),
+            ));
+        }
+        if !(self.max_grown.is_finite() && (0.0..=10.0).contains(&self.max_grown)) {
+            return Err((
+                "max_grown".into(),
+                format!(
+                    "must be a share of the seen length between 0 and 10, got {}",
+                    self.max_grown
                 ),
             ));
         }
@@ -292,7 +306,8 @@ pub struct Assessment {
     /// ([`MechanicsParams::hold_unbalanced`]), in the order they were found.
     pub held: Vec<usize>,
     /// Too little of the object is in view to trust its size and what rests on it
-    /// ([`MechanicsParams::max_hidden`], [`MechanicsParams::min_seen_m2`]); set by whoever
+    /// ([`MechanicsParams::max_hidden`], [`MechanicsParams::min_seen_m2`],
+    /// [`MechanicsParams::max_grown`]); set by whoever
     /// knows what was seen ([`crate::pile`]), false otherwise.
     pub partly_seen: bool,
     /// Its least expected effort is below [`MechanicsParams::min_effort_share`] of its own

@@ -785,6 +785,9 @@ mod tests {
         let mut bad = params();
         bad.min_seen_m2 = -0.1;
         assert_eq!(bad.check().unwrap_err().0, "min_seen_m2");
+        let mut bad = params();
+        bad.max_grown = f64::NAN;
+        assert_eq!(bad.check().unwrap_err().0, "max_grown");
     }
 
     #[test]

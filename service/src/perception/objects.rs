@@ -141,6 +141,9 @@ pub struct Object {
     pub hidden: f64,
     /// The area of its top seen from above, m²: the grid cells it was seen in.
     pub seen_m2: f64,
+    /// How far its ends go on under what hides them ([`ObjectParams::hidden_reach`]), as a
+    /// share of its seen length (0: not at all). What lies on it there is unseen.
+    pub grown: f64,
     /// Its top as seen, for telling it again in another model ([`crate::identity`]): per
     /// horizontal cell of [`FOOTPRINT_M`] (world x and y indices) the height of its highest
     /// point seen there above the ground, m; in cell order.
@@ -589,7 +592,8 @@ pub fn describe(
             // seen part's: they are what a model is matched with across camera moves
             // (moving the centre with the ends renamed objects when the camera moved).
             let seen_v = volume[l];
-            let per_m = seen_v / (hi[l][0] - lo[l][0]).max(cell);
+            let seen_length = (hi[l][0] - lo[l][0]).max(cell);
+            let per_m = seen_v / seen_length;
             let v = seen_v + per_m * (grown[l][0] + grown[l][1]);
             let [d0, d1, d2] = params.density_kg_m3;
             let [b0, b1] = params.volume_band;
@@ -628,6 +632,7 @@ pub fn describe(
                 mass_kg: [seen_v * b0 * d0, v * d1, v * b1 * d2],
                 hidden: 0.0,
                 seen_m2: seen[l] as f64 * cell * cell,
+                grown: (grown[l][0] + grown[l][1]) / seen_length,
                 footprint: std::mem::take(&mut footprints[l]),
             }
         })

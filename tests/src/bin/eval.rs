@@ -122,6 +122,10 @@ enum Command {
         /// So is one seen over less than this area, m² ([mechanics] min_seen_m2).
         #[arg(long, default_value_t = stiction_service::mechanics::MechanicsParams::default().min_seen_m2)]
         min_seen_m2: f64,
+        /// So is one whose ends go on under nearer objects by more than this share of its
+        /// seen length ([mechanics] max_grown).
+        #[arg(long, default_value_t = stiction_service::mechanics::MechanicsParams::default().max_grown)]
+        max_grown: f64,
         /// Perception parameters, as for `perception`.
         #[arg(long, default_value = "")]
         params: String,
@@ -270,6 +274,7 @@ fn main() -> ExitCode {
             verbose,
             max_hidden,
             min_seen_m2,
+            max_grown,
             min_effort_share,
             params: perception_params,
         } => {
@@ -282,6 +287,7 @@ fn main() -> ExitCode {
                 cap_n,
                 max_hidden,
                 min_seen_m2,
+                max_grown,
                 min_effort_share,
                 ..Default::default()
             };

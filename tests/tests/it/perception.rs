@@ -430,11 +430,13 @@ fn the_best_extraction_is_never_a_sliver_whose_true_effort_dwarfs_the_claim() {
     // partly seen are not kept from the best is a sliver of an object the hold tests find
     // far harder to pull (claimed at 3.1 and 0.3 N, taking 103 and 78 N). Found by a scan of
     // piles 1-40 once the segmentation's larger min_area_m2 had removed the slivers of
-    // piles 3 and 4 that this test used before.
+    // piles 3 and 4 that this test used before. `max_grown` keeps pile 9's sliver from the
+    // best as well (it goes on under what hides it), so it is off here too.
     guard_keeps_the_best_within_ten_times_its_claim(&[9, 24], |p| {
         stiction_service::mechanics::MechanicsParams {
             max_hidden: 1.0,
             min_seen_m2: 0.0,
+            max_grown: 10.0,
             ..p
         }
     });
@@ -445,10 +447,26 @@ fn the_best_extraction_is_never_an_object_on_a_knife_edge_as_perceived() {
     // In simulated piles 10 and 21, without `min_effort_share`, the best is a barrier
     // perceived 4 cm thick that tips at 2.2 N (true 40 N), and a sliver of a truss claimed at
     // 0.2 N (true 77 N): both claims are under 5 % of the object's perceived weight
-    // (`stiction-eval end-to-end --min-effort-share 0`, piles 1-40).
+    // (`stiction-eval end-to-end --min-effort-share 0`, piles 1-40). `max_grown` keeps pile
+    // 21's sliver from the best as well, so it is off here too.
     guard_keeps_the_best_within_ten_times_its_claim(&[10, 21], |p| {
         stiction_service::mechanics::MechanicsParams {
             min_effort_share: 0.0,
+            max_grown: 10.0,
+            ..p
+        }
+    });
+}
+
+#[test]
+fn the_best_extraction_is_never_a_board_seen_only_where_it_sticks_out_from_under_a_block() {
+    // In simulated pile 5, without `max_grown`, the best is a plank whose far end lies under
+    // a 13 kg concrete block: perceived where it sticks out, 0.36 of its 0.91 m, with no
+    // load on it, claimed at 4.6 N, taking 118 N. Its end goes on under the block by more
+    // than half its seen length (`stiction-eval end-to-end --max-grown 10`, piles 1-40).
+    guard_keeps_the_best_within_ten_times_its_claim(&[5], |p| {
+        stiction_service::mechanics::MechanicsParams {
+            max_grown: 10.0,
             ..p
         }
     });
