@@ -1377,6 +1377,9 @@ mod tests {
         // What is seen is there, what is grown may not be: the lowest mass is the seen one's.
         assert_eq!(grown.mass_kg[0], seen.mass_kg[0]);
         assert!(grown.mass_kg[2] > 1.8 * seen.mass_kg[2]);
+        // It goes on under the block by about its seen length, which `max_grown` reads.
+        assert_eq!(seen.grown, 0.0);
+        assert!((grown.grown - 1.0).abs() < 0.15, "{}", grown.grown);
         // Further, up to where the ground shows again beyond the block's shadow (0.74 m on,
         // 1.24 m in all); its near end, on open ground, does not grow.
         let far = board(3.0);
