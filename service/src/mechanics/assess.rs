@@ -205,36 +205,39 @@ impl MechanicsParams {
                 format!("must be between 0 and 2, got {}", self.friction),
             ));
         }
-        let share = |key: &str, v: f64| {
-            if v.is_finite() && (0.0..=1.0).contains(&v) {
+        // `key`'s value `v` is `what` between `lo` and `hi` (in `unit`).
+        let within = |key: &str, v: f64, what: &str, [lo, hi]: [f64; 2], unit: &str| {
+            if v.is_finite() && (lo..=hi).contains(&v) {
                 Ok(())
             } else {
                 Err((
                     key.to_string(),
-                    format!("must be a share between 0 and 1, got {v}"),
+                    format!("must be {what} between {lo} and {hi}{unit}, got {v}"),
                 ))
             }
         };
-        share("max_hidden", self.max_hidden)?;
-        share("min_effort_share", self.min_effort_share)?;
-        if !(self.min_seen_m2.is_finite() && (0.0..=1.0).contains(&self.min_seen_m2)) {
-            return Err((
-                "min_seen_m2".into(),
-                format!(
-                    "must be an area between 0 and 1 m², got {}",
-                    self.min_seen_m2
-                ),
-            ));
-        }
-        if !(self.max_grown.is_finite() && (0.0..=10.0).contains(&self.max_grown)) {
-            return Err((
-                "max_grown".into(),
-                format!(
-                    "must be a share of the seen length between 0 and 10, got {}",
-                    self.max_grown
-                ),
-            ));
-        }
+        within("max_hidden", self.max_hidden, "a share", [0.0, 1.0], "")?;
+        within(
+            "min_effort_share",
+            self.min_effort_share,
+            "a share",
+            [0.0, 1.0],
+            "",
+        )?;
+        within(
+            "min_seen_m2",
+            self.min_seen_m2,
+            "an area",
+            [0.0, 1.0],
+            " m²",
+        )?;
+        within(
+            "max_grown",
+            self.max_grown,
+            "a share of the seen length",
+            [0.0, 10.0],
+            "",
+        )?;
         if self.threads > 256 {
             return Err((
                 "threads".into(),

@@ -136,18 +136,20 @@ impl Model {
             }
         }
         // A far body `far` touching a kept one at `c` (normal `n` into the kept one).
-        let boundary = |c: &Contact, a: usize, far: usize, normal: [f64; 3]| Contact {
-            a,
-            b: Other::Fixed,
-            normal,
-            max_normal_n: (normal[2] < SUPPORT_NORMAL_Z)
-                .then(|| carried[far] / boundary_points[far].max(1) as f64),
-            mu: if normal[2] < SUPPORT_NORMAL_Z {
-                RIDE_ALONG_MU.min(c.mu)
-            } else {
-                c.mu
-            },
-            ..*c
+        let boundary = |c: &Contact, a: usize, far: usize, normal: [f64; 3]| {
+            let presses = normal[2] < SUPPORT_NORMAL_Z;
+            Contact {
+                a,
+                b: Other::Fixed,
+                normal,
+                max_normal_n: presses.then(|| carried[far] / boundary_points[far].max(1) as f64),
+                mu: if presses {
+                    RIDE_ALONG_MU.min(c.mu)
+                } else {
+                    c.mu
+                },
+                ..*c
+            }
         };
         let mut new_index = vec![usize::MAX; nb];
         for (k, &i) in kept.iter().enumerate() {

@@ -41,7 +41,7 @@ pub struct ObjectParams {
     /// under what hides them): the mass interval's allowance for what the camera cannot
     /// see. Calibrated on simulated piles 1–20 (`stiction-eval perception`): the 10th
     /// percentile of true over seen volume, and the 90th of true over estimated volume, so
-    /// that the true mass lies in the interval for 80 % of the objects there (72 % and 85 %
+    /// that the true mass lies in the interval for 80 % of the objects there (73 % and 85 %
     /// on piles 21–40 and 41–60; [0.6, 1.3] before: 42, 36 and 38 %). The low end is that
     /// low because hollow debris (a pipe, a barrier) looks solid; the high end, because a
     /// segment can be a part of what is hidden.
@@ -593,8 +593,8 @@ pub fn describe(
             // (moving the centre with the ends renamed objects when the camera moved).
             let seen_v = volume[l];
             let seen_length = (hi[l][0] - lo[l][0]).max(cell);
-            let per_m = seen_v / seen_length;
-            let v = seen_v + per_m * (grown[l][0] + grown[l][1]);
+            let grown_m = grown[l][0] + grown[l][1];
+            let v = seen_v + seen_v / seen_length * grown_m;
             let [d0, d1, d2] = params.density_kg_m3;
             let [b0, b1] = params.volume_band;
             Object {
@@ -632,7 +632,7 @@ pub fn describe(
                 mass_kg: [seen_v * b0 * d0, v * d1, v * b1 * d2],
                 hidden: 0.0,
                 seen_m2: seen[l] as f64 * cell * cell,
-                grown: (grown[l][0] + grown[l][1]) / seen_length,
+                grown: grown_m / seen_length,
                 footprint: std::mem::take(&mut footprints[l]),
             }
         })
