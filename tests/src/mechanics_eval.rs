@@ -154,6 +154,69 @@ pub fn compare(truth: &Truth, params: &MechanicsParams) -> Vec<Compared> {
         .collect()
 }
 
+/// What the daemon would pull first from a pile's true geometry (true contacts, masses and
+/// centres of mass, every object seen whole), against the hold tests.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Choice {
+    /// The first ranked object, if it is feasible: its id and its true least effort over
+    /// its test directions (`None` for either when nothing is feasible or it has no hold
+    /// test that moved it).
+    pub chosen: Option<(usize, f64)>,
+    /// The least effort the model claims for it, N.
+    pub claimed: Option<f64>,
+    /// The truly cheapest object and its least effort over the test directions.
+    pub cheapest: Option<(usize, f64)>,
+}
+
+impl Choice {
+    /// Whether the chosen object's true effort is within `tolerance` (relative) of the
+    /// cheapest's.
+    pub fn chose_well(&self, tolerance: f64) -> bool {
+        match (self.chosen, self.cheapest) {
+            (Some((_, c)), Some((_, best))) => c <= best * (1.0 + tolerance),
+            _ => false,
+        }
+    }
+}
+
+/// Every object's least true effort over its test directions, N, by id (objects that no
+/// direction moved within the cap are left out).
+pub fn true_least(truth: &Truth) -> std::collections::BTreeMap<usize, f64> {
+    let mut least: std::collections::BTreeMap<usize, f64> = Default::default();
+    for b in &truth.breakaway {
+        if let Some(n) = b.newtons {
+            let e = least.entry(b.object).or_insert(f64::INFINITY);
+            *e = e.min(n);
+        }
+    }
+    least
+}
+
+/// The daemon's choice on `truth`'s geometry (`stiction_service::pile::assess_model`, with
+/// `params` and its limits, capped as the truth was): how well the mechanics alone picks.
+pub fn choice(truth: &Truth, params: &MechanicsParams) -> Choice {
+    use stiction_service::mechanics::MassIntervals;
+    use stiction_service::pile;
+    let model = model_of(truth);
+    let masses = MassIntervals::exact(&model);
+    let labels: Vec<u32> = truth.objects.iter().map(|o| o.id as u32).collect();
+    let params = MechanicsParams {
+        cap_n: truth.cap_n,
+        ..*params
+    };
+    let assessed = pile::assess_model(model, &masses, labels, &[], &params, &params.limits, &[]);
+    let least = true_least(truth);
+    let best = best_of(&assessed);
+    Choice {
+        chosen: best.and_then(|(id, _)| least.get(&(id as usize)).map(|&n| (id as usize, n))),
+        claimed: best.map(|b| b.1),
+        cheapest: least
+            .iter()
+            .map(|(&id, &n)| (id, n))
+            .min_by(|a, b| a.1.total_cmp(&b.1)),
+    }
+}
+
 /// An object's problem as `assess` builds it, or `Err` when it cannot be built.
 type Built = Result<Local, ()>;
 
@@ -430,13 +493,10 @@ pub fn end_to_end(
     }
     let (model, masses, labels) = pile::model_of(&objects, &analysis.contacts, params.friction);
     // The truth's least effort per object over its test directions.
-    let mut least: std::collections::BTreeMap<u16, f64> = Default::default();
-    for b in &truth.breakaway {
-        if let Some(n) = b.newtons {
-            let e = least.entry(b.object as u16).or_insert(f64::INFINITY);
-            *e = e.min(n);
-        }
-    }
+    let least: std::collections::BTreeMap<u16, f64> = true_least(truth)
+        .into_iter()
+        .map(|(id, n)| (id as u16, n))
+        .collect();
     let mut out = EndToEnd {
         cheapest: least
             .iter()

@@ -767,7 +767,7 @@ fn mechanics(
         params.solver.name()
     );
     println!(
-        "{:>5} {:>6} {:>6} {:>7} {:>7} {:>7} {:>8} {:>8} {:>7} {:>6}",
+        "{:>5} {:>6} {:>6} {:>7} {:>7} {:>7} {:>8} {:>8} {:>7} {:>6} | {:>8} {:>12} {:>12} {:>3}",
         "seed",
         "pairs",
         "both",
@@ -777,9 +777,15 @@ fn mechanics(
         "cap both",
         "failed",
         "relaxed",
-        "time s"
+        "time s",
+        "claim N",
+        "chosen id/N",
+        "cheapest",
+        "ok"
     );
     let (mut all, mut signed) = (Vec::new(), Vec::new());
+    // The daemon's choice on each pile's true geometry.
+    let mut choices = Vec::new();
     // Signed errors by the object's situation in the pile.
     let mut by_situation: std::collections::BTreeMap<mechanics_eval::Situation, Vec<f64>> =
         Default::default();
@@ -848,15 +854,22 @@ fn mechanics(
         }
         errors.sort_by(f64::total_cmp);
         let at = |q: f64| quantile(&errors, q);
+        let choice = mechanics_eval::choice(&truth, params);
+        let id_n = |x: Option<(usize, f64)>| x.map_or("-".into(), |(id, n)| format!("{id}/{n:.1}"));
         println!(
-            "{seed:>5} {:>6} {:>6} {:>7.1} {:>7.1} {:>7.1} {cb:>8} {f:>8} {rx:>7} {:>6.1}",
+            "{seed:>5} {:>6} {:>6} {:>7.1} {:>7.1} {:>7.1} {cb:>8} {f:>8} {rx:>7} {:>6.1} | {:>8} {:>12} {:>12} {:>3}",
             compared.len(),
             errors.len(),
             100.0 * at(0.5),
             100.0 * at(0.9),
             100.0 * at(1.0),
-            started.elapsed().as_secs_f64()
+            started.elapsed().as_secs_f64(),
+            choice.claimed.map_or("-".into(), |n| format!("{n:.1}")),
+            id_n(choice.chosen),
+            id_n(choice.cheapest),
+            if choice.chose_well(0.1) { "yes" } else { "no" }
         );
+        choices.push(choice);
         all.extend(errors);
     }
     all.sort_by(f64::total_cmp);
@@ -879,6 +892,24 @@ fn mechanics(
         100.0 * quantile(&signed, 0.9),
         signed.len(),
         100.0 * over as f64 / signed.len().max(1) as f64
+    );
+    let well = choices.iter().filter(|c| c.chose_well(0.1)).count();
+    let mut ratios: Vec<f64> = choices
+        .iter()
+        .filter_map(|c| Some(c.chosen?.1 / c.claimed?))
+        .collect();
+    ratios.sort_by(f64::total_cmp);
+    println!(
+        "the pick on the true geometry (the daemon's ranking; {:.0} N, {:.0} N·m limits): within \
+         10 % of the truly cheapest object's true least effort in {well} of {} piles; nothing \
+         feasible in {}; the chosen object's true least effort over the claim, median {:.2}, \
+         more than twice in {}",
+        params.limits.max_force_n,
+        params.limits.max_torque_nm,
+        choices.len(),
+        choices.iter().filter(|c| c.claimed.is_none()).count(),
+        quantile(&ratios, 0.5),
+        ratios.iter().filter(|&&r| r > 2.0).count()
     );
     // Where the error comes from: an object alone on its supports is a determinate problem;
     // with something on it or beside it, the contact forces are not determined by

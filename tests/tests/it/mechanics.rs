@@ -6,7 +6,8 @@ use stiction_sim::validate;
 use stiction_tests::mechanics_eval;
 
 #[test]
-fn on_two_stacked_boxes_the_model_matches_every_hold_test_within_two_percent() {
+fn on_two_stacked_boxes_the_model_matches_every_hold_test_within_two_percent_and_picks_the_cheapest()
+ {
     let pile = Pile {
         seed: 0,
         scene: validate::stacked_boxes(),
@@ -25,6 +26,18 @@ fn on_two_stacked_boxes_the_model_matches_every_hold_test_within_two_percent() {
             c.direction
         );
     }
+    // And the daemon's ranking on this geometry pulls the truly cheapest box first. Its
+    // claim is the least over every direction, which lies between the test directions:
+    // for a box that slides, μ m g / √(1 + μ²), 5 % under the least of the 13 (at 45°).
+    let choice = mechanics_eval::choice(&truth, &Default::default());
+    let (chosen, cheapest) = (choice.chosen.expect("a box is feasible"), choice.cheapest);
+    assert_eq!(Some(chosen), cheapest, "{choice:?}");
+    assert!(choice.chose_well(0.1));
+    let claimed = choice.claimed.expect("a claim with the choice");
+    assert!(
+        (0.9 * chosen.1..=1.02 * chosen.1).contains(&claimed),
+        "{choice:?}"
+    );
 }
 
 #[test]
