@@ -468,26 +468,31 @@ pub fn best_of(assessed: &stiction_service::pile::PileMechanics) -> Option<(u32,
 }
 
 /// Compares the mechanics of `e`'s fused analysis with `truth`'s hold tests. With
-/// `true_density`, each matched object's mass is its perceived volume times its true
-/// material's density (the geometry alone is then tested); else the config's prior.
+/// `true_density` (the density prior `[min, expected, max]` perception weighed with), each
+/// matched object's mass interval is the one it reported, rescaled from the prior to its
+/// true material's density (the expected mass its perceived volume times that density:
+/// the geometry alone is then tested, as the perception eval's mass check does); else the
+/// prior's.
 pub fn end_to_end(
     e: &crate::eval::Evaluated,
     truth: &Truth,
     params: &MechanicsParams,
-    true_density: bool,
+    true_density: Option<[f64; 3]>,
 ) -> EndToEnd {
-    use stiction_service::perception::objects::ObjectParams;
     use stiction_service::pile;
     let analysis = &e.fused;
     let score = &e.score.fused;
     let mut objects = analysis.objects.clone();
     let true_of = |label: u32| score.matches.iter().find(|m| m.1 == label).map(|m| m.0);
-    if true_density {
+    if let Some([d0, _, d2]) = true_density {
         for o in &mut objects {
             if let Some((_, density)) = true_of(o.label).and_then(|t| e.masses.get(&t)) {
-                let [b0, b1] = ObjectParams::default().volume_band;
-                let v = o.volume_m3;
-                o.mass_kg = [v * b0 * density, v * density, v * b1 * density];
+                let [low, _, high] = o.mass_kg;
+                o.mass_kg = [
+                    low / d0 * density,
+                    o.volume_m3 * density,
+                    high / d2 * density,
+                ];
             }
         }
     }

@@ -103,7 +103,8 @@ enum Command {
         #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
         hold_unbalanced: bool,
         /// Give each matched object its true material's density (tests the geometry
-        /// alone) instead of the config's density prior.
+        /// alone) instead of the config's density prior: its reported mass interval is
+        /// rescaled from the prior's density range to that density.
         #[arg(long)]
         true_density: bool,
         /// As for `mechanics`.
@@ -978,7 +979,8 @@ fn end_to_end(
         params.hops,
         params.friction,
         if true_density {
-            "masses from the perceived volume and the true material density"
+            "masses from the perceived volume and the true material density (the reported \
+             interval rescaled to it)"
         } else {
             "masses from the config's density prior"
         }
@@ -1015,7 +1017,8 @@ fn end_to_end(
                 continue;
             }
         };
-        let r = mechanics_eval::end_to_end(&e, &truth, params, true_density);
+        let prior = true_density.then_some(perception.objects.density_kg_m3);
+        let r = mechanics_eval::end_to_end(&e, &truth, params, prior);
         if verbose {
             for (c, w) in r.compared.iter().zip(&r.what) {
                 let o = truth.objects.iter().find(|o| o.id == w.0 as usize);

@@ -335,7 +335,8 @@ fn on_a_stack_and_a_log_perception_finds_every_contact_and_the_mechanics_the_eff
         cap_n: 400.0,
         ..Default::default()
     };
-    let r = mechanics_eval::end_to_end(&e, &truth, &params, true);
+    let prior = PerceptionParams::default().objects.density_kg_m3;
+    let r = mechanics_eval::end_to_end(&e, &truth, &params, Some(prior));
     let mut errors: Vec<f64> = r
         .compared
         .iter()
