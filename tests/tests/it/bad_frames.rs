@@ -45,11 +45,17 @@ fn every_bad_frame_is_rejected_by_reason_and_good_frames_keep_flowing() {
         ("sequence", good(0), &depth), // repeats the previous good frame's number
     ];
 
-    let mut sequence = 0;
+    // Each frame taken in before the next is sent: on a loaded machine the daemon's intake
+    // can fall behind, and its subscriber keeps only the newest samples.
+    let (mut sequence, mut sent) = (0, 0u64);
+    let taken_in = |sent: u64| {
+        daemon.status_when(Duration::from_secs(10), |s| s.frames_received >= sent);
+    };
     for (reason, mut header, payload) in bad {
         sequence += 1;
         publisher.publish(good(sequence), &depth).unwrap();
-        std::thread::sleep(Duration::from_millis(30));
+        sent += 1;
+        taken_in(sent);
         header.sequence = if reason == "sequence" {
             sequence
         } else {
@@ -59,7 +65,8 @@ fn every_bad_frame_is_rejected_by_reason_and_good_frames_keep_flowing() {
             sequence += 1;
         }
         publisher.publish_unchecked(header, payload).unwrap();
-        std::thread::sleep(Duration::from_millis(30));
+        sent += 1;
+        taken_in(sent);
     }
     sequence += 1;
     publisher.publish(good(sequence), &depth).unwrap();

@@ -215,7 +215,10 @@ fn frames_that_cannot_be_modelled_are_counted_and_named_and_the_daemon_carries_o
             Some(Pose::IDENTITY),
         );
         publisher.publish(header, &empty).unwrap();
-        std::thread::sleep(Duration::from_millis(40));
+        // Each frame taken in before the next is sent: on a loaded machine the daemon's
+        // intake can fall behind, and its subscriber keeps only the newest samples (the
+        // transport's latest wins, as the model worker's does).
+        daemon.status_when(Duration::from_secs(10), |s| s.frames_received >= sequence);
     }
     let client = daemon.client();
     let refused = stiction_tests::wait_for(Duration::from_secs(10), || {
