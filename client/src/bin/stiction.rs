@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode};
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -134,6 +134,10 @@ enum Cmd {
         /// frame, replacing the recording's.
         #[arg(long, value_name = "POSE", allow_hyphen_values = true)]
         world_from_camera: Option<String>,
+        /// Seconds to stay after the last frame: frames a subscriber has not taken in when
+        /// the publisher goes are lost with it.
+        #[arg(long, value_name = "S", default_value_t = 1.0)]
+        linger: f64,
     },
     /// Write the frames the daemon receives to a stiction capture (.stcap).
     Record {
@@ -500,8 +504,7 @@ fn run(args: Args) -> Result<(), Failure> {
             let stop = stiction_client::cli::stop_flag()?;
             let mut seen = 0u64;
             let mut quiet = Instant::now();
-            while count.is_none_or(|c| seen < c) && !stop.load(std::sync::atomic::Ordering::Relaxed)
-            {
+            while count.is_none_or(|c| seen < c) && !stop.load(Ordering::Relaxed) {
                 if let Some(limit) = timeout_s
                     && quiet.elapsed().as_secs_f64() >= limit
                 {
@@ -545,6 +548,7 @@ fn run(args: Args) -> Result<(), Failure> {
             as_fast_as_possible,
             looped,
             world_from_camera,
+            linger,
         } => {
             let pose = world_from_camera
                 .map(|p| Pose::parse(&p).map_err(|e| anyhow::anyhow!("--world-from-camera: {e}")))
@@ -565,8 +569,21 @@ fn run(args: Args) -> Result<(), Failure> {
                 looped,
                 world_from_camera: pose,
             };
+            if !(linger.is_finite() && (0.0..=3600.0).contains(&linger)) {
+                return Err(usage(anyhow::anyhow!(
+                    "--linger must be between 0 and 3600 seconds, got {linger}"
+                )));
+            }
             let stop = cli::stop_flag()?;
-            let report = replay_file(&names, ipc_config, &recording, &options, &stop)?;
+            // The last frames stay readable for `linger` (or until interrupted).
+            let (report, ()) =
+                replay_file(&names, ipc_config, &recording, &options, &stop, |_| {
+                    let until = Instant::now() + Duration::from_secs_f64(linger);
+                    while Instant::now() < until && !stop.load(Ordering::Relaxed) {
+                        std::thread::sleep(Duration::from_millis(10));
+                    }
+                    Ok(())
+                })?;
             for w in &report.warnings {
                 eprintln!("stiction: warning: {w}");
             }
@@ -682,20 +699,28 @@ fn run(args: Args) -> Result<(), Failure> {
     Ok(())
 }
 
-fn replay_file(
+/// Replays `recording`, then runs `then` with the report before the publisher goes.
+/// iceoryx2 drops what a subscriber has not yet taken in from a publisher that is gone (its
+/// connection, queue and all): a daemon busy when a short recording ends would never see
+/// its last frames, so the publisher stays until `then` returns.
+fn replay_file<T>(
     names: &ServiceNames,
     ipc_config: Option<&Path>,
     recording: &Path,
     options: &ReplayOptions,
     stop: &AtomicBool,
-) -> Result<replay::ReplayReport, Failure> {
+    then: impl FnOnce(&replay::ReplayReport) -> Result<T, Failure>,
+) -> Result<(replay::ReplayReport, T), Failure> {
     // Open the recording first: a bad file is reported before anything is published.
     let first = stiction_client::recording::open(recording)?
         .next()
         .transpose()?
         .ok_or_else(|| RecordingError::file(recording, "no frames"))?;
     let mut publisher = FramePublisher::new(names, ipc_config, first.header.pixel_count())?;
-    Ok(replay::replay(recording, &mut publisher, options, stop)?)
+    let report = replay::replay(recording, &mut publisher, options, stop)?;
+    let after = then(&report)?;
+    drop(publisher);
+    Ok((report, after))
 }
 
 fn print_status(s: &StatusReport) {
@@ -841,23 +866,25 @@ fn demo(ipc_config: Option<&Path>) -> Result<(), Failure> {
             rotation_xyzw: [1.0, 0.0, 0.0, 0.0],
         }),
     };
-    let report = replay_file(
+    // The publisher stays until the daemon has taken what was sent (it keeps only the
+    // newest, so some may be counted as dropped rather than accepted).
+    let (report, status) = replay_file(
         &names,
         ipc_config,
         &recording,
         &options,
         &AtomicBool::new(false),
+        |report| {
+            let deadline = Instant::now() + Duration::from_secs(5);
+            Ok(loop {
+                let s = client.status(Duration::from_secs(1))?.body;
+                if s.frames_received >= report.frames || Instant::now() > deadline {
+                    break s;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            })
+        },
     )?;
-    // Wait until the daemon has taken what was sent (it keeps only the newest, so some may
-    // be counted as dropped rather than accepted).
-    let deadline = Instant::now() + Duration::from_secs(5);
-    let status = loop {
-        let s = client.status(Duration::from_secs(1))?.body;
-        if s.frames_received >= report.frames || Instant::now() > deadline {
-            break s;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
     println!(
         "== published {} frame(s); the daemon reports:\n",
         report.frames

@@ -175,3 +175,54 @@ fn the_demo_runs_end_to_end() {
     assert!(stdout.contains("best: object"), "{stdout}");
     assert!(stdout.contains("demo complete"), "{stdout}");
 }
+
+#[test]
+fn a_replay_stays_until_a_paused_daemon_has_taken_its_last_frames() {
+    // iceoryx2 drops what a subscriber has not taken in from a publisher that has gone. A
+    // daemon paused (SIGSTOP) while a recording is replayed as fast as possible: with
+    // `--linger 0` the replay is gone when the daemon resumes, and so are its frames; with a
+    // linger the daemon, resumed within it, takes the newest (its queue holds two).
+    use rustix::process::{Pid, Signal, kill_process};
+
+    let (path, _meta, frames) = realsense_fixture("db3");
+    for (linger, least) in [("0", 0), ("3", 1)] {
+        let daemon = Daemon::start("linger", "");
+        let pid = Pid::from_child(&daemon.process.child);
+        kill_process(pid, Signal::STOP).unwrap();
+        let args = [
+            "--prefix",
+            &daemon.prefix,
+            "replay",
+            path.to_str().unwrap(),
+            "--as-fast-as-possible",
+            "--world-from-camera",
+            POSE,
+            "--linger",
+            linger,
+        ];
+        let replay = spawn("stiction", &args);
+        let out = if linger == "0" {
+            let out = replay.wait(Duration::from_secs(30));
+            kill_process(pid, Signal::CONT).unwrap();
+            out
+        } else {
+            // Published within the first second; the daemon resumes while the replay stays.
+            std::thread::sleep(Duration::from_millis(1500));
+            kill_process(pid, Signal::CONT).unwrap();
+            replay.wait(Duration::from_secs(30))
+        };
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let s = daemon.status_when(Duration::from_secs(2), |s| s.frames_received >= 1);
+        if least == 0 {
+            assert_eq!(s.frames_received, 0, "--linger 0: {s:?}");
+        } else {
+            assert!(s.frames_received >= 1, "--linger {linger}: {s:?}");
+            let last = s.last_frame.as_ref().expect("a last frame");
+            assert_eq!(last.sequence, frames.len() as u64, "{s:?}");
+        }
+    }
+}
