@@ -664,7 +664,8 @@ impl Part {
 }
 
 /// Step 9: the visible parts of one compound object — a pallet's deck boards, a truss's
-/// chords — are separate regions with nothing between them but gaps. Long, slender regions
+/// chords, a barrier's walls — are separate regions with nothing between them but gaps or an
+/// edge the camera does not see across. Long, slender regions
 /// that are parallel, as long as each other, with their ends aligned and close side by
 /// side are taken as parts of one object: loose debris of equal length lying exactly side
 /// by side is rarer than a pallet. An end that disappears behind a closer region may fall
@@ -708,7 +709,9 @@ pub(super) fn merge_parts(
     let found = regions.into_boundaries();
     let cos_parallel = params.parts_parallel_deg.to_radians().cos();
     let cos_exact = params.parts_exact_deg.to_radians().cos();
-    let slender = |p: &Part| p.length() >= params.parts_min_length_m && p.mostly_slender(3.0);
+    let slender = |p: &Part| {
+        p.length() >= params.parts_min_length_m && p.mostly_slender(params.parts_slender)
+    };
     // One end of each: aligned, or the one that falls short is hidden.
     let end_ok = |a: f64, b: f64, a_hidden: bool, b_hidden: bool, max_side: bool| {
         let (short_a, short_b) = if max_side {

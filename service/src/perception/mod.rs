@@ -201,6 +201,7 @@ impl PerceptionParams {
             0.0,
             100.0,
         )?;
+        within("segment.parts_slender", s.parts_slender, 1.0, 100.0)?;
         within("segment.parts_exact_deg", s.parts_exact_deg, 0.0, 90.0)?;
         within("segment.parts_round_share", s.parts_round_share, 0.0, 1.0)?;
         within("segment.absorb_area_m2", s.absorb_area_m2, 0.0, 10.0)?;

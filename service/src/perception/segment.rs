@@ -112,9 +112,11 @@ pub struct SegmentParams {
     pub parts_end_m: f64,
     /// ...are at most this far apart across, m...
     pub parts_max_gap_m: f64,
-    /// ...and at least this long (and three times longer than their spread across: a
-    /// uniform strip's width with the same variance), m...
+    /// ...and at least this long, m...
     pub parts_min_length_m: f64,
+    /// ...and at least this many times longer than their spread across (a uniform strip's
+    /// width with the same variance), so that their axis means something...
+    pub parts_slender: f64,
     /// ...and alike: all round or all flat. A part is round when more than this share of
     /// its pixels have a normal sloping across its axis (a horizontal component across it
     /// between 0.25 and 0.85), as a log's or a pipe's do and a board's never (1: never
@@ -157,6 +159,7 @@ impl Default for SegmentParams {
             parts_end_m: 0.05,
             parts_max_gap_m: 0.35,
             parts_min_length_m: 0.3,
+            parts_slender: 1.5,
             parts_round_share: 0.3,
             parts_exact_deg: 1.5,
             absorb_area_m2: 0.014,

@@ -445,12 +445,13 @@ fn the_best_extraction_is_never_a_sliver_whose_true_effort_dwarfs_the_claim() {
 
 #[test]
 fn the_best_extraction_is_never_an_object_on_a_knife_edge_as_perceived() {
-    // In simulated piles 10 and 21, without `min_effort_share`, the best is a barrier
-    // perceived 4 cm thick that tips at 2.2 N (true 40 N), and a sliver of a truss claimed at
-    // 0.2 N (true 77 N): both claims are under 5 % of the object's perceived weight
-    // (`stiction-eval end-to-end --min-effort-share 0`, piles 1-40). `max_grown` keeps pile
-    // 21's sliver from the best as well, so it is off here too.
-    guard_keeps_the_best_within_ten_times_its_claim(&[10, 21], |p| {
+    // In simulated pile 21, without `min_effort_share`, the best is a sliver of a truss
+    // claimed at 0.3 N (true 77 N), under 5 % of its perceived weight (`stiction-eval
+    // end-to-end --min-effort-share 0 --max-grown 10`, piles 1-40). `max_grown` keeps it from
+    // the best as well, so it is off here too. Pile 10's case, one wall of a barrier perceived
+    // alone, 4 cm thick, tipping at 2.2 N (true 40 N), went when a barrier's walls became
+    // parts of one object (`segment.parts_slender`).
+    guard_keeps_the_best_within_ten_times_its_claim(&[21], |p| {
         stiction_service::mechanics::MechanicsParams {
             min_effort_share: 0.0,
             max_grown: 10.0,
