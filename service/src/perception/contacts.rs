@@ -18,7 +18,8 @@
 //!
 //! A pair one of which rests on the other is left to the first kind. A cylinder rests on a
 //! strip under its axis (`cylinder_gap_m`), not on the flank the camera sees. Each contact
-//! keeps at most `max_points` points, the extremes of its patch, and is named
+//! keeps at most `max_points` points, the corners of its patch's outline in its plane that
+//! hold the most of it (they carry every wrench the patch can), and is named
 //! by the direction of gravity along its normal: the other object *supports* this one
 //! (normal into it points up), *loads* it (points down), or is beside it.
 
@@ -52,7 +53,7 @@ pub struct ContactParams {
     pub neighbour_px: usize,
     /// Touching pixel pairs that make a contact.
     pub min_pairs: usize,
-    /// Points kept per contact (the patch's extremes), 3..=16.
+    /// Points kept per contact (the corners of the patch's outline), 3..=16.
     pub max_points: usize,
     /// Where normals come from.
     pub normal: NormalSource,
@@ -202,40 +203,89 @@ pub fn seen_from(
     })
 }
 
-/// At most `keep` points of `points`: the extremes along evenly spread horizontal
-/// directions (and the lowest and highest), in the order found.
-fn extremes(points: &[[f64; 3]], keep: usize) -> Vec<[f64; 3]> {
+/// At most `keep` points of `points`, a patch with `normal`: the corners of its outline in
+/// the patch's plane. A planar patch's forces, each in the same friction cone, are carried
+/// as well by its outline's corners (a force at an inner point is a convex combination of
+/// the same force at the corners, and so is its torque), so the corners are all the
+/// mechanics needs. Beyond `keep`, the corner whose triangle with its two neighbours is
+/// smallest goes first, which keeps the most of the outline's area: a centre of mass over
+/// the patch stays over what is kept.
+fn extremes(points: &[[f64; 3]], keep: usize, normal: Vector3<f64>) -> Vec<[f64; 3]> {
     if points.len() <= keep {
         return points.to_vec();
     }
-    let mut chosen: Vec<usize> = Vec::with_capacity(keep);
-    let push = |i: usize, chosen: &mut Vec<usize>| {
-        if !chosen.contains(&i) && chosen.len() < keep {
-            chosen.push(i);
-        }
+    let n = if normal.norm() > 1e-9 {
+        normal.normalize()
+    } else {
+        Vector3::z()
     };
-    let headings = keep.saturating_sub(2).max(3);
-    for k in 0..headings {
-        let a = std::f64::consts::TAU * k as f64 / headings as f64;
-        let (c, s) = (a.cos(), a.sin());
-        let best = (0..points.len())
-            .max_by(|&i, &j| {
-                let f = |p: &[f64; 3]| p[0] * c + p[1] * s;
-                f(&points[i]).total_cmp(&f(&points[j]))
-            })
-            .unwrap_or(0);
-        push(best, &mut chosen);
+    let other = if n.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let t1 = n.cross(&other).normalize();
+    let t2 = n.cross(&t1);
+    let flat: Vec<[f64; 2]> = points
+        .iter()
+        .map(|p| {
+            let p = Vector3::from(*p);
+            [p.dot(&t1), p.dot(&t2)]
+        })
+        .collect();
+    let mut hull = hull_corners(&flat);
+    while hull.len() > keep.max(2) {
+        let m = hull.len();
+        let area = |k: usize| {
+            let (a, b, c) = (hull[(k + m - 1) % m], hull[k], hull[(k + 1) % m]);
+            cross(flat[a], flat[b], flat[c]).abs()
+        };
+        let smallest = (0..m)
+            .min_by(|&x, &y| area(x).total_cmp(&area(y)))
+            .expect("a hull of more than two corners");
+        hull.remove(smallest);
     }
-    for pick in [
-        (0..points.len()).min_by(|&i, &j| points[i][2].total_cmp(&points[j][2])),
-        (0..points.len()).max_by(|&i, &j| points[i][2].total_cmp(&points[j][2])),
-    ]
-    .into_iter()
-    .flatten()
-    {
-        push(pick, &mut chosen);
+    hull.into_iter().map(|i| points[i]).collect()
+}
+
+/// (a − o) × (b − o), in the plane: positive when o, a, b turn counter-clockwise.
+fn cross(o: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+}
+
+/// The indices of the corners of `points`' convex hull, counter-clockwise (Andrew's
+/// monotone chain; points on an edge are not corners). Points all on a line give its two
+/// ends, a single point itself.
+fn hull_corners(points: &[[f64; 2]]) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..points.len()).collect();
+    order.sort_by(|&a, &b| {
+        (points[a][0].total_cmp(&points[b][0])).then(points[a][1].total_cmp(&points[b][1]))
+    });
+    order.dedup_by(|a, b| points[*a] == points[*b]);
+    if order.len() < 3 {
+        return order;
     }
-    chosen.into_iter().map(|i| points[i]).collect()
+    let mut hull: Vec<usize> = Vec::with_capacity(2 * order.len());
+    for pass in [
+        &order[..],
+        &order.iter().rev().copied().collect::<Vec<_>>()[..],
+    ] {
+        let start = hull.len();
+        for &i in pass {
+            while hull.len() >= start + 2
+                && cross(
+                    points[hull[hull.len() - 2]],
+                    points[hull[hull.len() - 1]],
+                    points[i],
+                ) <= 0.0
+            {
+                hull.pop();
+            }
+            hull.push(i);
+        }
+        hull.pop();
+    }
+    hull
 }
 
 /// The mean of `normals` (unit, NaN for none) and how well they agree (the mean
@@ -342,7 +392,7 @@ pub fn find(
                     let half = (2.0 * radius_m * params.cylinder_gap_m).sqrt();
                     axis_strip(o, &list, half)
                 }
-                _ => extremes(&list, params.max_points),
+                _ => extremes(&list, params.max_points, normal),
             };
             out.push(ObjectContact {
                 object: label,
@@ -419,7 +469,7 @@ pub fn find(
         let contact = ObjectContact {
             object: a,
             with: With::Object(b),
-            points: extremes(&mid, params.max_points),
+            points: extremes(&mid, params.max_points, normal),
             normal: normal.into(),
         };
         out.push(if normal.z < 0.0 {
@@ -479,34 +529,10 @@ pub const BALANCE_MARGIN_M: f64 = 0.01;
 
 /// Whether `p` lies inside the convex hull of `points` by at least `margin`.
 fn inside_hull(points: &[[f64; 2]], p: [f64; 2], margin: f64) -> bool {
-    let mut pts: Vec<[f64; 2]> = points.to_vec();
-    pts.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
-    pts.dedup();
-    if pts.len() < 3 {
-        return false;
-    }
-    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
-        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-    };
-    // Andrew's monotone chain, counter-clockwise.
-    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * pts.len());
-    for pass in 0..2 {
-        let start = hull.len();
-        let iter: Box<dyn Iterator<Item = &[f64; 2]>> = if pass == 0 {
-            Box::new(pts.iter())
-        } else {
-            Box::new(pts.iter().rev())
-        };
-        for &q in iter {
-            while hull.len() >= start + 2
-                && cross(hull[hull.len() - 2], hull[hull.len() - 1], q) <= 0.0
-            {
-                hull.pop();
-            }
-            hull.push(q);
-        }
-        hull.pop();
-    }
+    let hull: Vec<[f64; 2]> = hull_corners(points)
+        .into_iter()
+        .map(|i| points[i])
+        .collect();
     if hull.len() < 3 {
         return false;
     }
@@ -553,6 +579,32 @@ mod tests {
     }
 
     #[test]
+    fn a_round_patch_keeps_the_corners_that_hold_the_most_of_it() {
+        // 36 points on a circle of radius 0.1 m around a filled middle, in a vertical
+        // plane (a side contact, normal +x): the 8 kept lie on the circle and still hold its
+        // centre more than 8 cm inside (a regular octagon's inradius is 9.2 cm).
+        let mut patch: Vec<[f64; 3]> = (0..36)
+            .map(|k| {
+                let a = std::f64::consts::TAU * k as f64 / 36.0;
+                [0.5, 0.1 * a.cos(), 0.3 + 0.1 * a.sin()]
+            })
+            .collect();
+        for i in -5..=5 {
+            for j in -5..=5 {
+                patch.push([0.5, 0.01 * i as f64, 0.3 + 0.01 * j as f64]);
+            }
+        }
+        let kept = extremes(&patch, 8, Vector3::x());
+        assert_eq!(kept.len(), 8);
+        for p in &kept {
+            let r = (p[1].powi(2) + (p[2] - 0.3).powi(2)).sqrt();
+            assert!((r - 0.1).abs() < 1e-9, "{p:?} is not on the outline");
+        }
+        let flat: Vec<[f64; 2]> = kept.iter().map(|p| [p[1], p[2] - 0.3]).collect();
+        assert!(inside_hull(&flat, [0.0, 0.0], 0.08), "{kept:?}");
+    }
+
+    #[test]
     fn extremes_keep_the_corners_of_a_patch() {
         let mut grid = Vec::new();
         for i in 0..10 {
@@ -560,8 +612,9 @@ mod tests {
                 grid.push([i as f64, j as f64, 0.0]);
             }
         }
-        let kept = extremes(&grid, 8);
-        assert!(kept.len() <= 8);
+        let kept = extremes(&grid, 8, Vector3::z());
+        // A rectangle's outline has four corners, and they are all that is kept.
+        assert_eq!(kept.len(), 4, "{kept:?}");
         for corner in [[0.0, 0.0], [9.0, 0.0], [9.0, 4.0], [0.0, 4.0]] {
             let near = kept
                 .iter()
