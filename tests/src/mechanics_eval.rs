@@ -172,11 +172,29 @@ impl Choice {
     /// Whether the chosen object's true effort is within `tolerance` (relative) of the
     /// cheapest's.
     pub fn chose_well(&self, tolerance: f64) -> bool {
-        match (self.chosen, self.cheapest) {
-            (Some((_, c)), Some((_, best))) => c <= best * (1.0 + tolerance),
-            _ => false,
-        }
+        near_the_cheapest(self.chosen, self.cheapest, tolerance)
     }
+}
+
+/// Whether the `chosen` object's true effort is within `tolerance` (relative) of the
+/// `cheapest` one's (each an id and a true least effort, N).
+fn near_the_cheapest<I>(
+    chosen: Option<(I, f64)>,
+    cheapest: Option<(I, f64)>,
+    tolerance: f64,
+) -> bool {
+    match (chosen, cheapest) {
+        (Some((_, c)), Some((_, best))) => c <= best * (1.0 + tolerance),
+        _ => false,
+    }
+}
+
+/// The object of `least` (true least efforts by id) with the least effort, and that effort.
+fn cheapest_of<I: Copy>(least: &std::collections::BTreeMap<I, f64>) -> Option<(I, f64)> {
+    least
+        .iter()
+        .map(|(&id, &n)| (id, n))
+        .min_by(|a, b| a.1.total_cmp(&b.1))
 }
 
 /// Every object's least true effort over its test directions, N, by id (objects that no
@@ -210,10 +228,7 @@ pub fn choice(truth: &Truth, params: &MechanicsParams) -> Choice {
     Choice {
         chosen: best.and_then(|(id, _)| least.get(&(id as usize)).map(|&n| (id as usize, n))),
         claimed: best.map(|b| b.1),
-        cheapest: least
-            .iter()
-            .map(|(&id, &n)| (id, n))
-            .min_by(|a, b| a.1.total_cmp(&b.1)),
+        cheapest: cheapest_of(&least),
     }
 }
 
@@ -439,10 +454,7 @@ impl EndToEnd {
     /// Whether the chosen object's true effort is within `tolerance` (relative) of the
     /// cheapest's.
     pub fn chose_well(&self, tolerance: f64) -> bool {
-        match (self.chosen, self.cheapest) {
-            (Some((_, c)), Some((_, best))) => c <= best * (1.0 + tolerance),
-            _ => false,
-        }
+        near_the_cheapest(self.chosen, self.cheapest, tolerance)
     }
 }
 
@@ -503,10 +515,7 @@ pub fn end_to_end(
         .map(|(id, n)| (id as u16, n))
         .collect();
     let mut out = EndToEnd {
-        cheapest: least
-            .iter()
-            .map(|(&id, &n)| (id, n))
-            .min_by(|a, b| a.1.total_cmp(&b.1)),
+        cheapest: cheapest_of(&least),
         ..Default::default()
     };
     for &id in least.keys() {

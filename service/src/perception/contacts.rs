@@ -210,7 +210,7 @@ pub fn seen_from(
 /// mechanics needs. Beyond `keep`, the corner whose triangle with its two neighbours is
 /// smallest goes first, which keeps the most of the outline's area: a centre of mass over
 /// the patch stays over what is kept.
-fn extremes(points: &[[f64; 3]], keep: usize, normal: Vector3<f64>) -> Vec<[f64; 3]> {
+fn outline_corners(points: &[[f64; 3]], keep: usize, normal: Vector3<f64>) -> Vec<[f64; 3]> {
     if points.len() <= keep {
         return points.to_vec();
     }
@@ -392,7 +392,7 @@ pub fn find(
                     let half = (2.0 * radius_m * params.cylinder_gap_m).sqrt();
                     axis_strip(o, &list, half)
                 }
-                _ => extremes(&list, params.max_points, normal),
+                _ => outline_corners(&list, params.max_points, normal),
             };
             out.push(ObjectContact {
                 object: label,
@@ -469,7 +469,7 @@ pub fn find(
         let contact = ObjectContact {
             object: a,
             with: With::Object(b),
-            points: extremes(&mid, params.max_points, normal),
+            points: outline_corners(&mid, params.max_points, normal),
             normal: normal.into(),
         };
         out.push(if normal.z < 0.0 {
@@ -594,7 +594,7 @@ mod tests {
                 patch.push([0.5, 0.01 * i as f64, 0.3 + 0.01 * j as f64]);
             }
         }
-        let kept = extremes(&patch, 8, Vector3::x());
+        let kept = outline_corners(&patch, 8, Vector3::x());
         assert_eq!(kept.len(), 8);
         for p in &kept {
             let r = (p[1].powi(2) + (p[2] - 0.3).powi(2)).sqrt();
@@ -605,14 +605,14 @@ mod tests {
     }
 
     #[test]
-    fn extremes_keep_the_corners_of_a_patch() {
+    fn a_rectangular_patch_keeps_its_four_corners() {
         let mut grid = Vec::new();
         for i in 0..10 {
             for j in 0..5 {
                 grid.push([i as f64, j as f64, 0.0]);
             }
         }
-        let kept = extremes(&grid, 8, Vector3::z());
+        let kept = outline_corners(&grid, 8, Vector3::z());
         // A rectangle's outline has four corners, and they are all that is kept.
         assert_eq!(kept.len(), 4, "{kept:?}");
         for corner in [[0.0, 0.0], [9.0, 0.0], [9.0, 4.0], [0.0, 4.0]] {

@@ -185,7 +185,8 @@ fn a_replay_stays_until_a_paused_daemon_has_taken_its_last_frames() {
     use rustix::process::{Pid, Signal, kill_process};
 
     let (path, _meta, frames) = realsense_fixture("db3");
-    for (linger, least) in [("0", 0), ("3", 1)] {
+    for linger in ["0", "3"] {
+        let lingers = linger != "0";
         let daemon = Daemon::start("linger", "");
         let pid = Pid::from_child(&daemon.process.child);
         kill_process(pid, Signal::STOP).unwrap();
@@ -201,15 +202,15 @@ fn a_replay_stays_until_a_paused_daemon_has_taken_its_last_frames() {
             linger,
         ];
         let replay = spawn("stiction", &args);
-        let out = if linger == "0" {
-            let out = replay.wait(Duration::from_secs(30));
-            kill_process(pid, Signal::CONT).unwrap();
-            out
-        } else {
+        let out = if lingers {
             // Published within the first second; the daemon resumes while the replay stays.
             std::thread::sleep(Duration::from_millis(1500));
             kill_process(pid, Signal::CONT).unwrap();
             replay.wait(Duration::from_secs(30))
+        } else {
+            let out = replay.wait(Duration::from_secs(30));
+            kill_process(pid, Signal::CONT).unwrap();
+            out
         };
         assert!(
             out.status.success(),
@@ -217,12 +218,12 @@ fn a_replay_stays_until_a_paused_daemon_has_taken_its_last_frames() {
             String::from_utf8_lossy(&out.stderr)
         );
         let s = daemon.status_when(Duration::from_secs(2), |s| s.frames_received >= 1);
-        if least == 0 {
-            assert_eq!(s.frames_received, 0, "--linger 0: {s:?}");
-        } else {
+        if lingers {
             assert!(s.frames_received >= 1, "--linger {linger}: {s:?}");
             let last = s.last_frame.as_ref().expect("a last frame");
             assert_eq!(last.sequence, frames.len() as u64, "{s:?}");
+        } else {
+            assert_eq!(s.frames_received, 0, "--linger 0: {s:?}");
         }
     }
 }
