@@ -1,8 +1,9 @@
 //! How much fusion shrinks the noise the segmentation sees: per simulated pile, the robust σ
 //! (1.4826 × the median absolute residual against the true depth, in units of one frame's
 //! σ at that depth) of the raw and of the smoothed depth, over object pixels 3 pixels or
-//! more inside their object, for one frame and for 5 fused frames. The evidence behind
-//! `[perception.fusion] noise_exponent`.
+//! more inside their object, for one frame and for 5 fused frames (these smoothed with one
+//! frame's radius, and with the radius `[perception.fusion] shrink_smoothing` gives them).
+//! The evidence behind `[perception.fusion] noise_exponent` and `shrink_smoothing`.
 //!
 //!     cargo run --release -p stiction-tests --example noise_probe [-- PILES]
 
@@ -26,7 +27,9 @@ fn main() {
     let model = NoiseModel::default();
     let seg = SegmentParams::default();
     let (w, h) = (camera.width as usize, camera.height as usize);
-    println!(" seed | raw 1  raw 5 | smoothed 1  smoothed 5 | shrink raw  smoothed");
+    println!(
+        " seed | raw 1  raw 5 | smoothed 1  smoothed 5  thinner 5 | shrink raw  smoothed  thinner"
+    );
     for seed in 1..=piles {
         let pile = stiction_sim::pile::generate(&catalogue, seed, 10).expect("a pile");
         let clean = render::render(&pile.scene, &camera, noise.baseline_m);
@@ -51,6 +54,7 @@ fn main() {
             let frames: Vec<&[u16]> = depth[..n].iter().map(|d| d.as_slice()).collect();
             let params = FusionParams {
                 noise_exponent: 0.5,
+                shrink_smoothing: true,
                 ..FusionParams::default()
             };
             let raw = fuse::fuse(
@@ -75,6 +79,12 @@ fn main() {
                 seg.smoothing_radius,
                 seg.smoothing_sigmas,
             );
+            let thinner = segment::smooth(
+                &raw.depth_m,
+                &view,
+                params.smoothing_radius(seg.smoothing_radius, n),
+                seg.smoothing_sigmas,
+            );
             let robust = |depth: &[f32]| {
                 let mut r: Vec<f64> = (0..w * h)
                     .filter(|&i| inside(i) && depth[i].is_finite())
@@ -86,13 +96,14 @@ fn main() {
                 r.sort_by(f64::total_cmp);
                 1.4826 * r[r.len() / 2]
             };
-            row.push((robust(&raw.depth_m), robust(&smoothed)));
+            row.push((robust(&raw.depth_m), robust(&smoothed), robust(&thinner)));
         }
-        let [(r1, s1), (r5, s5)] = [row[0], row[1]];
+        let [(r1, s1, _), (r5, s5, t5)] = [row[0], row[1]];
         println!(
-            " {seed:>4} | {r1:.3}  {r5:.3} |      {s1:.3}       {s5:.3} |       {:.2}      {:.2}",
+            " {seed:>4} | {r1:.3}  {r5:.3} |      {s1:.3}       {s5:.3}      {t5:.3} |       {:.2}      {:.2}     {:.2}",
             r1 / r5,
-            s1 / s5
+            s1 / s5,
+            s1 / t5
         );
     }
 }

@@ -25,6 +25,10 @@ pub struct FusionParams {
     /// on the narrower band: on the simulated piles the smoothed depth's residual shrinks by
     /// 1.5–1.9 over 5 frames, not 2.2 (the `noise_probe` example).
     pub noise_exponent: f64,
+    /// Fused frames are smoothed less: see [`FusionParams::smoothing_radius`]. Off by
+    /// default: on simulated piles it finds more objects in 5 fused frames, but it merges a
+    /// plank with the two blocks it lies across (see `config/stictiond.toml`).
+    pub shrink_smoothing: bool,
 }
 
 impl FusionParams {
@@ -32,6 +36,23 @@ impl FusionParams {
     /// frame's: `frames` to the power [`FusionParams::noise_exponent`].
     pub fn noise_shrink(&self, frames: usize) -> f64 {
         (frames.max(1) as f64).powf(self.noise_exponent)
+    }
+
+    /// The segmentation's smoothing radius for `frames` fused frames, `radius` being one
+    /// frame's. With [`FusionParams::shrink_smoothing`], the radius whose smoothing leaves
+    /// the fused depth about as noisy as one frame's smoothed depth: the window's width
+    /// 2r + 1 times the fusion's [`FusionParams::noise_shrink`] nearest one frame's
+    /// 2·`radius` + 1 (never wider). The normals and the creases then see about the noise
+    /// they see on one frame (the `noise_probe` example: 0.19–0.24 of one frame's σ with 5
+    /// frames at radius 1, 0.26–0.30 with one at radius 2, piles 1–20), and the edges the smoothing
+    /// blurs are sharper. With radius 2 and exponent 0.5: 2 for one frame, 1 for 2 to 6
+    /// frames, 0 from 7.
+    pub fn smoothing_radius(&self, radius: usize, frames: usize) -> usize {
+        if !self.shrink_smoothing {
+            return radius;
+        }
+        let width = (2 * radius + 1) as f64 / self.noise_shrink(frames);
+        (((width - 1.0) / 2.0).round().max(0.0) as usize).min(radius)
     }
 }
 
@@ -41,6 +62,7 @@ impl Default for FusionParams {
             outlier_sigmas: 3.0,
             min_agreeing: 0.5,
             noise_exponent: 0.5,
+            shrink_smoothing: false,
         }
     }
 }
@@ -244,6 +266,35 @@ mod tests {
         params.fusion.noise_exponent = 0.6;
         let (key, why) = params.check().unwrap_err();
         assert_eq!(key, "fusion.noise_exponent", "{why}");
+    }
+
+    #[test]
+    fn fused_frames_are_smoothed_less_as_their_noise_shrinks() {
+        let p = FusionParams {
+            shrink_smoothing: true,
+            ..FusionParams::default()
+        };
+        let radii: Vec<usize> = [1, 2, 3, 6, 7, 32]
+            .iter()
+            .map(|&n| p.smoothing_radius(2, n))
+            .collect();
+        assert_eq!(radii, [2, 1, 1, 1, 0, 0]);
+        assert_eq!(p.smoothing_radius(0, 5), 0);
+        assert_eq!(p.smoothing_radius(4, 4), 2, "9 wide over 2 is 4.5: 5 wide");
+        let flat = FusionParams {
+            noise_exponent: 0.0,
+            ..p
+        };
+        assert_eq!(
+            flat.smoothing_radius(2, 32),
+            2,
+            "no noise shrinks, no radius either"
+        );
+        assert_eq!(
+            FusionParams::default().smoothing_radius(2, 32),
+            2,
+            "off by default"
+        );
     }
 
     #[test]

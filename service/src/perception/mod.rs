@@ -118,6 +118,17 @@ pub struct PerceptionParams {
 }
 
 impl PerceptionParams {
+    /// These parameters as `frames` fused frames are perceived with: the segmentation's
+    /// smoothing radius as [`FusionParams::smoothing_radius`] has it (and every tolerance
+    /// that counts on the smoothing with it).
+    pub fn for_frames(&self, frames: usize) -> Self {
+        let mut params = *self;
+        params.segment.smoothing_radius = self
+            .fusion
+            .smoothing_radius(self.segment.smoothing_radius, frames);
+        params
+    }
+
     /// Checks every value's range; on failure, the key's path under `[perception]` and why.
     pub fn check(&self) -> Result<(), (String, String)> {
         fn within(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), (String, String)> {
@@ -510,6 +521,7 @@ pub fn analyze(
     params: &PerceptionParams,
 ) -> Result<Analysis, PerceptionError> {
     let mut laps = Laps::start();
+    let params = &params.for_frames(frames.len());
     let cloud = cloud(frames, header, rays, params, None, &mut laps)?;
     let (inside, cropped) = crop(&cloud.points, &params.workspace);
     laps.lap("crop");

@@ -126,6 +126,7 @@ pub fn reanalyze(
         return Err(PerceptionError::Rays);
     }
     let mut laps = Laps::start();
+    let params = &params.for_frames(frames.len());
     let seg = &params.segment;
     let view = View {
         width,
