@@ -11,6 +11,13 @@ use stiction_tests::{Daemon, crc32_of, realsense_fixture, run, spawn, wait_for};
 
 const POSE: &str = "0.1 -0.2 1.6 1 0 0 0";
 
+/// The replay speed of the round trips. The fixtures' frames are a few tens of ms apart,
+/// and a daemon's queue holds two (`services::FRAME_BUFFER`): a daemon not scheduled for
+/// two frame periods (two cores shared by the whole test suite) loses the oldest, as the
+/// frame contract allows, but that is not what these tests check (a clean-clone CI run
+/// received 3 of 4 frames). A fifth of the speed gives it five times as long.
+const RATE: &str = "0.2";
+
 fn replay(daemon: &Daemon, file: &std::path::Path) -> std::process::Output {
     let out = run(
         "stiction",
@@ -19,6 +26,8 @@ fn replay(daemon: &Daemon, file: &std::path::Path) -> std::process::Output {
             &daemon.prefix,
             "replay",
             file.to_str().unwrap(),
+            "--rate",
+            RATE,
             "--world-from-camera",
             POSE,
         ],
@@ -133,6 +142,8 @@ fn round_trip(ext: &str) {
             &second.prefix,
             "replay",
             capture.to_str().unwrap(),
+            "--rate",
+            RATE,
         ],
         Duration::from_secs(30),
     );
