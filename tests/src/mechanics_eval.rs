@@ -226,7 +226,7 @@ pub fn choice(truth: &Truth, params: &MechanicsParams) -> Choice {
     let least = true_least(truth);
     let best = best_of(&assessed);
     Choice {
-        chosen: best.and_then(|(id, _)| least.get(&(id as usize)).map(|&n| (id as usize, n))),
+        chosen: best.and_then(|(id, ..)| least.get(&(id as usize)).map(|&n| (id as usize, n))),
         claimed: best.map(|b| b.1),
         cheapest: cheapest_of(&least),
     }
@@ -436,8 +436,10 @@ pub struct EndToEnd {
     /// effort over the test directions; `None` when nothing is feasible or it shows no
     /// hold-tested object.
     pub chosen: Option<(u16, f64)>,
-    /// The least effort the model claims for the object ranked best, N.
+    /// The least effort the model claims for the object ranked best, N...
     pub claimed: Option<f64>,
+    /// ...and at its high masses (what its feasibility was checked against), N.
+    pub claimed_high: Option<f64>,
     /// The truly cheapest object and its least effort over the test directions.
     pub cheapest: Option<(u16, f64)>,
     /// The first few of the ranking, best first: the true object it matches (if any),
@@ -471,12 +473,13 @@ pub fn gripped(e: &crate::eval::Evaluated, label: u32) -> Option<u16> {
 }
 
 /// What the daemon answers `best` with from `assessed`: the first ranked, if it is
-/// feasible, as its label and least expected effort, N.
-pub fn best_of(assessed: &stiction_service::pile::PileMechanics) -> Option<(u32, f64)> {
+/// feasible, as its label and its least effort at the expected and at the high masses, N
+/// (the latter is what its feasibility was checked with).
+pub fn best_of(assessed: &stiction_service::pile::PileMechanics) -> Option<(u32, f64, f64)> {
     let k = *assessed.ranking.first()?;
     let a = assessed.assessments[k].as_ref().ok()?;
     a.feasible(&assessed.limits)
-        .then_some((assessed.labels[k], a.newtons[1]?))
+        .then_some((assessed.labels[k], a.newtons[1]?, a.newtons[2]?))
 }
 
 /// Compares the mechanics of `e`'s fused analysis with `truth`'s hold tests. With
@@ -574,6 +577,7 @@ pub fn end_to_end(
         .collect();
     let best = best_of(&assessed);
     out.claimed = best.map(|b| b.1);
+    out.claimed_high = best.map(|b| b.2);
     out.chosen = best
         .and_then(|b| gripped(e, b.0))
         .and_then(|t| least.get(&t).map(|&n| (t, n)));

@@ -986,7 +986,7 @@ fn end_to_end(
         }
     );
     println!(
-        "{:>5} {:>9} {:>6} {:>7} {:>7} {:>8} {:>9} {:>16} {:>16} {:>6}",
+        "{:>5} {:>9} {:>6} {:>7} {:>7} {:>8} {:>9} {:>7} {:>16} {:>16} {:>6}",
         "seed",
         "unmatched",
         "pairs",
@@ -994,6 +994,7 @@ fn end_to_end(
         "p90 %",
         "relaxed",
         "claimed N",
+        "high N",
         "chosen id/N",
         "cheapest id/N",
         "ok"
@@ -1001,6 +1002,8 @@ fn end_to_end(
     let (mut all, mut good, mut piles) = (Vec::new(), 0, 0);
     // The chosen object's true least effort over what the model claimed for it.
     let mut surprise = Vec::new();
+    // Piles where it is above even the high-mass claim (feasibility's figure).
+    let mut over_high = 0;
     let mut unanswered = 0;
     for seed in set.first_seed..set.first_seed + set.piles {
         let truth = match cached_truth(&catalogue, seed, set.objects, params.cap_n, cache) {
@@ -1104,14 +1107,19 @@ fn end_to_end(
         if let (Some((_, truth)), Some(claimed)) = (r.chosen, r.claimed) {
             surprise.push(truth / claimed.max(0.1));
         }
+        if let (Some((_, truth)), Some(high)) = (r.chosen, r.claimed_high) {
+            over_high += usize::from(truth > high);
+        }
         println!(
-            "{seed:>5} {:>9} {:>6} {:>7.1} {:>7.1} {:>8} {:>9} {:>16} {:>16} {:>6}",
+            "{seed:>5} {:>9} {:>6} {:>7.1} {:>7.1} {:>8} {:>9} {:>7} {:>16} {:>16} {:>6}",
             r.unmatched,
             errors.len(),
             100.0 * at(&errors, 0.5),
             100.0 * at(&errors, 0.9),
             r.compared.iter().filter(|c| c.2).count(),
             r.claimed.map_or("-".to_string(), |n| format!("{n:.1}")),
+            r.claimed_high
+                .map_or("-".to_string(), |n| format!("{n:.1}")),
             show(r.chosen),
             show(r.cheapest),
             if ok { "yes" } else { "no" }
@@ -1134,7 +1142,8 @@ fn end_to_end(
     println!(
         "nothing feasible (no best) in {unanswered} piles; the chosen object's true least \
          effort over the model's claim, in the {} piles where it shows a hold-tested object: \
-         median {:.2}, more than twice the claim in {}, more than ten times in {}",
+         median {:.2}, more than twice the claim in {}, more than ten times in {}; above the \
+         effort at the high masses (what feasibility is checked against) in {over_high}",
         surprise.len(),
         quantile(&surprise, 0.5),
         surprise.iter().filter(|&&x| x > 2.0).count(),

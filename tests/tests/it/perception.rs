@@ -399,7 +399,7 @@ fn guard_keeps_the_best_within_ten_times_its_claim(
         // the best segment would take, and what the model claimed for it.
         let best = |params: &MechanicsParams| {
             let assessed = pile::assess(&e.fused, params, &params.limits, &[]);
-            let (label, claimed) = best_of(&assessed).expect("a feasible object");
+            let (label, claimed, _) = best_of(&assessed).expect("a feasible object");
             let id = gripped(&e, label).expect("the best shows a true object");
             let s = &generated.scene;
             let body = s.bodies.iter().position(|b| b.id as u16 == id).unwrap();
