@@ -167,8 +167,8 @@ pub(super) fn unit(direction: [f64; 3]) -> Result<Vector3<f64>, MechanicsError> 
     Ok(d)
 }
 
-/// Two unit tangents completing `n` to an orthonormal frame.
-fn tangents(n: Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+/// Two unit tangents completing unit `n` to an orthonormal frame.
+pub(crate) fn tangents(n: Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
     let helper = if n.x.abs() < 0.9 {
         Vector3::x()
     } else {

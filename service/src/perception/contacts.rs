@@ -219,13 +219,7 @@ fn outline_corners(points: &[[f64; 3]], keep: usize, normal: Vector3<f64>) -> Ve
     } else {
         Vector3::z()
     };
-    let other = if n.x.abs() < 0.9 {
-        Vector3::x()
-    } else {
-        Vector3::y()
-    };
-    let t1 = n.cross(&other).normalize();
-    let t2 = n.cross(&t1);
+    let (t1, t2) = crate::mechanics::socp::tangents(n);
     let flat: Vec<[f64; 2]> = points
         .iter()
         .map(|p| {
@@ -265,11 +259,9 @@ fn hull_corners(points: &[[f64; 2]]) -> Vec<usize> {
     if order.len() < 3 {
         return order;
     }
+    let reversed: Vec<usize> = order.iter().rev().copied().collect();
     let mut hull: Vec<usize> = Vec::with_capacity(2 * order.len());
-    for pass in [
-        &order[..],
-        &order.iter().rev().copied().collect::<Vec<_>>()[..],
-    ] {
+    for pass in [&order, &reversed] {
         let start = hull.len();
         for &i in pass {
             while hull.len() >= start + 2

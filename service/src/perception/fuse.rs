@@ -43,10 +43,10 @@ impl FusionParams {
     /// the fused depth about as noisy as one frame's smoothed depth: the window's width
     /// 2r + 1 times the fusion's [`FusionParams::noise_shrink`] nearest one frame's
     /// 2·`radius` + 1 (never wider). The normals and the creases then see about the noise
-    /// they see on one frame (the `noise_probe` example: 0.19–0.24 of one frame's σ with 5
-    /// frames at radius 1, 0.26–0.30 with one at radius 2, piles 1–20), and the edges the smoothing
-    /// blurs are sharper. With radius 2 and exponent 0.5: 2 for one frame, 1 for 2 to 6
-    /// frames, 0 from 7.
+    /// they see on one frame (the `noise_probe` example, piles 1–20: 0.19–0.24 of one
+    /// frame's σ with 5 frames at radius 1, 0.26–0.30 with one at radius 2), and the edges
+    /// the smoothing blurs are sharper. With radius 2 and exponent 0.5: 2 for one frame, 1
+    /// for 2 to 6 frames, 0 from 7.
     pub fn smoothing_radius(&self, radius: usize, frames: usize) -> usize {
         if !self.shrink_smoothing {
             return radius;

@@ -664,12 +664,12 @@ impl Part {
 }
 
 /// Step 9: the visible parts of one compound object — a pallet's deck boards, a truss's
-/// chords, a barrier's walls — are separate regions with nothing between them but gaps or an
-/// edge the camera does not see across. Long, slender regions
-/// that are parallel, as long as each other, with their ends aligned and close side by
-/// side are taken as parts of one object: loose debris of equal length lying exactly side
-/// by side is rarer than a pallet. An end that disappears behind a closer region may fall
-/// short of the other's: the rest of the part is hidden. Parts parallel within
+/// chords, a barrier's walls — are separate regions with nothing between them but gaps or
+/// an edge the camera does not see across. Long, slender regions that are parallel, as long
+/// as each other, with their ends aligned and close side by side are taken as parts of one
+/// object: loose debris of equal length lying exactly side by side is rarer than a pallet.
+/// An end that disappears behind a closer region may fall short of the other's: the rest of
+/// the part is hidden. Parts parallel within
 /// `parts_exact_deg` (a truss's chords, a pallet's boards) need not have their ends aligned
 /// at all: loose debris is hardly ever that parallel. Slender is judged by the spread
 /// across ([`Part::mostly_slender`]), so that a deck board joined to the stringer ends seen

@@ -1100,6 +1100,7 @@ fn end_to_end(
         let at = quantile;
         let show =
             |c: Option<(u16, f64)>| c.map_or("-".to_string(), |(id, n)| format!("{id}/{n:.1}"));
+        let newtons = |n: Option<f64>| n.map_or("-".to_string(), |n| format!("{n:.1}"));
         let ok = r.chose_well(0.10);
         good += usize::from(ok);
         piles += 1;
@@ -1117,9 +1118,8 @@ fn end_to_end(
             100.0 * at(&errors, 0.5),
             100.0 * at(&errors, 0.9),
             r.compared.iter().filter(|c| c.2).count(),
-            r.claimed.map_or("-".to_string(), |n| format!("{n:.1}")),
-            r.claimed_high
-                .map_or("-".to_string(), |n| format!("{n:.1}")),
+            newtons(r.claimed),
+            newtons(r.claimed_high),
             show(r.chosen),
             show(r.cheapest),
             if ok { "yes" } else { "no" }
