@@ -59,6 +59,10 @@ pub struct ObjectParams {
     /// A neighbour nearer the camera than an object's edge by more than this, m, hides
     /// the object's continuation there ([`Object::hidden`]).
     pub occluder_step_m: f64,
+    /// Beside an object's edge, up to this many pixels without depth are looked past to the
+    /// neighbour beyond them (0: only the pixel beside it counts): the stereo shadow a D435
+    /// casts beside the edge of something nearer ([`hidden_shares`]).
+    pub shadow_px: usize,
     /// A cuboid is as thick as this percentile of its columns' lengths down to what is
     /// below, or as it is seen to be if thicker (0 to 100; 100 leaves every column down to
     /// its support).
@@ -89,6 +93,7 @@ impl Default for ObjectParams {
             cylinder_roundness: 0.25,
             cylinder_sloped_share: 0.3,
             occluder_step_m: 0.03,
+            shadow_px: 8,
             slab_percentile: 2.0,
             slab_min_m: 0.015,
             carve_edge_px: 2,
@@ -745,9 +750,13 @@ fn reach_under(
 /// disappears from view. An outline pixel is one with a 4-neighbour of another label, or
 /// on the image's edge. It is hidden when that neighbour's depth is nearer the camera by
 /// more than `step_m` (the object goes on under it), or when it lies on the edge (it goes
-/// on out of view); a neighbour without depth decides nothing, and neither does one of an
-/// object `touching` it (`touching(a, b)`, any order): what rests on an object is in the
-/// model, and so is the column the object hides under it ([`describe`]). `depth_m` is the
+/// on out of view). A neighbour without depth is looked past, up to `shadow_px` pixels the
+/// same way, to the first pixel with depth, which takes its place: beside the edge of
+/// something nearer, a D435 has a band without depth (the stereo shadow, a few pixels
+/// wide), and an object that goes on under the nearer one borders only that band. No
+/// neighbour with depth within reach decides nothing, and neither does one of an object
+/// `touching` it (`touching(a, b)`, any order): what rests on an object is in the model,
+/// and so is the column the object hides under it ([`describe`]). `depth_m` is the
 /// camera's depth (NaN = none).
 pub fn hidden_shares(
     labels: &[u32],
@@ -755,6 +764,7 @@ pub fn hidden_shares(
     width: usize,
     count: u32,
     step_m: f64,
+    shadow_px: usize,
     touching: &dyn Fn(u32, u32) -> bool,
 ) -> Vec<f64> {
     let n = count as usize + 1;
@@ -774,13 +784,32 @@ pub fn hidden_shares(
             let (mut edge, mut behind) = (on_edge, on_edge);
             let d = depth_m[i] as f64;
             if !on_edge && !d.is_nan() {
-                for j in [i - 1, i + 1, i - width, i + width] {
-                    let dj = depth_m[j] as f64;
-                    if labels[j] == l || dj.is_nan() {
+                // Each way: how far the image goes on that way, and the step to the next
+                // pixel.
+                let ways = [
+                    (x, -1isize),
+                    (width - 1 - x, 1),
+                    (y, -(width as isize)),
+                    (height - 1 - y, width as isize),
+                ];
+                for (room, step) in ways {
+                    let j = (i as isize + step) as usize;
+                    if labels[j] == l {
+                        continue;
+                    }
+                    // Past pixels without depth (the stereo shadow beside a nearer edge), to
+                    // the first with depth.
+                    let Some(j) = (1..=room.min(shadow_px + 1))
+                        .map(|k| (i as isize + k as isize * step) as usize)
+                        .find(|&j| !depth_m[j].is_nan())
+                    else {
+                        continue;
+                    };
+                    if labels[j] == l {
                         continue;
                     }
                     edge = true;
-                    behind |= dj < d - step_m && !touching(l, labels[j]);
+                    behind |= (depth_m[j] as f64) < d - step_m && !touching(l, labels[j]);
                 }
             }
             // Only where it counts: adding 0 for every inner pixel would chain each pixel's
@@ -1579,31 +1608,84 @@ mod tests {
     fn an_object_is_hidden_where_it_goes_under_something_nearer_or_off_the_image() {
         let (labels, depth) = scene();
         let apart = |_: u32, _: u32| false;
-        let h = hidden_shares(&labels, &depth, 6, 2, 0.03, &apart);
+        let h = hidden_shares(&labels, &depth, 6, 2, 0.03, 8, &apart);
         // All four of object 1's pixels are on its outline; the two next to object 2 (nearer
         // by 0.2 m) are hidden.
         assert_eq!(h[1], 0.5);
         // Object 2 borders object 1 and the ground, both farther: nothing hidden.
         assert_eq!(h[2], 0.0);
         // Nearer by less than the step hides nothing.
-        assert_eq!(hidden_shares(&labels, &depth, 6, 2, 0.25, &apart)[1], 0.0);
+        assert_eq!(
+            hidden_shares(&labels, &depth, 6, 2, 0.25, 8, &apart)[1],
+            0.0
+        );
         // An object known to rest on it hides nothing either: it is in the model.
         let touching = |a: u32, b: u32| (a.min(b), a.max(b)) == (1, 2);
         assert_eq!(
-            hidden_shares(&labels, &depth, 6, 2, 0.03, &touching)[1],
+            hidden_shares(&labels, &depth, 6, 2, 0.03, 8, &touching)[1],
             0.0
         );
-        // A neighbour without depth decides nothing: without object 2's depth, object 1
-        // only borders the farther ground.
+        // Pixels without depth are looked past: without object 2's depth, object 1 borders
+        // the farther ground beyond it.
         let mut holes = depth.clone();
         for y in 2..4 {
             holes[y * 6 + 4] = f32::NAN;
         }
-        assert_eq!(hidden_shares(&labels, &holes, 6, 2, 0.03, &apart)[1], 0.0);
+        assert_eq!(
+            hidden_shares(&labels, &holes, 6, 2, 0.03, 8, &apart)[1],
+            0.0
+        );
         // On the image's edge, an object goes on out of view.
         let mut edge = labels.clone();
         edge[2 * 6] = 1;
-        let h = hidden_shares(&edge, &depth, 6, 2, 0.03, &apart);
+        let h = hidden_shares(&edge, &depth, 6, 2, 0.03, 8, &apart);
         assert!(h[1] > 0.5, "{h:?}");
+    }
+
+    #[test]
+    fn an_object_is_hidden_under_something_nearer_across_its_stereo_shadow() {
+        // A row: ground, object 1 (x 1..3), `band` pixels without depth, object 2 nearer by
+        // 0.2 m, ground.
+        let row = |band: usize| {
+            let w = 3 + band + 2;
+            let mut labels = vec![GROUND; w];
+            let mut depth = vec![1.6f32; w];
+            for x in 1..3 {
+                (labels[x], depth[x]) = (1, 1.5);
+            }
+            for x in 3..3 + band {
+                (labels[x], depth[x]) = (NONE, f32::NAN);
+            }
+            (labels[3 + band], depth[3 + band]) = (2, 1.3);
+            (labels, depth, w)
+        };
+        let apart = |_: u32, _: u32| false;
+        // Object 1's two pixels are on its outline (each touches the image's top and bottom
+        // edges in a one-row image), so use a three-row image: the row between two rows of
+        // ground.
+        let image = |band: usize| {
+            let (labels, depth, w) = row(band);
+            let mut l = vec![GROUND; w];
+            let mut d = vec![1.6f32; w];
+            l.extend(&labels);
+            d.extend(&depth);
+            l.extend(vec![GROUND; w]);
+            d.extend(vec![1.6f32; w]);
+            (l, d, w)
+        };
+        for (band, shadow_px, hidden) in [
+            // Beside object 2: hidden on the side facing it, one of its two pixels.
+            (0, 8, 0.5),
+            (0, 0, 0.5),
+            // Across a band of 3: only when the band is looked past.
+            (3, 0, 0.0),
+            (3, 2, 0.0),
+            (3, 3, 0.5),
+            (3, 8, 0.5),
+        ] {
+            let (labels, depth, w) = image(band);
+            let h = hidden_shares(&labels, &depth, w, 2, 0.03, shadow_px, &apart);
+            assert_eq!(h[1], hidden, "band {band}, shadow_px {shadow_px}: {h:?}");
+        }
     }
 }
