@@ -149,8 +149,8 @@ pub struct MechanicsParams {
     /// An object whose least expected effort is below this share of its own weight stands,
     /// as perceived, on a knife edge (a stack whose weight falls on the edge of its support,
     /// a tall slab on a base perception saw too thin): it ranks after every object that does
-    /// not ([`Assessment::marginal`]). Hold tests found one true object in a hundred that
-    /// cheap.
+    /// not ([`Assessment::marginal`]). Hold tests of 60 simulated piles found one true
+    /// object in twenty below 10 % of its weight (the default), one in fifty below 5 %.
     pub min_effort_share: f64,
 }
 
@@ -169,7 +169,7 @@ impl Default for MechanicsParams {
             threads: 0,
             solver: Solver::Structured,
             hold_unbalanced: true,
-            min_effort_share: 0.05,
+            min_effort_share: 0.1,
         }
     }
 }

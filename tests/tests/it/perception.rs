@@ -429,15 +429,18 @@ fn guard_keeps_the_best_within_ten_times_its_claim(
 fn the_best_extraction_is_never_a_sliver_whose_true_effort_dwarfs_the_claim() {
     // In simulated piles 9 and 24 the object the model finds cheapest when objects only
     // partly seen are not kept from the best is a sliver of an object the hold tests find
-    // far harder to pull (claimed at 3.1 and 0.3 N, taking 103 and 78 N). Found by a scan of
+    // far harder to pull (claimed at 6.3 and 1.0 N, taking 103 and 78 N). Found by a scan of
     // piles 1-40 once the segmentation's larger min_area_m2 had removed the slivers of
     // piles 3 and 4 that this test used before. `max_grown` keeps pile 9's sliver from the
-    // best as well (it goes on under what hides it), so it is off here too.
+    // best as well (it goes on under what hides it), and `min_effort_share` at 0.1 pile 24's
+    // (under 10 % of its perceived weight), so both are off here too (the latter back at
+    // 0.05, where the case was found).
     guard_keeps_the_best_within_ten_times_its_claim(&[9, 24], |p| {
         stiction_service::mechanics::MechanicsParams {
             max_hidden: 1.0,
             min_seen_m2: 0.0,
             max_grown: 10.0,
+            min_effort_share: 0.05,
             ..p
         }
     });
