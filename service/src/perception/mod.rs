@@ -237,12 +237,7 @@ impl PerceptionParams {
         within("objects.slab_min_m", o.slab_min_m, 0.0, 1.0)?;
         within("objects.carve_margin_m", o.carve_margin_m, 0.0, 1.0)?;
         within("objects.hidden_reach", o.hidden_reach, 0.0, 10.0)?;
-        if o.shadow_px > 64 {
-            return Err((
-                "objects.shadow_px".into(),
-                format!("must be at most 64, got {}", o.shadow_px),
-            ));
-        }
+        within("objects.shadow_px", o.shadow_px as f64, 0.0, 64.0)?;
         if o.carve_edge_px > 64 {
             return Err((
                 "objects.carve_edge_px".into(),

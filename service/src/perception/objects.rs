@@ -753,8 +753,8 @@ fn reach_under(
 /// on out of view). A neighbour without depth is looked past, up to `shadow_px` pixels the
 /// same way, to the first pixel with depth, which takes its place: beside the edge of
 /// something nearer, a D435 has a band without depth (the stereo shadow, a few pixels
-/// wide), and an object that goes on under the nearer one borders only that band. No
-/// neighbour with depth within reach decides nothing, and neither does one of an object
+/// wide), and an object that goes on under the nearer one borders only that band. Where no
+/// pixel with depth lies within reach, nothing is decided; nor by a neighbour of an object
 /// `touching` it (`touching(a, b)`, any order): what rests on an object is in the model,
 /// and so is the column the object hides under it ([`describe`]). `depth_m` is the
 /// camera's depth (NaN = none).
@@ -1644,35 +1644,24 @@ mod tests {
 
     #[test]
     fn an_object_is_hidden_under_something_nearer_across_its_stereo_shadow() {
-        // A row: ground, object 1 (x 1..3), `band` pixels without depth, object 2 nearer by
-        // 0.2 m, ground.
-        let row = |band: usize| {
+        // Three rows of ground (1.6 m), the middle one holding object 1 (x 1..3, 1.5 m),
+        // `band` pixels without depth, and object 2 nearer by 0.2 m (rows of ground above and
+        // below, so that object 1 is not on the image's edge).
+        let image = |band: usize| {
             let w = 3 + band + 2;
-            let mut labels = vec![GROUND; w];
-            let mut depth = vec![1.6f32; w];
+            let mut labels = vec![GROUND; 3 * w];
+            let mut depth = vec![1.6f32; 3 * w];
+            let row = w;
             for x in 1..3 {
-                (labels[x], depth[x]) = (1, 1.5);
+                (labels[row + x], depth[row + x]) = (1, 1.5);
             }
             for x in 3..3 + band {
-                (labels[x], depth[x]) = (NONE, f32::NAN);
+                (labels[row + x], depth[row + x]) = (NONE, f32::NAN);
             }
-            (labels[3 + band], depth[3 + band]) = (2, 1.3);
+            (labels[row + 3 + band], depth[row + 3 + band]) = (2, 1.3);
             (labels, depth, w)
         };
         let apart = |_: u32, _: u32| false;
-        // Object 1's two pixels are on its outline (each touches the image's top and bottom
-        // edges in a one-row image), so use a three-row image: the row between two rows of
-        // ground.
-        let image = |band: usize| {
-            let (labels, depth, w) = row(band);
-            let mut l = vec![GROUND; w];
-            let mut d = vec![1.6f32; w];
-            l.extend(&labels);
-            d.extend(&depth);
-            l.extend(vec![GROUND; w]);
-            d.extend(vec![1.6f32; w]);
-            (l, d, w)
-        };
         for (band, shadow_px, hidden) in [
             // Beside object 2: hidden on the side facing it, one of its two pixels.
             (0, 8, 0.5),
