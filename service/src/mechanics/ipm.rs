@@ -32,7 +32,9 @@
 //! the arm from the body's centre of mass), and every product with them is taken in that
 //! form: S is summed per pair of bodies in contact from M = B H⁻¹ Bᵀ and r × M (a third of
 //! the products of the 6 × 3 blocks), and its Cholesky factor is computed within S's
-//! envelope (a row is zero before the first body its body touches), in sums of four.
+//! envelope (a row is zero before the first body its body touches), in sums of four, with
+//! the bodies in the order that keeps the envelope small (reverse Cuthill–McKee). A step
+//! to the cones' boundary computes a root only for the cones that shorten it.
 //!
 //! S is dense, so this pays only up to [`MAX_BODIES`] bodies. One object's least effort
 //! (36 solves) takes 0.33–0.36 of clarabel's time with 1–3 bodies (the mechanics bench);
@@ -262,9 +264,9 @@ impl Cone {
         t
     }
 
-    /// The largest step α ≥ 0 (∞ when unbounded) that keeps self + α d in the cone.
-    fn step(&self, d: &Cone) -> f64 {
-        let mut alpha = f64::INFINITY;
+    /// The largest step α in [0, `most`] that keeps self + α d in the cone.
+    fn step(&self, d: &Cone, most: f64) -> f64 {
+        let mut alpha = most;
         let mut linear = |x: f64, dx: f64| {
             if dx < 0.0 {
                 alpha = alpha.min(-x / dx);
@@ -276,6 +278,12 @@ impl Cone {
             linear(x, dx);
         }
         for (x, dx) in self.q.iter().zip(&d.q) {
+            // Still inside at the step so far (the cone is convex, x inside it): this cone
+            // does not shorten it. Most do not, and the test needs no root.
+            let y = x + alpha * dx;
+            if y[0] >= 0.0 && y[0] * y[0] >= y[1] * y[1] + y[2] * y[2] {
+                continue;
+            }
             let jdot = |a: &Vector3<f64>, b: &Vector3<f64>| a[0] * b[0] - a[1] * b[1] - a[2] * b[2];
             let (qa, qb, qc) = (jdot(dx, dx), 2.0 * jdot(x, dx), jdot(x, x).max(0.0));
             // The first α > 0 where (x + α d)ᵀJ(x + α d) = qa α² + qb α + qc reaches 0.
@@ -455,6 +463,55 @@ impl Primal {
     }
 }
 
+/// The bodies in reverse Cuthill–McKee order (George & Liu, *Computer Solution of Large
+/// Sparse Positive Definite Systems*, 1981) of the graph their contacts make: each
+/// component breadth first from a body with the fewest neighbours, neighbours by
+/// ascending degree, the whole reversed. S's envelope (a body's rows are zero before the
+/// first body it touches) is then small, and so are its factorisation and solves: on the
+/// neighbourhoods of 40 simulated piles' true geometry, the sum over rows of the
+/// envelope's width squared falls by 27 % against the bodies in the model's order.
+fn envelope_order(bodies: usize, contacts: &[ContactColumns]) -> Vec<usize> {
+    let mut neighbours = vec![Vec::new(); bodies];
+    for c in contacts {
+        if let Some((b, _)) = c.b
+            && b != c.a
+        {
+            neighbours[c.a].push(b);
+            neighbours[b].push(c.a);
+        }
+    }
+    for n in &mut neighbours {
+        n.sort_unstable();
+        n.dedup();
+    }
+    let degree = |i: usize| neighbours[i].len();
+    let mut seen = vec![false; bodies];
+    let mut order = Vec::with_capacity(bodies);
+    while order.len() < bodies {
+        let start = (0..bodies)
+            .filter(|&i| !seen[i])
+            .min_by_key(|&i| degree(i))
+            .expect("a body not yet placed");
+        seen[start] = true;
+        let mut next = order.len();
+        order.push(start);
+        while next < order.len() {
+            let v = order[next];
+            next += 1;
+            let from = order.len();
+            for &u in &neighbours[v] {
+                if !seen[u] {
+                    seen[u] = true;
+                    order.push(u);
+                }
+            }
+            order[from..].sort_by_key(|&u| degree(u));
+        }
+    }
+    order.reverse();
+    order
+}
+
 /// One object's problem in the form this method solves.
 #[derive(Debug, Clone)]
 pub struct Structured {
@@ -466,8 +523,12 @@ pub struct Structured {
     /// The λ column on the target's rows.
     column: [f64; 6],
     cap: f64,
-    /// The equilibrium rows' right-hand side.
-    pub g: Vec<f64>,
+    /// The equilibrium rows' right-hand side, in the solver's body order.
+    g: Vec<f64>,
+    /// Each body's place in the solver's order ([`envelope_order`]), and the body at each
+    /// place.
+    place: Vec<usize>,
+    body_at: Vec<usize>,
     /// When relaxed: the cost of a unit of equilibrium slack.
     slack_cost: Option<f64>,
     /// The buffers of the solves, made by the first.
@@ -475,13 +536,15 @@ pub struct Structured {
 }
 
 impl Structured {
-    /// A problem of `bodies` bodies with `per` rows each; relaxed, with a slack pair per
-    /// equilibrium row at `slack_cost` each, when that is given.
+    /// A problem of `bodies` bodies with `per` rows each (`g`, the equilibrium rows'
+    /// right-hand side, in body order); relaxed, with a slack pair per equilibrium row at
+    /// `slack_cost` each, when that is given. The solver takes the bodies in the order
+    /// that keeps S's envelope small; everything it answers is in the caller's order.
     pub fn new(
         per: usize,
         bodies: usize,
         target: usize,
-        contacts: Vec<ContactColumns>,
+        mut contacts: Vec<ContactColumns>,
         cap: f64,
         g: Vec<f64>,
         slack_cost: Option<f64>,
@@ -490,14 +553,31 @@ impl Structured {
             .filter(|&k| contacts[k].bound.is_some())
             .collect();
         debug_assert_eq!(g.len(), per * bodies);
+        let body_at = envelope_order(bodies, &contacts);
+        let mut place = vec![0; bodies];
+        for (k, &i) in body_at.iter().enumerate() {
+            place[i] = k;
+        }
+        for c in &mut contacts {
+            c.a = place[c.a];
+            if let Some((b, _)) = &mut c.b {
+                *b = place[*b];
+            }
+        }
+        let g = body_at
+            .iter()
+            .flat_map(|&i| g[per * i..per * i + per].iter().copied())
+            .collect();
         Self {
             per,
-            target,
+            target: place[target],
             contacts,
             bounded,
             column: [0.0; 6],
             cap,
             g,
+            place,
+            body_at,
             slack_cost,
             buffers: None,
         }
@@ -527,6 +607,11 @@ impl Structured {
 
     fn rows(&self) -> usize {
         self.g.len()
+    }
+
+    /// Sets body `body`'s weight (its vertical force row's right-hand side), N.
+    pub fn set_weight(&mut self, body: usize, newtons: f64) {
+        self.g[self.per * self.place[body] + 2] = newtons;
     }
 
     /// out += alpha · E x.
@@ -728,7 +813,10 @@ impl Structured {
                 (ry.iter().map(|v| v * v).sum::<f64>().sqrt() / g_norm).max(rz.norm() / h_norm);
             let dual = rx.norm() / z.norm().max(1.0);
             // The objective's size: λ, and the slack's cost when relaxed.
-            let slack = Slack::of(&x.slack, self.per);
+            let slack = Slack::of(&x.slack, self.per).map(|s| Slack {
+                most: self.body_at[s.most],
+                ..s
+            });
             let spent = slack.map_or(0.0, |s| cost * s.total);
             let size = (x.lambda.abs() + spent).max(1.0);
             let met = |t: f64| {
@@ -774,7 +862,7 @@ impl Structured {
             d_s.add_product(-1.0, lambda, lambda);
             // The predictor only sets σ and the corrector: it is not refined.
             kkt.newton(self, scaling, (rx, ry, rz), d_s, 0, work, aff);
-            let alpha_aff = s.step(&aff.ds).min(z.step(&aff.dz)).min(1.0);
+            let alpha_aff = s.step(&aff.ds, 1.0).min(z.step(&aff.dz, 1.0));
             let sigma = (1.0 - alpha_aff).powi(3);
             // The corrector: (W⁻¹ ds_a) ∘ (W dz_a), with W⁻¹ ds_a = λ⋄(ds term) − W dz_a.
             scaling.times(&aff.dz, wdz);
@@ -784,7 +872,8 @@ impl Structured {
             ds.add_product(-1.0, wids, wdz);
             ds.add_identity(sigma * mu);
             kkt.newton(self, scaling, (rx, ry, rz), ds, REFINEMENTS, work, step);
-            let alpha = (STEP_FRACTION * s.step(&step.ds).min(z.step(&step.dz))).min(1.0);
+            // Steps beyond 1 / STEP_FRACTION are cut to 1 all the same.
+            let alpha = (STEP_FRACTION * s.step(&step.ds, 2.0).min(z.step(&step.dz, 2.0))).min(1.0);
             x.axpy(alpha, &step.dx);
             for (a, b) in y.iter_mut().zip(&step.dy) {
                 *a += alpha * b;
@@ -1301,5 +1390,48 @@ mod tests {
         w.times(&z, &mut l);
         l.axpy(-1.0, &w.lambda);
         assert!(l.norm() < 1e-12);
+    }
+
+    /// A contact of `a` with `b` (or with the ground).
+    fn joining(a: usize, b: Option<usize>) -> ContactColumns {
+        ContactColumns {
+            a,
+            basis: Matrix3::identity(),
+            arm_a: Vector3::zeros(),
+            b: b.map(|b| (b, Vector3::zeros())),
+            mu: 0.5,
+            bound: None,
+        }
+    }
+
+    #[test]
+    fn bodies_in_a_chain_are_ordered_along_it_and_each_component_whole() {
+        // A chain 3 - 0 - 4 - 1 - 2 (a pile's labels follow no order), a pair 5 - 6 apart
+        // from it, and body 7 alone on the ground.
+        let contacts: Vec<ContactColumns> = [(3, 0), (0, 4), (4, 1), (1, 2), (6, 5)]
+            .iter()
+            .map(|&(a, b)| joining(a, Some(b)))
+            .chain([joining(7, None), joining(3, None)])
+            .collect();
+        let order = envelope_order(8, &contacts);
+        let mut sorted = order.clone();
+        sorted.sort_unstable();
+        assert_eq!(sorted, (0..8).collect::<Vec<_>>(), "{order:?}");
+        // Every body's neighbours sit next to it: S is banded, its envelope one body wide.
+        let place = |i: usize| order.iter().position(|&b| b == i).unwrap();
+        for &(a, b) in &[(3, 0), (0, 4), (4, 1), (1, 2), (6, 5)] {
+            assert_eq!(place(a).abs_diff(place(b)), 1, "{a} - {b} in {order:?}");
+        }
+        // In the model's order the chain's neighbours are up to four places apart (0 and
+        // 4), and the envelope as wide.
+        let width = |place: &dyn Fn(usize) -> usize| {
+            [(3, 0), (0, 4), (4, 1), (1, 2)]
+                .iter()
+                .map(|&(a, b)| place(a).abs_diff(place(b)))
+                .max()
+                .unwrap()
+        };
+        assert_eq!(width(&|i| i), 4);
+        assert_eq!(width(&place), 1);
     }
 }

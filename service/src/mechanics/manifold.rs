@@ -14,9 +14,11 @@
 //!   too, and the distance L from the origin to the hull's nearest face is a lower bound on
 //!   the least effort; the best effort found, U, is an upper one. Each further solve goes
 //!   along the nearest face's normal: it either lands within the tolerance of L or adds a
-//!   point beyond that face (the expanding-polytope step of EPA). The search stops when
+//!   point beyond that face (the expanding-polytope step of EPA). Once a solve's supporting
+//!   plane promises an effort within the tolerance of L along its own normal (ε(u) ≤
+//!   ε(d)·(u·d)), the next solve goes there instead. The search stops when
 //!   U ≤ L·(1 + tolerance), so the minimum is proven, and the best direction is polished by
-//!   re-aiming. Samples that do not enclose the origin, or a gap still open after
+//!   re-aiming until it is its own normal to within the normals' precision. Samples that do not enclose the origin, or a gap still open after
 //!   `max_solves`, fall back to the refined search from the samples solved.
 //! - **refined**: the best `starts` samples are re-aimed, with no proof that no other
 //!   basin is lower.
@@ -174,6 +176,26 @@ pub struct Manifold {
 /// not the effort.
 const FALL: f64 = 1e-5;
 
+/// A supporting normal this close to the direction solved, radians, is that direction:
+/// the structured solver's normals agree with clarabel's to 4e-3, so a re-aim by less
+/// moves within their error, and its effort falls by the solvers' precision at most.
+const AIM: f64 = 4e-3;
+
+/// Whether unit directions `a` and `b` are within [`AIM`] of each other.
+fn same_aim(a: [f64; 3], b: [f64; 3]) -> bool {
+    let cos: f64 = (0..3).map(|i| a[i] * b[i]).sum();
+    1.0 - cos < 0.5 * AIM * AIM
+}
+
+/// The bound a solve's supporting plane puts on the effort along its own normal n: the
+/// set of resisted pulls lies on the origin's side of the plane through ε(d)·d, so
+/// ε(n) ≤ ε(d)·(n·d), below ε(d) wherever n ≠ d.
+fn promised(sample: &Sample, hit: &Hit) -> Option<(f64, [f64; 3])> {
+    let (n, e) = (hit.normal?, sample.newtons?);
+    let cos: f64 = (0..3).map(|i| n[i] * sample.direction[i]).sum();
+    Some((e * cos, n))
+}
+
 /// Re-aims from `start`, solved as `hit`, along the supporting normals until the effort
 /// stops falling. Returns the best direction and its effort, and the solves spent.
 pub fn refine(
@@ -192,10 +214,7 @@ pub fn refine(
     let mut solves = 0;
     for _ in 0..steps {
         let Some(next) = hit.normal else { break };
-        let moved = (0..3)
-            .map(|i| (next[i] - best.0.direction[i]).powi(2))
-            .sum::<f64>();
-        if moved < 1e-12 {
+        if same_aim(next, best.0.direction) {
             break;
         }
         let trial = problem.along(next)?;
@@ -306,7 +325,19 @@ fn certify(
             );
             return refine_best(problem, samples, &hits, params);
         }
-        let d: [f64; 3] = face.normal.into();
+        // Along the nearest face's normal, unless a solve's supporting plane already
+        // promises an effort within the tolerance of the bound along its own normal, not
+        // yet solved: that solve closes the gap, and is the polish's first re-aim too.
+        let closing = hits
+            .iter()
+            .zip(&samples)
+            .filter_map(|(h, s)| promised(s, h))
+            .filter(|&(bound, n)| {
+                bound <= lower * (1.0 + params.tolerance)
+                    && !samples.iter().any(|s| same_aim(s.direction, n))
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0));
+        let d = closing.map_or(face.normal.into(), |(_, n)| n);
         let hit = problem.along(d)?;
         let s = Sample {
             direction: d,

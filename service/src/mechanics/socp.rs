@@ -481,7 +481,7 @@ impl Problem {
         for (i, m) in masses_kg.iter().enumerate() {
             self.b[self.per_body * i + 2] = m * G;
             if let Some(s) = &mut self.structured {
-                s.g[self.per_body * i + 2] = m * G;
+                s.set_weight(i, m * G);
             }
         }
         match &mut self.solver {
