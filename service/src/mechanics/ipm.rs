@@ -346,15 +346,18 @@ impl Scaling {
             if !(sjs > 0.0 && zjz > 0.0 && s[0] > 0.0 && z[0] > 0.0) {
                 return false;
             }
-            let (sn, zn) = (s / sjs.sqrt(), z / zjz.sqrt());
+            // Divisions by one reciprocal each (a division waits many times a product's
+            // time, and every cone has several).
+            let (rs, rz) = (sjs.sqrt().recip(), zjz.sqrt().recip());
+            let (sn, zn) = (s * rs, z * rz);
             let gamma = ((1.0 + sn.dot(&zn)) / 2.0).sqrt();
-            let w = (sn + j * zn) / (2.0 * gamma);
-            let beta = (sjs / zjz).sqrt().sqrt();
+            let w = (sn + j * zn) * (2.0 * gamma).recip();
+            let beta = (sjs * rz * rz).sqrt().sqrt();
             // W = β (2 v vᵀ − J), v = (w + e) / √(2 (w₀ + 1)); W⁻¹ = (1/β) (2 J v vᵀ J − J).
-            let v = (w + Vector3::x()) / (2.0 * (w[0] + 1.0)).sqrt();
+            let v = (w + Vector3::x()) * (2.0 * (w[0] + 1.0)).sqrt().recip();
             let jv = j * v;
             let wm = (2.0 * v * v.transpose() - j) * beta;
-            let wi = (2.0 * jv * jv.transpose() - j) / beta;
+            let wi = (2.0 * jv * jv.transpose() - j) * beta.recip();
             self.q[k] = wm;
             self.q2[k] = wm * wm;
             self.qi2[k] = wi * wi;
@@ -1032,6 +1035,10 @@ struct Kkt {
     h_inv: Vec<Matrix3<f64>>,
     /// Lower Cholesky factor of S, row-major n × n.
     chol: Vec<f64>,
+    /// The reciprocals of its diagonal: the solves multiply by them (a division on every
+    /// row of both triangular solves, each waiting for the one before, took a quarter of
+    /// an elimination's time).
+    inv_diag: Vec<f64>,
     /// Row i of S, and so of its factor, is zero before column `first[i]`: the first row
     /// of the first body that body i's contacts join it to (its envelope).
     first: Vec<usize>,
@@ -1077,6 +1084,7 @@ impl Kkt {
             h_lambda: 0.0,
             h_inv: vec![Matrix3::zeros(); p.contacts.len()],
             chol: vec![0.0; n * n],
+            inv_diag: vec![0.0; n],
             first: (0..n).map(|r| p.per * first_body[r / p.per]).collect(),
             n,
             sums: vec![SMatrix::zeros(); blocks.len()],
@@ -1207,6 +1215,7 @@ impl Kkt {
             let d = d.sqrt();
             row_j[j] = d;
             let inv = 1.0 / d;
+            self.inv_diag[j] = inv;
             let row_j = &row_j[..j];
             for (row_i, &fi) in below.chunks_exact_mut(n).zip(&first[j + 1..]) {
                 if fi <= j {
@@ -1220,15 +1229,15 @@ impl Kkt {
 
     /// b ← S⁻¹ b.
     fn s_solve(&self, b: &mut [f64]) {
-        let (n, l, first) = (self.n, &self.chol, &self.first);
+        let (n, l, first, inv) = (self.n, &self.chol, &self.first, &self.inv_diag);
         for i in 0..n {
             let f = first[i];
             let v = b[i] - dot(&l[i * n + f..i * n + i], &b[f..i]);
-            b[i] = v / l[i * n + i];
+            b[i] = v * inv[i];
         }
         // Lᵀ, by rows of L: once b[i] is final, its column's part leaves the rows above.
         for i in (0..n).rev() {
-            b[i] /= l[i * n + i];
+            b[i] *= inv[i];
             let (f, v) = (first[i], b[i]);
             for (bk, &lik) in b[f..i].iter_mut().zip(&l[i * n + f..i * n + i]) {
                 *bk -= lik * v;
