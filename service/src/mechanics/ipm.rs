@@ -36,11 +36,11 @@
 //! the bodies in the order that keeps the envelope small (reverse Cuthill–McKee). A step
 //! to the cones' boundary computes a root only for the cones that shorten it.
 //!
-//! S is dense, so this pays only up to [`MAX_BODIES`] bodies. One object's least effort
-//! (36 solves) takes 0.33–0.36 of clarabel's time with 1–3 bodies (the mechanics bench);
-//! per solve it took 0.55–0.62 of clarabel's at 7–13 bodies but 2.2 times it at 30 (the
-//! wall of the bench, measured before S's assembly and factorisation were made cheaper, and
-//! before an iteration stopped allocating).
+//! S is dense, so this pays only up to [`MAX_BODIES`] bodies. On the mechanics bench, one
+//! object's least effort (21–46 solves) takes 0.21–0.29 of clarabel's time with 1–3
+//! bodies, and the 30-object wall at hops 2 (7–13 bodies a neighbourhood) 0.23; per solve
+//! it once took 2.2 times clarabel's at 30 bodies (before S's assembly and factorisation
+//! were made cheaper, and before an iteration stopped allocating).
 //! Its efforts agree with clarabel's to 3e-5 (relative), and the supporting normals to 4e-3.
 
 use nalgebra::{Matrix3, SMatrix, Vector3};
