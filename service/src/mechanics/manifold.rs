@@ -18,8 +18,9 @@
 //!   plane promises an effort within the tolerance of L along its own normal (ε(u) ≤
 //!   ε(d)·(u·d)), the next solve goes there instead. The search stops when
 //!   U ≤ L·(1 + tolerance), so the minimum is proven, and the best direction is polished by
-//!   re-aiming until it is its own normal to within the normals' precision. Samples that do not enclose the origin, or a gap still open after
-//!   `max_solves`, fall back to the refined search from the samples solved.
+//!   re-aiming until it is its own normal to within the normals' precision. Samples that do
+//!   not enclose the origin, or a gap still open after `max_solves`, fall back to the
+//!   refined search from the samples solved.
 //! - **refined**: the best `starts` samples are re-aimed, with no proof that no other
 //!   basin is lower.
 
@@ -178,13 +179,17 @@ const FALL: f64 = 1e-5;
 
 /// A supporting normal this close to the direction solved, radians, is that direction:
 /// the structured solver's normals agree with clarabel's to 4e-3, so a re-aim by less
-/// moves within their error, and its effort falls by the solvers' precision at most.
+/// moves within their error.
 const AIM: f64 = 4e-3;
+
+/// The cosine between unit directions `a` and `b`.
+fn cos(a: [f64; 3], b: [f64; 3]) -> f64 {
+    Vector3::from(a).dot(&Vector3::from(b))
+}
 
 /// Whether unit directions `a` and `b` are within [`AIM`] of each other.
 fn same_aim(a: [f64; 3], b: [f64; 3]) -> bool {
-    let cos: f64 = (0..3).map(|i| a[i] * b[i]).sum();
-    1.0 - cos < 0.5 * AIM * AIM
+    1.0 - cos(a, b) < 0.5 * AIM * AIM
 }
 
 /// The bound a solve's supporting plane puts on the effort along its own normal n: the
@@ -192,8 +197,7 @@ fn same_aim(a: [f64; 3], b: [f64; 3]) -> bool {
 /// ε(n) ≤ ε(d)·(n·d), below ε(d) wherever n ≠ d.
 fn promised(sample: &Sample, hit: &Hit) -> Option<(f64, [f64; 3])> {
     let (n, e) = (hit.normal?, sample.newtons?);
-    let cos: f64 = (0..3).map(|i| n[i] * sample.direction[i]).sum();
-    Some((e * cos, n))
+    Some((e * cos(n, sample.direction), n))
 }
 
 /// Re-aims from `start`, solved as `hit`, along the supporting normals until the effort
