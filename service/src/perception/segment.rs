@@ -437,12 +437,27 @@ pub(super) fn runs<T: Copy + PartialEq>(
     std::iter::from_fn(move || {
         let &v = values.get(i)?;
         let start = i;
-        i += 1;
-        while i < values.len() && values[i] == v {
-            i += 1;
-        }
+        i = run_end(values, i + 1, v);
         Some((v, start..i))
     })
+}
+
+/// The first index from `i` on whose value is not `v` (or the length). Whole chunks are
+/// compared without stopping early, which the compiler turns into vector compares: the
+/// stages after segmentation scan the label image this way a dozen times a frame, along
+/// runs hundreds of pixels long.
+fn run_end<T: Copy + PartialEq>(values: &[T], mut i: usize, v: T) -> usize {
+    const CHUNK: usize = 16;
+    while let Some(chunk) = values.get(i..i + CHUNK) {
+        if !chunk.iter().fold(true, |all, &x| all & (x == v)) {
+            break;
+        }
+        i += CHUNK;
+    }
+    while i < values.len() && values[i] == v {
+        i += 1;
+    }
+    i
 }
 
 /// Calls `f(label, pixels)` for each run of consecutive pixels of one object label (not
@@ -914,5 +929,18 @@ mod tests {
         for_runs(&labels, |l, run| objects.push((l, run)));
         assert_eq!(objects, vec![(3, 0..2), (1, 4..5), (1, 6..9), (3, 9..10)]);
         assert_eq!(runs::<u32>(&[]).count(), 0);
+    }
+
+    #[test]
+    fn runs_longer_than_a_chunk_end_where_the_value_changes() {
+        // Run lengths either side of the 16-value chunks, and one past several of them.
+        let lengths = [1, 15, 16, 17, 31, 32, 33, 70, 2, 16];
+        let mut labels = Vec::new();
+        for (k, &n) in lengths.iter().enumerate() {
+            labels.extend(std::iter::repeat_n(k as u32 % 3, n));
+        }
+        let found: Vec<usize> = runs(&labels).map(|(_, r)| r.len()).collect();
+        // Neighbouring runs of one value (k % 3 repeats every third) stay apart here.
+        assert_eq!(found, lengths);
     }
 }
