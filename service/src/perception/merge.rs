@@ -23,6 +23,12 @@ const BRIDGE_SAMPLES: usize = 160;
 
 /// Points within this of a boundary pixel make the surface there, m.
 const PATCH_M: f64 = 0.06;
+/// Two round regions bridged as one pipe or log: the narrower at least this share of the
+/// wider's width.
+/// Two round regions bridged as one pipe or log: the narrower is at least this share of the
+/// wider (the pieces of one pipe are as wide as each other). A guard: on the simulated piles
+/// 1-60 it bridges the same regions as no limit does; at 0.8 one piece fewer.
+const ROUND_WIDTHS: f64 = 0.6;
 
 fn point(points: &[[f32; 3]], i: usize) -> Vector3<f64> {
     let p = points[i];
@@ -265,7 +271,11 @@ impl<'a> Regions<'a> {
 ///   without data, and spans at most `bridge_max_gap_m`;
 /// * their surfaces next to the occluder (the points within [`PATCH_M`] of those pixels)
 ///   are parallel within `bridge_deg`, and the line between them leaves those surfaces by
-///   at most `bridge_deg` plus `bridge_plane_m`;
+///   at most `bridge_deg` plus `bridge_plane_m`; or both are round (`parts_round_share`,
+///   as for the compound-parts rule), their axes parallel within `bridge_deg`, each on the
+///   other's axis and about as wide ([`ROUND_WIDTHS`]): a pipe's or a log's surface next
+///   to the occluder is curved, and the planes fitted to it there tilt with the part of
+///   the circumference in view;
 /// * a slender region (three times longer than wide) has the other on its axis: two boards
 ///   lying side by side under a third are two boards.
 ///
@@ -274,6 +284,7 @@ pub(super) fn bridge_occlusions(
     mut seg: Segmentation,
     depth: &[f32],
     points: &[[f32; 3]],
+    normals: &[[f32; 3]],
     view: &View,
     params: &SegmentParams,
 ) -> (Segmentation, Carried) {
@@ -297,16 +308,27 @@ pub(super) fn bridge_occlusions(
         }
     }
     let shapes = parts(&seg.labels, seg.count, points);
+    let round = round_parts(&seg.labels, &shapes, normals, params.parts_round_share);
     let sin_deg = params.bridge_deg.to_radians().sin();
     let cos_deg = params.bridge_deg.to_radians().cos();
-    // A slender region's axis line passes within half its width (plus the plane
-    // tolerance) of the other region's centroid.
-    let on_axis = |s: &Part, other: &Part| {
-        if !s.slender(3.0) {
-            return true;
-        }
+    // Whether region s's axis line passes within half its width (plus the plane tolerance)
+    // of the other region's centroid.
+    let axis_meets = |s: &Part, other: &Part| {
         let d = other.centroid - s.centroid;
         (d - s.axis * d.dot(&s.axis)).norm() <= 0.5 * s.width + params.bridge_plane_m
+    };
+    // A slender region has the other on its axis.
+    let on_axis = |s: &Part, other: &Part| !s.slender(3.0) || axis_meets(s, other);
+    // Two round regions (the pieces of a pipe or a log) have no plane to continue: they
+    // continue each other when their axes are parallel within `bridge_deg`, each has the
+    // other on its axis, and they are about as wide.
+    let coaxial = |a: u32, b: u32, sa: &Part, sb: &Part| {
+        round[a as usize]
+            && round[b as usize]
+            && sa.axis.dot(&sb.axis).abs() >= cos_deg
+            && axis_meets(sa, sb)
+            && axis_meets(sb, sa)
+            && sa.width.min(sb.width) >= ROUND_WIDTHS * sa.width.max(sb.width)
     };
     let sample = |list: &[usize]| -> Vec<usize> {
         let stride = list.len().div_ceil(BRIDGE_SAMPLES).max(1);
@@ -371,7 +393,10 @@ pub(super) fn bridge_occlusions(
                         && d.dot(&(na + nb).normalize()).abs()
                             <= params.bridge_plane_m + d.norm() * sin_deg
                 };
-                if continues(i, j) || continues(middle(beside_a), middle(beside_b)) {
+                if coaxial(a, b, &sa, &sb)
+                    || continues(i, j)
+                    || continues(middle(beside_a), middle(beside_b))
+                {
                     sets.union(a, b);
                 }
             }

@@ -798,7 +798,7 @@ pub fn segment(
     }
     let convex = merge_convex(labels, count, depth, points, normals, view, params);
     // The three rules share the regions' boundaries, carried across each one's merges.
-    let (bridged, carried) = merge::bridge_occlusions(convex, depth, points, view, params);
+    let (bridged, carried) = merge::bridge_occlusions(convex, depth, points, normals, view, params);
     let (parts, boundaries) =
         merge::merge_parts(bridged, carried, depth, points, normals, view, params);
     let mut seg = merge::absorb_small(parts, boundaries, depth, points, view, params);

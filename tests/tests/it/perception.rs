@@ -130,6 +130,56 @@ fn a_log_lying_parallel_beside_a_board_is_two_objects() {
     }
 }
 
+/// A log lying on the ground at 45° under a plank that spans two blocks over it: the plank
+/// hides the log's middle, and the camera sees it either side.
+fn log_under_plank() -> Scene {
+    let mut scene = Scene::new(0.5);
+    let turned = rapier3d::prelude::Rotation::from_rotation_z(45f32.to_radians());
+    let log = Item {
+        size: [0.9, 0.07, 0.0],
+        ..log()
+    };
+    scene.add(
+        &log,
+        rapier3d::prelude::Pose::from_parts(
+            rapier3d::prelude::Vector::new(0.0, 0.0, 0.071),
+            turned,
+        ),
+    );
+    for y in [-0.45, 0.45] {
+        scene.add(&block(20.0, [0.3, 0.3, 0.2]), at(0.0, y, 0.101));
+    }
+    scene.add(&block(2.5, [0.12, 1.1, 0.025]), at(0.0, 0.0, 0.2135));
+    scene.settle(0.5, 5.0).expect("the scene settles");
+    scene
+}
+
+#[test]
+fn a_log_seen_either_side_of_a_plank_over_it_is_one_object() {
+    // Its curved surface has no plane that continues across the plank: the pieces are
+    // bridged as round, coaxial and as wide as each other.
+    let scene = log_under_plank();
+    let log_iou = |params: &PerceptionParams| {
+        let e = eval::scene(&scene, 7, 5, params).unwrap();
+        let log = |s: &stiction_tests::score::SegmentationScore| {
+            s.matches.iter().find(|m| m.0 == 1).map_or(0.0, |m| m.2)
+        };
+        [log(&e.score.single), log(&e.score.fused)]
+    };
+    for (name, iou) in ["single", "fused"]
+        .iter()
+        .zip(log_iou(&PerceptionParams::default()))
+    {
+        assert!(iou >= 0.9, "{name}: the log at IoU {iou:.3}");
+    }
+    // Without the roundness test the pieces stay apart, the larger matched at half the log.
+    let mut off = PerceptionParams::default();
+    off.segment.parts_round_share = 1.0;
+    for (name, iou) in ["single", "fused"].iter().zip(log_iou(&off)) {
+        assert!(iou < 0.6, "{name}, the rule off: the log at IoU {iou:.3}");
+    }
+}
+
 #[test]
 fn the_bundled_recording_shows_its_four_objects_the_brick_apart_from_the_lumber_it_lies_on() {
     use std::time::Duration;
