@@ -272,12 +272,13 @@ impl<'a> Regions<'a> {
 /// * their surfaces next to the occluder (the points within [`PATCH_M`] of those pixels)
 ///   are parallel within `bridge_deg`, and the line between them leaves those surfaces by
 ///   at most `bridge_deg` plus `bridge_plane_m`; or both are round (`parts_round_share`,
-///   as for the compound-parts rule), their axes parallel within `bridge_deg`, each on the
-///   other's axis and about as wide ([`ROUND_WIDTHS`]): a pipe's or a log's surface next
-///   to the occluder is curved, and the planes fitted to it there tilt with the part of
-///   the circumference in view;
-/// * a slender region (three times longer than wide) has the other on its axis: two boards
-///   lying side by side under a third are two boards.
+///   as for the compound-parts rule), their axes as cylinders (square to their normals)
+///   parallel within `bridge_deg`, each on the other's axis and about as wide
+///   ([`ROUND_WIDTHS`]): a pipe's or a log's surface next to the occluder is curved, the
+///   planes fitted to it there tilt with the part of the circumference in view, and a
+///   short piece's longest extent can lie across it;
+/// * for the planes, a slender region (three times longer than wide) has the other on its
+///   axis: two boards lying side by side under a third are two boards.
 ///
 /// Returns the merged segmentation and its boundaries.
 pub(super) fn bridge_occlusions(
@@ -320,14 +321,20 @@ pub(super) fn bridge_occlusions(
     // A slender region has the other on its axis.
     let on_axis = |s: &Part, other: &Part| !s.slender(3.0) || axis_meets(s, other);
     // Two round regions (the pieces of a pipe or a log) have no plane to continue: they
-    // continue each other when their axes are parallel within `bridge_deg`, each has the
-    // other on its axis, and they are about as wide.
+    // continue each other when their axes as cylinders (square to their normals: a short
+    // piece's longest extent can lie across it) are parallel within `bridge_deg`, each has
+    // the other on that axis, and they are about as wide.
+    let cylinder_axes = cylinder_axes(&seg.labels, seg.count, normals);
+    let round_pair = |a: u32, b: u32| round[a as usize] && round[b as usize];
     let coaxial = |a: u32, b: u32, sa: &Part, sb: &Part| {
-        round[a as usize]
-            && round[b as usize]
-            && sa.axis.dot(&sb.axis).abs() >= cos_deg
-            && axis_meets(sa, sb)
-            && axis_meets(sb, sa)
+        let along = |l: u32, s: &Part| Part {
+            axis: cylinder_axes[l as usize].unwrap_or(s.axis),
+            ..*s
+        };
+        let (sa, sb) = (along(a, sa), along(b, sb));
+        sa.axis.dot(&sb.axis).abs() >= cos_deg
+            && axis_meets(&sa, &sb)
+            && axis_meets(&sb, &sa)
             && sa.width.min(sb.width) >= ROUND_WIDTHS * sa.width.max(sb.width)
     };
     let sample = |list: &[usize]| -> Vec<usize> {
@@ -345,7 +352,10 @@ pub(super) fn bridge_occlusions(
                 let (Some(sa), Some(sb)) = (shapes[a as usize], shapes[b as usize]) else {
                     continue;
                 };
-                if !on_axis(&sa, &sb) || !on_axis(&sb, &sa) {
+                // Round pieces are judged by their axes as cylinders alone.
+                let both_round = round_pair(a, b);
+                let on_axes = on_axis(&sa, &sb) && on_axis(&sb, &sa);
+                if !(both_round || on_axes) {
                     continue;
                 }
                 // The nearest pair of pixels beside the occluder, in the image.
@@ -393,10 +403,9 @@ pub(super) fn bridge_occlusions(
                         && d.dot(&(na + nb).normalize()).abs()
                             <= params.bridge_plane_m + d.norm() * sin_deg
                 };
-                if coaxial(a, b, &sa, &sb)
-                    || continues(i, j)
-                    || continues(middle(beside_a), middle(beside_b))
-                {
+                let planes =
+                    on_axes && (continues(i, j) || continues(middle(beside_a), middle(beside_b)));
+                if (both_round && coaxial(a, b, &sa, &sb)) || planes {
                     sets.union(a, b);
                 }
             }
@@ -576,6 +585,54 @@ fn round_parts(
         .iter()
         .zip(&pixels)
         .map(|(&s, &n)| n > 0 && s as f64 > share * n as f64)
+        .collect()
+}
+
+/// Each region's axis as a cylinder's: the direction square to its normals (the least
+/// eigenvector of their scatter), none for a region with fewer than 10 normals or whose
+/// normals do not spread across a plane.
+fn cylinder_axes(
+    labels: &[u32],
+    count: u32,
+    normals: &[[f32; 3]],
+) -> Vec<Option<nalgebra::Vector3<f64>>> {
+    let n = count as usize + 1;
+    let mut scatter = vec![[0.0f64; 7]; n];
+    for_runs(labels, |l, run| {
+        let mut m = [0.0f64; 7];
+        for v in &normals[run] {
+            if v[0].is_nan() {
+                continue;
+            }
+            let (x, y, z) = (v[0] as f64, v[1] as f64, v[2] as f64);
+            m[0] += x * x;
+            m[1] += x * y;
+            m[2] += x * z;
+            m[3] += y * y;
+            m[4] += y * z;
+            m[5] += z * z;
+            m[6] += 1.0;
+        }
+        for (a, v) in scatter[l as usize].iter_mut().zip(m) {
+            *a += v;
+        }
+    });
+    scatter
+        .iter()
+        .map(|m| {
+            if m[6] < 10.0 {
+                return None;
+            }
+            let s =
+                nalgebra::Matrix3::new(m[0], m[1], m[2], m[1], m[3], m[4], m[2], m[4], m[5]) / m[6];
+            let e = s.symmetric_eigen();
+            let mut order = [0, 1, 2];
+            order.sort_by(|&a, &b| e.eigenvalues[a].total_cmp(&e.eigenvalues[b]));
+            // A cylinder's normals spread around its axis: the middle eigenvalue well above
+            // the least.
+            (e.eigenvalues[order[1]] > 4.0 * e.eigenvalues[order[0]].max(1e-9))
+                .then(|| e.eigenvectors.column(order[0]).into_owned())
+        })
         .collect()
 }
 
@@ -786,6 +843,33 @@ pub(super) fn merge_parts(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_cylinders_axis_is_square_to_its_normals_and_a_planes_has_none() {
+        // Region 1: the normals of a cylinder along (1, 1, 0)/√2 over the 120° of its
+        // circumference in view; region 2: a flat top, all normals up; 3: too few.
+        let axis = Vector3::new(1.0, 1.0, 0.0).normalize();
+        let (across, up) = (Vector3::new(1.0, -1.0, 0.0).normalize(), Vector3::z());
+        let mut labels = Vec::new();
+        let mut normals = Vec::new();
+        for k in 0..60 {
+            let t = (k as f64 / 59.0 - 0.5) * 120f64.to_radians();
+            let n = across * t.sin() + up * t.cos();
+            labels.push(1);
+            normals.push([n.x as f32, n.y as f32, n.z as f32]);
+        }
+        labels.extend([2; 40]);
+        normals.extend([[0.0, 0.0, 1.0]; 40]);
+        labels.extend([3; 5]);
+        normals.extend([[1.0, 0.0, 0.0]; 5]);
+        // Pixels without a normal count for nothing.
+        labels.push(1);
+        normals.push([f32::NAN; 3]);
+        let axes = cylinder_axes(&labels, 3, &normals);
+        let found = axes[1].expect("the cylinder has an axis");
+        assert!(found.dot(&axis).abs() > 1.0 - 1e-9, "{found:?}");
+        assert_eq!((axes[0], axes[2], axes[3]), (None, None, None));
+    }
 
     /// Per pair of regions, its facing pixels (i, j, k).
     type Pairs = Vec<((u32, u32), Vec<(usize, usize, u8)>)>;
