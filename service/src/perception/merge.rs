@@ -588,6 +588,16 @@ fn round_parts(
         .collect()
 }
 
+/// Adds v vᵀ's upper triangle (xx, xy, xz, yy, yz, zz) to `m`.
+fn add_outer(m: &mut [f64], [x, y, z]: [f64; 3]) {
+    m[0] += x * x;
+    m[1] += x * y;
+    m[2] += x * z;
+    m[3] += y * y;
+    m[4] += y * z;
+    m[5] += z * z;
+}
+
 /// Each region's axis as a cylinder's: the direction square to its normals (the least
 /// eigenvector of their scatter), none for a region with fewer than 10 normals or whose
 /// normals do not spread across a plane.
@@ -604,13 +614,7 @@ fn cylinder_axes(
             if v[0].is_nan() {
                 continue;
             }
-            let (x, y, z) = (v[0] as f64, v[1] as f64, v[2] as f64);
-            m[0] += x * x;
-            m[1] += x * y;
-            m[2] += x * z;
-            m[3] += y * y;
-            m[4] += y * z;
-            m[5] += z * z;
+            add_outer(&mut m[..6], [v[0] as f64, v[1] as f64, v[2] as f64]);
             m[6] += 1.0;
         }
         for (a, v) in scatter[l as usize].iter_mut().zip(m) {
@@ -653,12 +657,7 @@ pub(super) fn parts(labels: &[u32], count: u32, points: &[[f32; 3]]) -> Vec<Opti
             m[0] += x;
             m[1] += y;
             m[2] += z;
-            m[3] += x * x;
-            m[4] += x * y;
-            m[5] += x * z;
-            m[6] += y * y;
-            m[7] += y * z;
-            m[8] += z * z;
+            add_outer(&mut m[3..], [x, y, z]);
         }
         let acc = &mut moments[l as usize];
         for (a, v) in acc.iter_mut().zip(m) {
