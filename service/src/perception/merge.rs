@@ -23,8 +23,6 @@ const BRIDGE_SAMPLES: usize = 160;
 
 /// Points within this of a boundary pixel make the surface there, m.
 const PATCH_M: f64 = 0.06;
-/// Two round regions bridged as one pipe or log: the narrower at least this share of the
-/// wider's width.
 /// Two round regions bridged as one pipe or log: the narrower is at least this share of the
 /// wider (the pieces of one pipe are as wide as each other). A guard: on the simulated piles
 /// 1-60 it bridges the same regions as no limit does; at 0.8 one piece fewer.
@@ -324,11 +322,12 @@ pub(super) fn bridge_occlusions(
     // continue each other when their axes as cylinders (square to their normals: a short
     // piece's longest extent can lie across it) are parallel within `bridge_deg`, each has
     // the other on that axis, and they are about as wide.
-    let cylinder_axes = cylinder_axes(&seg.labels, seg.count, normals);
-    let round_pair = |a: u32, b: u32| round[a as usize] && round[b as usize];
+    // A pass over the image, made only if a round pair is behind one occluder.
+    let axes = std::cell::OnceCell::new();
     let coaxial = |a: u32, b: u32, sa: &Part, sb: &Part| {
+        let axes = axes.get_or_init(|| cylinder_axes(&seg.labels, seg.count, normals));
         let along = |l: u32, s: &Part| Part {
-            axis: cylinder_axes[l as usize].unwrap_or(s.axis),
+            axis: axes[l as usize].unwrap_or(s.axis),
             ..*s
         };
         let (sa, sb) = (along(a, sa), along(b, sb));
@@ -353,7 +352,7 @@ pub(super) fn bridge_occlusions(
                     continue;
                 };
                 // Round pieces are judged by their axes as cylinders alone.
-                let both_round = round_pair(a, b);
+                let both_round = round[a as usize] && round[b as usize];
                 let on_axes = on_axis(&sa, &sb) && on_axis(&sb, &sa);
                 if !(both_round || on_axes) {
                     continue;
@@ -416,19 +415,19 @@ pub(super) fn bridge_occlusions(
     let (count, new_id) = relabel_map(&mut seg.labels, seg.count, |l| sets.find(l));
     seg.count = count;
     // Nothing bridged, the labels are unchanged (relabel_map keeps their order), and so
-    // are their parts.
+    // are their parts and which are round.
     let carried = Carried {
         boundaries: found.relabeled(&new_id, count),
-        parts: (count == before).then_some(shapes),
+        parts: (count == before).then_some((shapes, round)),
     };
     (seg, carried)
 }
 
 /// What the bridge rule hands the compound-parts rule: the regions' boundaries, and their
-/// parts when it merged nothing (each is a pass over the image).
+/// parts and which of them are round when it merged nothing (each is a pass over the image).
 pub(super) struct Carried {
     pub boundaries: Boundaries,
-    pub parts: Option<Vec<Option<Part>>>,
+    pub parts: Option<(Vec<Option<Part>>, Vec<bool>)>,
 }
 
 /// Whether the image line from pixel `i` of region `a` to pixel `j` of region `b` crosses
@@ -768,8 +767,11 @@ pub(super) fn merge_parts(
         boundaries: found,
         parts: known,
     } = carried;
-    let parts = known.unwrap_or_else(|| parts(&seg.labels, seg.count, points));
-    let round = round_parts(&seg.labels, &parts, normals, params.parts_round_share);
+    let (parts, round) = known.unwrap_or_else(|| {
+        let parts = parts(&seg.labels, seg.count, points);
+        let round = round_parts(&seg.labels, &parts, normals, params.parts_round_share);
+        (parts, round)
+    });
     let tol = params.parts_end_m;
     // Whether each region's (min, max) end along its axis disappears behind another region.
     let regions = Regions::with(&seg, found, depth, points, view, params);
