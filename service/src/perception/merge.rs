@@ -276,7 +276,11 @@ impl<'a> Regions<'a> {
 ///   planes fitted to it there tilt with the part of the circumference in view, and a
 ///   short piece's longest extent can lie across it;
 /// * for the planes, a slender region (three times longer than wide) has the other on its
-///   axis: two boards lying side by side under a third are two boards.
+///   axis: two boards lying side by side under a third are two boards;
+/// * for the planes, the two (with whatever each is joined to already) lie about as flat
+///   together as apart: their points' thickness about their common plane exceeds the
+///   thicker one's by at most `bridge_flat_m`. Each pair of a chain can continue the next
+///   while the chain steps from one board onto another lying on it (a plank on a pallet).
 ///
 /// Returns the merged segmentation and its boundaries.
 pub(super) fn bridge_occlusions(
@@ -341,6 +345,11 @@ pub(super) fn bridge_occlusions(
         list.iter().step_by(stride).copied().collect()
     };
     let mut sets = UnionFind::new(seg.count as usize + 1);
+    // Per group of regions joined so far (by its root), its points' moments.
+    let mut group: Vec<[f64; 10]> = shapes
+        .iter()
+        .map(|s| s.map_or([0.0; 10], |s| s.moments))
+        .collect();
     for hidden in behind.values() {
         for (x, (a, beside_a)) in hidden.iter().enumerate() {
             for (b, beside_b) in &hidden[x + 1..] {
@@ -404,9 +413,24 @@ pub(super) fn bridge_occlusions(
                 };
                 let planes =
                     on_axes && (continues(i, j) || continues(middle(beside_a), middle(beside_b)));
-                if (both_round && coaxial(a, b, &sa, &sb)) || planes {
-                    sets.union(a, b);
+                let round_pair = both_round && coaxial(a, b, &sa, &sb);
+                if !(round_pair || planes) {
+                    continue;
                 }
+                // Joined by their planes, the two groups must make one flat piece together:
+                // a chain of pairs each continuing the next can otherwise step from a board
+                // onto another lying on it (a plank on a pallet's deck).
+                let (ra, rb) = (sets.find(a) as usize, sets.find(b) as usize);
+                let mut joined = group[ra];
+                for (j, v) in joined.iter_mut().zip(group[rb]) {
+                    *j += v;
+                }
+                let apart = thickness(&group[ra]).max(thickness(&group[rb]));
+                if !round_pair && thickness(&joined) > apart + params.bridge_flat_m {
+                    continue;
+                }
+                sets.union(a, b);
+                group[sets.find(a) as usize] = joined;
             }
         }
     }
@@ -538,6 +562,20 @@ pub(super) struct Part {
     /// width even where a few of its pixels reach further (the ends of a pallet's
     /// stringers, seen in the gaps beside a deck board, joined to it).
     spread: f64,
+    /// Its pixels' count, sums and second moments (x, y, z; xx, xy, xz, yy, yz, zz).
+    moments: [f64; 10],
+}
+
+/// How thick the points of `moments` ([`Part::moments`]) lie about their best plane:
+/// √(12 σ²) off it, m.
+fn thickness(m: &[f64; 10]) -> f64 {
+    use nalgebra::{Matrix3, Vector3};
+    let n = m[0].max(1.0);
+    let c = Vector3::new(m[1], m[2], m[3]) / n;
+    let second = Matrix3::new(m[4], m[5], m[6], m[5], m[7], m[8], m[6], m[8], m[9]) / n;
+    let cov = second - c * c.transpose();
+    let least = cov.symmetric_eigenvalues().min();
+    (12.0 * least.max(0.0)).sqrt()
 }
 
 /// A normal whose horizontal component across a part's axis lies in this range slopes
@@ -647,7 +685,7 @@ pub(super) fn parts(labels: &[u32], count: u32, points: &[[f32; 3]]) -> Vec<Opti
     // spreads centimetres, and the cancellation stays far below that), summed along each
     // run of one label in registers: adding every pixel into its label's sums in memory
     // would make each pixel wait for the one before.
-    let mut moments = vec![[0.0f64; 9]; n];
+    let mut sums = vec![[0.0f64; 9]; n];
     let mut pixels = vec![0usize; n];
     for_runs(labels, |l, range| {
         let mut m = [0.0f64; 9];
@@ -658,20 +696,18 @@ pub(super) fn parts(labels: &[u32], count: u32, points: &[[f32; 3]]) -> Vec<Opti
             m[2] += z;
             add_outer(&mut m[3..], [x, y, z]);
         }
-        let acc = &mut moments[l as usize];
+        let acc = &mut sums[l as usize];
         for (a, v) in acc.iter_mut().zip(m) {
             *a += v;
         }
         pixels[l as usize] += range.len();
     });
     let centroid: Vec<Vector3<f64>> = (0..n)
-        .map(|l| {
-            Vector3::new(moments[l][0], moments[l][1], moments[l][2]) / pixels[l].max(1) as f64
-        })
+        .map(|l| Vector3::new(sums[l][0], sums[l][1], sums[l][2]) / pixels[l].max(1) as f64)
         .collect();
     let scatter: Vec<Matrix3<f64>> = (0..n)
         .map(|l| {
-            let m = &moments[l];
+            let m = &sums[l];
             let second = Matrix3::new(m[3], m[4], m[5], m[4], m[6], m[7], m[5], m[7], m[8]);
             let sum = Vector3::new(m[0], m[1], m[2]);
             second - centroid[l] * sum.transpose()
@@ -714,12 +750,17 @@ pub(super) fn parts(labels: &[u32], count: u32, points: &[[f32; 3]]) -> Vec<Opti
     });
     (0..n)
         .map(|l| {
-            axes[l].map(|(axis, _, spread)| Part {
-                centroid: centroid[l],
-                axis,
-                along: (extent[l].0, extent[l].1),
-                width: extent[l].3 - extent[l].2,
-                spread,
+            axes[l].map(|(axis, _, spread)| {
+                let mut moments = [pixels[l] as f64; 10];
+                moments[1..].copy_from_slice(&sums[l]);
+                Part {
+                    centroid: centroid[l],
+                    axis,
+                    along: (extent[l].0, extent[l].1),
+                    width: extent[l].3 - extent[l].2,
+                    spread,
+                    moments,
+                }
             })
         })
         .collect()
@@ -844,6 +885,39 @@ pub(super) fn merge_parts(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_plane_has_no_thickness_and_two_planes_a_step_apart_have() {
+        // Points on a tilted plane, and the same points every other one 3 cm off it along
+        // its normal: √(12 σ²) about the best plane is 0, and 3 cm · √12 / 2 for the two.
+        let normal = nalgebra::Vector3::new(0.0, 0.3, 1.0).normalize();
+        let u = nalgebra::Vector3::x();
+        let v = normal.cross(&u);
+        let moments_of = |step: f64| {
+            let mut m = [0.0; 10];
+            for i in 0..40 {
+                for j in 0..20 {
+                    let off = if (i + j) % 2 == 0 { 0.0 } else { step };
+                    let p = nalgebra::Vector3::new(1.0, -2.0, 0.5)
+                        + u * (0.01 * i as f64)
+                        + v * (0.01 * j as f64)
+                        + normal * off;
+                    m[0] += 1.0;
+                    for k in 0..3 {
+                        m[1 + k] += p[k];
+                    }
+                    add_outer(&mut m[4..], [p.x, p.y, p.z]);
+                }
+            }
+            m
+        };
+        assert!(thickness(&moments_of(0.0)) < 1e-6);
+        let stepped = thickness(&moments_of(0.03));
+        assert!(
+            (stepped - 0.03 * 12f64.sqrt() / 2.0).abs() < 1e-6,
+            "{stepped}"
+        );
+    }
 
     #[test]
     fn a_cylinders_axis_is_square_to_its_normals_and_a_planes_has_none() {

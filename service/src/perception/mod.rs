@@ -220,6 +220,7 @@ impl PerceptionParams {
         within("segment.bridge_max_gap_m", s.bridge_max_gap_m, 0.0, 10.0)?;
         within("segment.bridge_deg", s.bridge_deg, 0.0, 90.0)?;
         within("segment.bridge_plane_m", s.bridge_plane_m, 0.0, 1.0)?;
+        within("segment.bridge_flat_m", s.bridge_flat_m, 0.0, 10.0)?;
         let o = &self.objects;
         let [lo, mid, hi] = o.density_kg_m3;
         if !(lo > 0.0 && lo <= mid && mid <= hi && hi.is_finite()) {

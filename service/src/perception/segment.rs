@@ -134,8 +134,12 @@ pub struct SegmentParams {
     /// ...their surfaces next to the occluder are parallel within this, and the line
     /// between them leaves those surfaces by at most this, degrees...
     pub bridge_deg: f64,
-    /// ...plus this, m.
+    /// ...plus this, m. Regions joined that way must lie in one plane together about as
+    /// well as apart: the thickness of their points about their common plane may exceed the
+    /// thicker group's by at most this, m (1 or more: no such test).
     pub bridge_plane_m: f64,
+    /// See [`SegmentParams::bridge_plane_m`].
+    pub bridge_flat_m: f64,
 }
 
 impl Default for SegmentParams {
@@ -167,6 +171,7 @@ impl Default for SegmentParams {
             bridge_max_gap_m: 0.5,
             bridge_deg: 12.0,
             bridge_plane_m: 0.015,
+            bridge_flat_m: 0.01,
         }
     }
 }

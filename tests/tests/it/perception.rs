@@ -623,3 +623,31 @@ fn lccp_segments_the_same_cloud_and_its_labels_come_back_to_the_pixels() {
     let kept = run.without_fragments(&e.single.depth_m, 400.0, 1e9);
     assert!(kept.iter().all(|&l| l == GROUND || l == NONE));
 }
+
+#[test]
+fn a_plank_on_a_pallet_is_not_bridged_onto_the_pallet_in_steps() {
+    // Simulated pile 14: plank 7 lies across pallet 2 and plank 4, and other things lie
+    // across them. With five fused frames each bridged pair continues the next, and the
+    // chain steps from the plank onto the pallet's deck below: all three become one.
+    // Joined, their points lie thicker about their common plane than apart, which the
+    // flatness test (`bridge_flat_m`) refuses. (Plank 4 and the pallet still end up one
+    // object, by other rules.)
+    use stiction_sim::catalogue::Catalogue;
+    let generated = stiction_sim::pile::generate(&Catalogue::builtin(), 14, 10).unwrap();
+    let plank = |params: &PerceptionParams| {
+        let e = eval::scene(&generated.scene, 14, 5, params).unwrap();
+        let s = &e.score.fused;
+        println!("fused: {} predicted, matches {:?}", s.predicted, s.matches);
+        s.matches.iter().find(|m| m.0 == 7).map_or(0.0, |m| m.2)
+    };
+    // Found, at the IoU the scoring matches objects at.
+    let iou = plank(&PerceptionParams::default());
+    assert!(iou >= 0.5, "the plank at IoU {iou:.3}");
+    let mut off = PerceptionParams::default();
+    off.segment.bridge_flat_m = 10.0;
+    let iou = plank(&off);
+    assert!(
+        iou < 0.5,
+        "the test off: the plank at IoU {iou:.3} (the case is gone)"
+    );
+}
