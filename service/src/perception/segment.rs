@@ -167,7 +167,7 @@ impl Default for SegmentParams {
             parts_round_share: 0.3,
             parts_exact_deg: 1.5,
             absorb_area_m2: 0.014,
-            absorb_gap_m: 0.03,
+            absorb_gap_m: 0.01,
             bridge_max_gap_m: 0.5,
             bridge_deg: 12.0,
             bridge_plane_m: 0.015,
