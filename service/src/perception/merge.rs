@@ -569,11 +569,9 @@ pub(super) struct Part {
 /// How thick the points of `moments` ([`Part::moments`]) lie about their best plane:
 /// √(12 σ²) off it, m.
 fn thickness(m: &[f64; 10]) -> f64 {
-    use nalgebra::{Matrix3, Vector3};
     let n = m[0].max(1.0);
     let c = Vector3::new(m[1], m[2], m[3]) / n;
-    let second = Matrix3::new(m[4], m[5], m[6], m[5], m[7], m[8], m[6], m[8], m[9]) / n;
-    let cov = second - c * c.transpose();
+    let cov = packed_symmetric(&m[4..]) / n - c * c.transpose();
     let least = cov.symmetric_eigenvalues().min();
     (12.0 * least.max(0.0)).sqrt()
 }
@@ -635,6 +633,11 @@ fn add_outer(m: &mut [f64], [x, y, z]: [f64; 3]) {
     m[5] += z * z;
 }
 
+/// The symmetric matrix whose upper triangle `m` holds, in [`add_outer`]'s order.
+fn packed_symmetric(m: &[f64]) -> nalgebra::Matrix3<f64> {
+    nalgebra::Matrix3::new(m[0], m[1], m[2], m[1], m[3], m[4], m[2], m[4], m[5])
+}
+
 /// Each region's axis as a cylinder's: the direction square to its normals (the least
 /// eigenvector of their scatter), none for a region with fewer than 10 normals or whose
 /// normals do not spread across a plane.
@@ -664,8 +667,7 @@ fn cylinder_axes(
             if m[6] < 10.0 {
                 return None;
             }
-            let s =
-                nalgebra::Matrix3::new(m[0], m[1], m[2], m[1], m[3], m[4], m[2], m[4], m[5]) / m[6];
+            let s = packed_symmetric(&m[..6]) / m[6];
             let e = s.symmetric_eigen();
             let mut order = [0, 1, 2];
             order.sort_by(|&a, &b| e.eigenvalues[a].total_cmp(&e.eigenvalues[b]));
@@ -685,45 +687,39 @@ pub(super) fn parts(labels: &[u32], count: u32, points: &[[f32; 3]]) -> Vec<Opti
     // spreads centimetres, and the cancellation stays far below that), summed along each
     // run of one label in registers: adding every pixel into its label's sums in memory
     // would make each pixel wait for the one before.
-    let mut sums = vec![[0.0f64; 9]; n];
-    let mut pixels = vec![0usize; n];
+    // As [`Part::moments`]: the count, the sums, the second moments.
+    let mut moments = vec![[0.0f64; 10]; n];
     for_runs(labels, |l, range| {
-        let mut m = [0.0f64; 9];
-        for p in &points[range.clone()] {
+        let mut m = [0.0f64; 10];
+        m[0] = range.len() as f64;
+        for p in &points[range] {
             let (x, y, z) = (p[0] as f64, p[1] as f64, p[2] as f64);
-            m[0] += x;
-            m[1] += y;
-            m[2] += z;
-            add_outer(&mut m[3..], [x, y, z]);
+            m[1] += x;
+            m[2] += y;
+            m[3] += z;
+            add_outer(&mut m[4..], [x, y, z]);
         }
-        let acc = &mut sums[l as usize];
-        for (a, v) in acc.iter_mut().zip(m) {
+        for (a, v) in moments[l as usize].iter_mut().zip(m) {
             *a += v;
         }
-        pixels[l as usize] += range.len();
     });
-    let centroid: Vec<Vector3<f64>> = (0..n)
-        .map(|l| Vector3::new(sums[l][0], sums[l][1], sums[l][2]) / pixels[l].max(1) as f64)
-        .collect();
+    let pixels = |l: usize| moments[l][0];
+    let sum = |l: usize| Vector3::new(moments[l][1], moments[l][2], moments[l][3]);
+    let centroid: Vec<Vector3<f64>> = (0..n).map(|l| sum(l) / pixels(l).max(1.0)).collect();
     let scatter: Vec<Matrix3<f64>> = (0..n)
-        .map(|l| {
-            let m = &sums[l];
-            let second = Matrix3::new(m[3], m[4], m[5], m[4], m[6], m[7], m[5], m[7], m[8]);
-            let sum = Vector3::new(m[0], m[1], m[2]);
-            second - centroid[l] * sum.transpose()
-        })
+        .map(|l| packed_symmetric(&moments[l][4..]) - centroid[l] * sum(l).transpose())
         .collect();
     // Per region: its major axis, its second axis and its spread across.
     type Axes = (Vector3<f64>, Vector3<f64>, f64);
     let axes: Vec<Option<Axes>> = (0..n)
         .map(|l| {
-            if l == 0 || pixels[l] < 10 {
+            if l == 0 || pixels(l) < 10.0 {
                 return None;
             }
             let e = scatter[l].symmetric_eigen();
             let mut order = [0, 1, 2];
             order.sort_by(|&a, &b| e.eigenvalues[b].total_cmp(&e.eigenvalues[a]));
-            let variance_across = e.eigenvalues[order[1]].max(0.0) / pixels[l] as f64;
+            let variance_across = e.eigenvalues[order[1]].max(0.0) / pixels(l);
             Some((
                 e.eigenvectors.column(order[0]).into_owned(),
                 e.eigenvectors.column(order[1]).into_owned(),
@@ -750,17 +746,13 @@ pub(super) fn parts(labels: &[u32], count: u32, points: &[[f32; 3]]) -> Vec<Opti
     });
     (0..n)
         .map(|l| {
-            axes[l].map(|(axis, _, spread)| {
-                let mut moments = [pixels[l] as f64; 10];
-                moments[1..].copy_from_slice(&sums[l]);
-                Part {
-                    centroid: centroid[l],
-                    axis,
-                    along: (extent[l].0, extent[l].1),
-                    width: extent[l].3 - extent[l].2,
-                    spread,
-                    moments,
-                }
+            axes[l].map(|(axis, _, spread)| Part {
+                centroid: centroid[l],
+                axis,
+                along: (extent[l].0, extent[l].1),
+                width: extent[l].3 - extent[l].2,
+                spread,
+                moments: moments[l],
             })
         })
         .collect()

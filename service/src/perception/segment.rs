@@ -134,11 +134,11 @@ pub struct SegmentParams {
     /// ...their surfaces next to the occluder are parallel within this, and the line
     /// between them leaves those surfaces by at most this, degrees...
     pub bridge_deg: f64,
-    /// ...plus this, m. Regions joined that way must lie in one plane together about as
-    /// well as apart: the thickness of their points about their common plane may exceed the
-    /// thicker group's by at most this, m (1 or more: no such test).
+    /// ...plus this, m.
     pub bridge_plane_m: f64,
-    /// See [`SegmentParams::bridge_plane_m`].
+    /// Regions joined that way must lie in one plane together about as well as apart: the
+    /// thickness of their points about their common plane may exceed the thicker group's
+    /// by at most this, m (1 or more: no such test).
     pub bridge_flat_m: f64,
 }
 
