@@ -146,7 +146,8 @@ impl Evaluated {
                 }
             }
             let mut parts: Vec<(u16, usize)> = parts.into_iter().collect();
-            parts.sort_by_key(|p| std::cmp::Reverse(p.1));
+            // Largest first, ties by label (the map's order differs from run to run).
+            parts.sort_by_key(|p| (std::cmp::Reverse(p.1), p.0));
             let described: Vec<String> = parts
                 .iter()
                 .take(2)
@@ -230,7 +231,8 @@ impl Evaluated {
                 *parts.entry(labels[i]).or_default() += 1;
             }
             let mut parts: Vec<(u32, usize)> = parts.into_iter().collect();
-            parts.sort_by_key(|p| std::cmp::Reverse(p.1));
+            // Largest first, ties by label (the map's order differs from run to run).
+            parts.sort_by_key(|p| (std::cmp::Reverse(p.1), p.0));
             let described: Vec<String> = parts
                 .iter()
                 .filter(|(_, n)| *n * 5 >= mine.len())
