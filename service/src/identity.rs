@@ -11,6 +11,12 @@
 //! two overlaps, then by distance; each id at most once, each new object at most one id.
 //! Every other new object gets a new id, and an id is never reused.
 //!
+//! An id no new object takes is kept in reserve while a new object's top covers most of
+//! its object's top ([`IdentityParams::absorbed`]): two objects segmented as one (a merge
+//! that other noisy frames may not make). The merged segment takes one id; when a later
+//! model splits them again, the other takes its id back instead of a new one. An object
+//! taken out leaves no top where it lay (what it hid lies lower), so its id is not kept.
+//!
 //! The top is what survives a segmentation that cuts the same object differently: a part
 //! of an object seen as its own segment in one model and the whole object in the next
 //! have boxes of other axes and centres, but share the cells of that part. An object that
@@ -35,6 +41,9 @@ pub struct IdentityParams {
     pub overlap: f64,
     /// ... or when their centres of mass are this close, whatever their size, m.
     pub near_m: f64,
+    /// A known id no new object takes is kept for the next model while one new object's
+    /// top covers at least this share of its object's top (within [`TOP_M`] of height).
+    pub absorbed: f64,
 }
 
 impl Default for IdentityParams {
@@ -42,6 +51,7 @@ impl Default for IdentityParams {
         Self {
             overlap: 0.15,
             near_m: 0.05,
+            absorbed: 0.6,
         }
     }
 }
@@ -52,6 +62,7 @@ impl IdentityParams {
         for (key, v, lo, hi) in [
             ("overlap", self.overlap, 0.05, 1.0),
             ("near_m", self.near_m, 0.0, 1.0),
+            ("absorbed", self.absorbed, 0.05, 1.0),
         ] {
             if !(v.is_finite() && (lo..=hi).contains(&v)) {
                 return Err((
@@ -84,12 +95,8 @@ pub struct Known {
     pub footprint: Vec<(i32, i32, f32)>,
 }
 
-/// The intersection over the union of two footprints (in cell order): the cells both
-/// have, at heights within [`TOP_M`], over the cells either has. 0 when either is empty.
-fn top_overlap(a: &[(i32, i32, f32)], b: &[(i32, i32, f32)]) -> f64 {
-    if a.is_empty() || b.is_empty() {
-        return 0.0;
-    }
+/// The cells two footprints (in cell order) both have, at heights within [`TOP_M`].
+fn top_shared(a: &[(i32, i32, f32)], b: &[(i32, i32, f32)]) -> usize {
     let (mut x, mut y, mut shared) = (0, 0, 0usize);
     while x < a.len() && y < b.len() {
         match (a[x].0, a[x].1).cmp(&(b[y].0, b[y].1)) {
@@ -102,7 +109,26 @@ fn top_overlap(a: &[(i32, i32, f32)], b: &[(i32, i32, f32)]) -> f64 {
             }
         }
     }
+    shared
+}
+
+/// The intersection over the union of two footprints (in cell order): the cells both
+/// have, at heights within [`TOP_M`], over the cells either has. 0 when either is empty.
+fn top_overlap(a: &[(i32, i32, f32)], b: &[(i32, i32, f32)]) -> f64 {
+    if a.is_empty() || b.is_empty() {
+        return 0.0;
+    }
+    let shared = top_shared(a, b);
     shared as f64 / (a.len() + b.len() - shared) as f64
+}
+
+/// The share of footprint `old`'s cells that `new` has at heights within [`TOP_M`]. 0
+/// when either is empty.
+fn top_covered(old: &[(i32, i32, f32)], new: &[(i32, i32, f32)]) -> f64 {
+    if old.is_empty() || new.is_empty() {
+        return 0.0;
+    }
+    top_shared(old, new) as f64 / old.len() as f64
 }
 
 /// An object's box: centre, major horizontal axis, half extents.
@@ -247,6 +273,27 @@ pub fn associate(
         }
     }
     pairs
+}
+
+/// The objects of `known` whose ids `pairs` ([`associate`]) gave to no object of
+/// `objects`, but whose tops one of them covers (at least [`IdentityParams::absorbed`]):
+/// objects segmented together with another, whose ids the next model may give back.
+pub fn absorbed(
+    objects: &[Object],
+    known: &[Known],
+    pairs: &[(u32, u64)],
+    params: &IdentityParams,
+) -> Vec<Known> {
+    known
+        .iter()
+        .filter(|k| !pairs.iter().any(|&(_, id)| id == k.id))
+        .filter(|k| {
+            objects
+                .iter()
+                .any(|o| top_covered(&k.footprint, &o.footprint) >= params.absorbed)
+        })
+        .cloned()
+        .collect()
 }
 
 #[cfg(test)]
@@ -424,5 +471,64 @@ mod tests {
             &IdentityParams::default(),
         );
         assert_eq!(ids, [(1, 10)]);
+    }
+
+    #[test]
+    fn two_objects_segmented_as_one_take_both_ids_back_when_split_again() {
+        // A box beside a board on the ground; then one segment over both (the board's id,
+        // its top covering the box's); then the two again.
+        let (box_top, board_top) = (cells(0..5, 0..4, 0.18), cells(5..15, 0..4, 0.04));
+        let a = object(
+            1,
+            [0.1, 0.08, 0.09],
+            [0.2, 0.16, 0.18],
+            [1.0, 0.0],
+            box_top.clone(),
+        );
+        let b = object(
+            2,
+            [0.4, 0.08, 0.02],
+            [0.4, 0.16, 0.04],
+            [1.0, 0.0],
+            board_top.clone(),
+        );
+        let merged = object(
+            1,
+            [0.25, 0.08, 0.06],
+            [0.6, 0.16, 0.18],
+            [1.0, 0.0],
+            [box_top, board_top].concat(),
+        );
+        let params = IdentityParams::default();
+        let before = [known(&a, 4, true), known(&b, 5, true)];
+        let mut next = 10;
+        let ids = associate(std::slice::from_ref(&merged), &before, &mut next, &params);
+        assert_eq!(ids.len(), 1);
+        let kept = absorbed(std::slice::from_ref(&merged), &before, &ids, &params);
+        let other = if ids[0].1 == 4 { 5 } else { 4 };
+        assert_eq!(kept.iter().map(|k| k.id).collect::<Vec<_>>(), [other]);
+        // Split again: both ids back, none new.
+        let mut known_then = vec![known(&merged, ids[0].1, true)];
+        known_then.extend(kept);
+        let mut ids = associate(&[a.clone(), b.clone()], &known_then, &mut next, &params);
+        ids.sort();
+        assert_eq!(ids, [(1, 4), (2, 5)]);
+        assert_eq!(next, 10);
+        // Without the id kept in reserve, the one split off gets a new id.
+        let ids = associate(&[a, b.clone()], &known_then[..1], &mut next, &params);
+        assert!(ids.iter().any(|&(_, id)| id == 10), "{ids:?}");
+        // The box taken out is not kept: what it hid (a slab below where it lay) covers
+        // none of its top, nor does its neighbour.
+        let lower = object(
+            3,
+            [0.12, 0.1, 0.01],
+            [0.3, 0.2, 0.02],
+            [1.0, 0.0],
+            cells(0..7, 0..5, 0.02),
+        );
+        let now = [lower, b];
+        let ids = associate(&now, &before, &mut next, &params);
+        assert_eq!(ids, [(2, 5), (3, 11)]);
+        assert!(absorbed(&now, &before, &ids, &params).is_empty());
     }
 }

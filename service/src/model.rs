@@ -186,6 +186,9 @@ pub struct Snapshot {
     /// What it was built from, for a model that only takes an object out of it
     /// ([`crate::removal`]).
     pub perceived: Perceived,
+    /// Objects known before it that it segmented together with another: their ids are
+    /// not its objects', but the next model may give them back ([`identity::absorbed`]).
+    absorbed: Vec<Known>,
 }
 
 impl Snapshot {
@@ -214,6 +217,7 @@ impl Snapshot {
             header,
             depth_m,
             perceived,
+            absorbed: built.absorbed,
         }
     }
 
@@ -223,7 +227,8 @@ impl Snapshot {
         (k < self.pile.bodies.len()).then_some((&self.pile, k))
     }
 
-    /// The known objects a model after this one gives ids from.
+    /// The known objects a model after this one gives ids from: its own, and those it
+    /// segmented together with another.
     pub fn known(&self) -> Vec<Known> {
         // Object k is the report of perceived object k.
         self.objects
@@ -241,6 +246,7 @@ impl Snapshot {
                     .map(|p| p.footprint.clone())
                     .unwrap_or_default(),
             })
+            .chain(self.absorbed.iter().cloned())
             .collect()
     }
 
@@ -403,6 +409,8 @@ pub struct Built {
     pub reused: usize,
     /// The first id the next new object may take.
     pub next_id: u64,
+    /// Known objects segmented together with another ([`identity::absorbed`]).
+    pub absorbed: Vec<Known>,
     /// Time spent on mechanics.
     pub mechanics_time: Duration,
 }
@@ -512,6 +520,7 @@ pub fn build(
         &mut next_id,
         &params.identity,
     );
+    let absorbed = identity::absorbed(&perceived.objects, next.known, &ids, &params.identity);
     let id_of = |l: u32| ids.iter().find(|&&(x, _)| x == l).map_or(0, |&(_, id)| id);
     let scales = next.scales;
     let mechanics = &MechanicsParams {
@@ -593,6 +602,7 @@ pub fn build(
         assessments: assessed.assessments.into_iter().map(Result::ok).collect(),
         states,
         next_id,
+        absorbed,
         mechanics_time: assessed.elapsed,
     }
 }

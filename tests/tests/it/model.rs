@@ -832,6 +832,95 @@ fn removal_modelled_at_once_then_refined(config: &str, quick_path: Quick) {
     );
 }
 
+/// Hands `frame` (numbered `sequence`) to `modeller`'s worker, and waits until it has
+/// taken it and judged it: a new model when `model`, else a frame of the current model's
+/// scene. The frames come one by one, none skipped, so what each model fuses is fixed.
+fn hand_over(
+    modeller: &stiction_service::model::Modeller,
+    frame: &stiction_client::recording::RecordedFrame,
+    sequence: u64,
+    model: bool,
+) {
+    let version = || modeller.snapshot().map_or(0, |s| s.version);
+    let (v, unchanged) = (version(), modeller.unchanged());
+    let mut header = frame.header;
+    header.sequence = sequence;
+    modeller.offer(stiction_service::model::Frame {
+        header,
+        depth: frame.depth.clone(),
+    });
+    let judged = stiction_tests::wait_for(Duration::from_secs(60), || {
+        (modeller.wants_frame() && (version() > v || (!model && modeller.unchanged() > unchanged)))
+            .then_some(())
+    });
+    assert!(
+        judged.is_some(),
+        "frame {sequence} not judged within a minute"
+    );
+}
+
+#[test]
+fn an_object_segmented_with_a_neighbour_in_one_model_gets_its_id_back_when_split_again() {
+    // Pile 5 after its first removal, refined in two models: the frames stop coming after
+    // four of them (a camera that stalls, or a busy test machine: seen in CI), and those
+    // four segment true object 4 together with the pallet beside it, under the pallet's
+    // id; the next five split them again. The object takes its id back.
+    let dir = tempfile::tempdir().unwrap();
+    let seq = stiction_tests::simulated_sequence(dir.path(), 5, 6, 5, true).unwrap();
+    let frames = stiction_tests::sequence_frames(dir.path(), &seq);
+    let of_step = |k: usize| stiction_tests::step_frames(&frames, &seq.steps[k]);
+    let config = stiction_service::config::DaemonConfig::parse(
+        "[model.removal]\nenabled = false\n",
+        std::path::Path::new("test"),
+    )
+    .unwrap();
+    let modeller = stiction_service::model::Modeller::spawn(
+        config.perception,
+        config.mechanics,
+        config.model,
+        None,
+        None,
+    );
+    let mut sequence = 0;
+    let mut show = |k: &[(usize, usize)]| {
+        for (i, &(step, frame)) in k.iter().enumerate() {
+            sequence += 1;
+            hand_over(&modeller, of_step(step)[frame], sequence, i + 1 == k.len());
+        }
+        modeller.snapshot().expect("a model")
+    };
+    // The whole pile (a quick model of one frame, refined by five), then the quick model
+    // of the first frame after the removal.
+    show(&[(0, 0)]);
+    let before = show(&[(0, 1), (0, 2), (0, 3), (0, 4), (0, 0)]);
+    assert_eq!(before.frames, 5);
+    show(&[(1, 0)]);
+    // Four frames, then none: their model.
+    let four = show(&[(1, 1), (1, 2), (1, 4), (1, 1)]);
+    let five = show(&[(1, 2), (1, 3), (1, 4), (1, 1), (1, 2)]);
+    assert_eq!((four.frames, five.frames), (4, 5));
+    let truth = &seq.steps[1].ground_truth;
+    let on = |s: &stiction_service::model::Snapshot, t: usize| -> Vec<u64> {
+        s.objects()
+            .iter()
+            .filter(|o| stiction_tests::nearest_true(truth, o.centre_of_mass) == Some(t))
+            .map(|o| o.id)
+            .collect()
+    };
+    let id = on(&before, 4);
+    assert_eq!(id.len(), 1, "one object on true object 4 before");
+    // What this test is about: the four frames' model has no object of that id.
+    assert!(
+        four.objects().iter().all(|o| o.id != id[0]),
+        "the four frames no longer merge true object 4 with a neighbour: {:?}",
+        four.objects()
+            .iter()
+            .map(|o| (o.id, o.centre_of_mass))
+            .collect::<Vec<_>>()
+    );
+    assert_eq!(on(&five, 4), id, "true object 4 after the split");
+}
+
 #[test]
 fn frames_gathered_for_a_model_are_never_of_two_scenes() {
     // Models of two frames, removals perceived like any change: the frame after the first
