@@ -212,6 +212,8 @@ impl State {
             frames_accepted: self.intake.accepted,
             frames_dropped: self.intake.dropped,
             frames_rejected: self.intake.rejected_by_reason(),
+            frames_modelled: self.modeller.taken(),
+            frames_unchanged: self.modeller.unchanged(),
             last_frame,
             publisher_connected: self.publisher_connected,
             camera_stalled: self.camera_stalled,

@@ -625,6 +625,8 @@ struct Shared {
     failures: AtomicU64,
     /// The last such failure, for status and logs.
     last_failure: Mutex<Option<String>>,
+    /// Frames taken from the slot.
+    taken: AtomicU64,
     /// Frames that showed the pile unchanged (the model stands).
     unchanged: AtomicU64,
     /// Models built without perception: a removal and nothing else.
@@ -769,6 +771,11 @@ impl Modeller {
         }
     }
 
+    /// Frames the worker took (the others were offered while it was busy).
+    pub fn taken(&self) -> u64 {
+        self.shared.taken.load(Ordering::Relaxed)
+    }
+
     /// Frames taken that showed the pile unchanged.
     pub fn unchanged(&self) -> u64 {
         self.shared.unchanged.load(Ordering::Relaxed)
@@ -909,6 +916,7 @@ fn work(
                     return;
                 }
                 if let Some(f) = slot.take() {
+                    shared.taken.fetch_add(1, Ordering::Relaxed);
                     break Some(f);
                 }
                 let (s, timeout) = match shared.wake.wait_timeout(slot, QUIET) {

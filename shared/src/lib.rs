@@ -40,4 +40,4 @@ pub use settings::{CameraConfig, DaemonSection, PoseSetting};
 /// Both ends check it: the daemon rejects frames and requests of another version, and the
 /// client rejects responses of another version, each with an error naming both versions.
 /// Bump it on any change to the types in this crate.
-pub const PROTOCOL_VERSION: u32 = 6;
+pub const PROTOCOL_VERSION: u32 = 7;

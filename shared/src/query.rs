@@ -252,6 +252,12 @@ pub struct StatusReport {
     pub frames_dropped: u64,
     /// Frames rejected, by reason, in [`crate::FrameDefect::REASONS`] order.
     pub frames_rejected: Vec<(String, u64)>,
+    /// Accepted frames the model's worker took; the others came while it was busy
+    /// building a model, and only their intake counted.
+    pub frames_modelled: u64,
+    /// Of those, the frames that showed the model's pile unchanged: they confirmed the
+    /// model, or refined one of fewer frames.
+    pub frames_unchanged: u64,
     /// The most recent accepted frame.
     pub last_frame: Option<LastFrame>,
     /// Whether at least one frame publisher is connected.

@@ -744,6 +744,12 @@ fn print_status(s: &StatusReport) {
     for (reason, n) in s.frames_rejected.iter().filter(|(_, n)| *n > 0) {
         println!("  rejected  {reason}: {n}");
     }
+    println!(
+        "  modelled  {} taken by the model ({} showing it unchanged), {} while it was busy",
+        s.frames_modelled,
+        s.frames_unchanged,
+        s.frames_accepted.saturating_sub(s.frames_modelled)
+    );
     match &s.last_frame {
         Some(f) => println!(
             "last frame: #{} {}x{}, {} ms ago, {} m/unit{}",

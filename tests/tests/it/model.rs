@@ -731,6 +731,12 @@ fn removal_modelled_at_once_then_refined(config: &str, quick_path: Quick) {
     show_until_fused(&mut camera, &daemon, &of_step(0), 5);
     let s = daemon.status();
     assert_eq!(s.model_frames, 5, "{s:?}");
+    // The worker took at least the quick model's frame and the five it fused after; every
+    // one of those five showed the quick model's pile unchanged.
+    assert!(
+        s.frames_modelled >= 6 && s.frames_modelled <= s.frames_accepted && s.frames_unchanged >= 5,
+        "{s:?}"
+    );
     let v0 = s.model_version;
     assert!(v0 >= 2, "a quick model, then the refined one: {s:?}");
     let before = client.objects(Duration::from_secs(2)).unwrap().body;
