@@ -157,7 +157,7 @@ impl Default for SegmentParams {
             crease_concavity: 0.0,
             min_area_m2: 0.007,
             merge_concavity: 0.15,
-            merge_rise: 0.35,
+            merge_rise: 0.25,
             merge_min_pairs: 20,
             parts_parallel_deg: 6.0,
             parts_end_m: 0.05,

@@ -643,11 +643,16 @@ fn a_plank_on_a_pallet_is_not_bridged_onto_the_pallet_in_steps() {
     // Found, at the IoU the scoring matches objects at.
     let iou = plank(&PerceptionParams::default());
     assert!(iou >= 0.5, "the plank at IoU {iou:.3}");
-    let mut off = PerceptionParams::default();
-    off.segment.bridge_flat_m = 10.0;
-    let iou = plank(&off);
+    // The default merge rule keeps a link of the chain apart by itself (`merge_rise`
+    // 0.25); at 0.35, as it was, only the flatness test stops the chain.
+    let mut looser = PerceptionParams::default();
+    looser.segment.merge_rise = 0.35;
+    let iou = plank(&looser);
+    assert!(iou >= 0.5, "merge_rise 0.35: the plank at IoU {iou:.3}");
+    looser.segment.bridge_flat_m = 10.0;
+    let iou = plank(&looser);
     assert!(
         iou < 0.5,
-        "the test off: the plank at IoU {iou:.3} (the case is gone)"
+        "merge_rise 0.35 and the test off: the plank at IoU {iou:.3} (the case is gone)"
     );
 }
