@@ -414,19 +414,21 @@ pub(super) fn bridge_occlusions(
                 let planes =
                     on_axes && (continues(i, j) || continues(middle(beside_a), middle(beside_b)));
                 let round_pair = both_round && coaxial(a, b, &sa, &sb);
-                if !(round_pair || planes) {
+                let (ra, rb) = (sets.find(a) as usize, sets.find(b) as usize);
+                if !(round_pair || planes) || ra == rb {
                     continue;
                 }
-                // Joined by their planes, the two groups must make one flat piece together:
-                // a chain of pairs each continuing the next can otherwise step from a board
-                // onto another lying on it (a plank on a pallet's deck).
-                let (ra, rb) = (sets.find(a) as usize, sets.find(b) as usize);
                 let mut joined = group[ra];
                 for (j, v) in joined.iter_mut().zip(group[rb]) {
                     *j += v;
                 }
-                let apart = thickness(&group[ra]).max(thickness(&group[rb]));
-                if !round_pair && thickness(&joined) > apart + params.bridge_flat_m {
+                // Joined by their planes, the two groups must make one flat piece together:
+                // a chain of pairs each continuing the next can otherwise step from a board
+                // onto another lying on it (a plank on a pallet's deck).
+                if !round_pair
+                    && thickness(&joined)
+                        > thickness(&group[ra]).max(thickness(&group[rb])) + params.bridge_flat_m
+                {
                     continue;
                 }
                 sets.union(a, b);
