@@ -863,9 +863,13 @@ fn demo(ipc_config: Option<&Path>) -> Result<(), Failure> {
     );
 
     let client = wait_for_daemon(&names, ipc_config, Duration::from_secs(10))?;
-    println!("== replaying the bundled recording (librealsense .bag, 424x240, 6 frames)");
+    println!(
+        "== replaying the bundled recording (librealsense .bag, 424x240, 6 frames), at a quarter \
+         of its rate: the daemon drops the frames that come while it builds a model, and the \
+         first build of a new daemon is its slowest"
+    );
     let options = ReplayOptions {
-        pacing: Pacing::Rate(1.0),
+        pacing: Pacing::Rate(DEMO_RATE),
         looped: false,
         world_from_camera: Some(Pose {
             translation: [0.0, 0.0, 1.6],
@@ -891,6 +895,11 @@ fn demo(ipc_config: Option<&Path>) -> Result<(), Failure> {
             })
         },
     )?;
+    let status = if status.frames_received >= report.frames {
+        settled(&client, Duration::from_secs(10))?
+    } else {
+        status
+    };
     println!(
         "== published {} frame(s); the daemon reports:\n",
         report.frames
@@ -937,13 +946,16 @@ fn demo(ipc_config: Option<&Path>) -> Result<(), Failure> {
     );
     drop(client);
     drop(daemon);
+    // The daemon's model fuses the last frames it took; offline, the first as many.
+    let frames = (status.model_frames as usize).clamp(1, report.frames as usize);
     println!(
-        "\n== the objects in the recording, and the best extraction (stiction analyze --frames 6, \
-         the daemon's perception and mechanics, offline)\n"
+        "\n== the objects in the recording, and the best extraction (stiction analyze --frames \
+         {frames}, as many frames as the daemon's model fused: the daemon's perception and \
+         mechanics, offline; other frames, other noise)\n"
     );
     let options = AnalyzeOptions {
         recording: recording.clone(),
-        frames: 6,
+        frames,
         pose: Some(PoseSetting::Fixed(Pose {
             translation: [0.0, 0.0, 1.6],
             rotation_xyzw: [1.0, 0.0, 0.0, 0.0],
@@ -964,6 +976,30 @@ fn demo(ipc_config: Option<&Path>) -> Result<(), Failure> {
     }
     println!("\n== demo complete: daemon stopped");
     Ok(())
+}
+
+/// The pace of the demo's replay, against the recording's own.
+const DEMO_RATE: f64 = 0.25;
+
+/// The daemon's status once its model has settled: it has modelled every frame it took,
+/// and no model came for a while longer than the daemon's pause before it models the
+/// frames it has gathered ([`stiction_service::model::QUIET`]); or at `timeout`.
+fn settled(client: &QueryClient, timeout: Duration) -> Result<StatusReport, Failure> {
+    let deadline = Instant::now() + timeout;
+    let calm = 3 * stiction_service::model::QUIET;
+    let mut last = client.status(Duration::from_secs(1))?.body;
+    let mut since = Instant::now();
+    loop {
+        std::thread::sleep(Duration::from_millis(50));
+        let s = client.status(Duration::from_secs(1))?.body;
+        if (s.model_version, s.frames_modelled) != (last.model_version, last.frames_modelled) {
+            since = Instant::now();
+        }
+        last = s;
+        if (last.model_version > 0 && since.elapsed() >= calm) || Instant::now() > deadline {
+            return Ok(last);
+        }
+    }
 }
 
 fn wait_for_daemon(

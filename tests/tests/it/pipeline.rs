@@ -176,8 +176,15 @@ fn the_demo_runs_end_to_end() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(stdout.contains("6 received"), "{stdout}");
-    // The cycle through the daemon: asked, taken out, journaled.
-    assert!(stdout.contains("model 1: object "), "{stdout}");
+    // The cycle through the daemon: asked (of the model it settled on, once it had taken
+    // every frame), taken out, journaled.
+    assert!(stdout.contains("while it was busy"), "{stdout}");
+    assert!(
+        stdout
+            .lines()
+            .any(|l| l.starts_with("model ") && l.contains(": object ")),
+        "{stdout}"
+    );
     assert!(stdout.contains("journal entry 1: object "), "{stdout}");
     // The objects of the bundled pile (a block, a log, a lumber and the brick on it) and the
     // best extraction.
