@@ -61,6 +61,10 @@ enum Command {
         /// hold_unbalanced), instead of relaxing the neighbourhood.
         #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
         hold_unbalanced: bool,
+        /// An object whose least effort is below this share of its weight ranks after the
+        /// others in the pick ([mechanics] min_effort_share).
+        #[arg(long, default_value_t = stiction_service::mechanics::MechanicsParams::default().min_effort_share)]
+        min_effort_share: f64,
         /// Keep each pile's truth here (seed-S-objects-N-cap-C.json) and reuse it: the hold
         /// tests take most of the time, and only the model changes between runs.
         #[arg(long)]
@@ -234,6 +238,7 @@ fn main() -> ExitCode {
             model,
             hops,
             hold_unbalanced,
+            min_effort_share,
             truth_cache,
             search,
             samples,
@@ -246,6 +251,7 @@ fn main() -> ExitCode {
                 model,
                 hops,
                 hold_unbalanced,
+                min_effort_share,
                 cap_n,
                 solver,
                 search: stiction_service::mechanics::SearchParams {
