@@ -8,15 +8,17 @@
 //! An object seen down to some height is taken to reach at most `hidden_widths` times its
 //! minor width lower: its lowest seen point bounds its columns from below (a plank lying
 //! across others is about as thick as its seen edge, a block seen from straight above
-//! reaches down as far as it is wide). An object fitted with a cuboid is a slab, as thick
-//! everywhere as where it rests: its shortest columns (a low percentile of their lengths,
-//! leaving out any shorter than `slab_min_m`, which stand on a neighbour's top guessed too
-//! high) are its thickness unless it is seen to be thicker (its points reaching that far below
-//! its top plane), and none of its columns is longer (a plank across two blocks is not
-//! solid down to the ground between them, nor a plank leaning on a block down to the
-//! ground under its raised end). Where the camera saw through a column (its ray to a point
-//! farther away passed under the column's top), the column is cleared below that ray
-//! ([`carve`]): a truss's inside, the space under a raised end or a pallet's deck. A column
+//! reaches down as far as it is wide). Where the camera saw through a column (its ray to a
+//! point farther away passed under the column's top), the column is cleared below that ray
+//! ([`carve`]): a truss's inside, the space under a raised end or a pallet's deck. An object
+//! fitted with a cuboid is a slab, as thick everywhere as where it is seen to be thinnest:
+//! its shortest columns, down to what it rests on or to where the camera saw under it (a
+//! low percentile of their lengths, leaving out any shorter than `slab_min_m`, which stand
+//! on a neighbour's top guessed too high), are its thickness unless it is seen to be thicker
+//! (its points reaching that far below its top plane), and none of its columns is longer (a
+//! plank across two blocks is not solid down to the ground between them, nor a plank
+//! leaning on a block down to the ground under its raised end, nor a board lying on things
+//! it hides, seen under at its edge, down to the ground everywhere else). A column
 //! still over-fills what curves away below its widest line unseen (under a log's belly)
 //! and what is hollow and closed to the camera (a pipe, a barrier's inside), and
 //! under-fills what an object hides of itself; the interval the mass is given in is meant
@@ -64,8 +66,8 @@ pub struct ObjectParams {
     /// casts beside the edge of something nearer ([`hidden_shares`]).
     pub shadow_px: usize,
     /// A cuboid is as thick as this percentile of its columns' lengths down to what is
-    /// below, or as it is seen to be if thicker (0 to 100; 100 leaves every column down to
-    /// its support).
+    /// below or to where the camera saw under it ([`carve`]), or as it is seen to be if
+    /// thicker (0 to 100; 100 leaves every column down to its support).
     pub slab_percentile: f64,
     /// Columns shorter than this, m, tell nothing of a slab's thickness: what seems to lie
     /// under them is a neighbour's surface guessed too high (its box reaches past it).
@@ -490,10 +492,12 @@ pub fn describe(
             !round || (with > 0 && (slope as f64) < params.cylinder_sloped_share * with as f64)
         })
         .collect();
-    // A cuboid is a slab: as thick everywhere as where it rests. Where it stands on its
-    // shortest columns (the percentile `slab_percentile` of its columns' lengths down to
-    // what is below, against noise), that is its thickness, and no column of it reaches
-    // lower (a plank across two blocks is not solid down to the ground between them).
+    // A cuboid is a slab: as thick everywhere as where it is thinnest. Where it stands on
+    // its shortest columns, or the camera saw under it nearest its top (the percentile
+    // `slab_percentile` of its columns' lengths down to their bases, against noise: a ray
+    // that passed under a column passed under the slab's bottom too), that is its
+    // thickness, and no column of it reaches lower (a plank across two blocks is not solid
+    // down to the ground between them).
     // It is at least as thick as it is seen to be: how far its points reach below its top
     // plane (the 98th percentile: a block's side seen obliquely, a plank's edge).
     let mut depths: Vec<Vec<f32>> = vec![Vec::new(); n];
@@ -509,7 +513,7 @@ pub fn describe(
     });
     let mut lengths: Vec<Vec<f64>> = vec![Vec::new(); n];
     for c in &columns {
-        let g = c.top - c.below;
+        let g = c.top - c.base;
         if cuboid[c.label as usize] && g >= params.slab_min_m {
             lengths[c.label as usize].push(g);
         }
@@ -1292,11 +1296,20 @@ mod tests {
     }
 
     /// The volume of object 1 of `boxes` seen from `eye`, cleared where the camera saw
-    /// through it or not, and its columns.
+    /// through it or not, and its columns; a slab or not (`slab_percentile` 100).
     fn seen_volume(
         eye: [f64; 3],
         boxes: &[(u32, [f64; 3], [f64; 3])],
         clear: bool,
+    ) -> (f64, Vec<Column>) {
+        seen_volume_with(eye, boxes, clear, ObjectParams::default().slab_percentile)
+    }
+
+    fn seen_volume_with(
+        eye: [f64; 3],
+        boxes: &[(u32, [f64; 3], [f64; 3])],
+        clear: bool,
+        slab_percentile: f64,
     ) -> (f64, Vec<Column>) {
         let (seg, depth, points) = cast(eye, [0.0, 0.0, 0.1], boxes);
         let sight = Sight {
@@ -1312,6 +1325,7 @@ mod tests {
             Some(sight),
             &ObjectParams {
                 carve_edge_px: if clear { 2 } else { 0 },
+                slab_percentile,
                 ..Default::default()
             },
         );
@@ -1329,10 +1343,12 @@ mod tests {
     fn what_the_camera_saw_through_under_a_raised_board_is_cleared_and_the_board_is_not() {
         // A board 0.3 × 0.3 × 0.02 m held 0.18 m above the ground, seen obliquely: the
         // camera sees the ground under its near half.
+        // Without the slab rule (below), to see the clearing alone.
         let board = [(1, [-0.15, -0.15, 0.18], [0.15, 0.15, 0.2])];
         let eye = [-1.2, 0.0, 1.0];
-        let (full, _) = seen_volume(eye, &board, false);
-        let (cleared, columns) = seen_volume(eye, &board, true);
+        let seen = |clear: bool| seen_volume_with(eye, &board, clear, 100.0);
+        let (full, _) = seen(false);
+        let (cleared, columns) = seen(true);
         // Without clearing, every column reaches the ground (0.3 × 0.3 × 0.2 m, less the
         // cells on its edge that no pixel's point fell in).
         assert!((full - 0.018).abs() < 0.1 * 0.018, "{full}");
@@ -1349,8 +1365,31 @@ mod tests {
         // A tall box elsewhere (it raises the highest top and widens the grid) changes
         // nothing under the board: the same rays clear it the same way.
         let tall = (2, [0.5, 0.4, 0.0], [0.7, 0.6, 0.5]);
-        let (with_tall, _) = seen_volume(eye, &[board[0], tall], true);
+        let (with_tall, _) = seen_volume_with(eye, &[board[0], tall], true, 100.0);
         assert_eq!(with_tall, cleared);
+    }
+
+    #[test]
+    fn a_raised_board_is_a_slab_as_thin_as_the_rays_under_it_show() {
+        // The board above, a slab: the camera's rays under its near half show it no
+        // thicker there than a ray clears below its top (3 cm, the margin, and a little
+        // more where the ray passes lower), so it is that thin everywhere: its far half no
+        // longer reaches the ground.
+        let board = [(1, [-0.15, -0.15, 0.18], [0.15, 0.15, 0.2])];
+        let eye = [-1.2, 0.0, 1.0];
+        let (carved, _) = seen_volume_with(eye, &board, true, 100.0);
+        let (slab, columns) = seen_volume(eye, &board, true);
+        // 0.3 × 0.3 m, 0.02 m thick (0.0018 m³; less the cells on its outline), at most
+        // some 5 cm thick where seen to be thin.
+        assert!(
+            slab >= 0.0015 && slab <= 0.3 * 0.3 * 0.05,
+            "{slab} (carved only {carved})"
+        );
+        let lowest = columns.iter().map(|c| c.base).fold(f64::INFINITY, f64::min);
+        assert!(lowest >= 0.15, "a column reaches down to {lowest}");
+        // Without clearing, nothing says how thick it is: it stands on the ground.
+        let (solid, _) = seen_volume(eye, &board, false);
+        assert!((solid - 0.018).abs() < 0.1 * 0.018, "{solid}");
     }
 
     #[test]
