@@ -1382,7 +1382,7 @@ mod tests {
         // 0.3 × 0.3 m, 0.02 m thick (0.0018 m³; less the cells on its outline), at most
         // some 5 cm thick where seen to be thin.
         assert!(
-            slab >= 0.0015 && slab <= 0.3 * 0.3 * 0.05,
+            (0.0015..=0.3 * 0.3 * 0.05).contains(&slab),
             "{slab} (carved only {carved})"
         );
         let lowest = columns.iter().map(|c| c.base).fold(f64::INFINITY, f64::min);
