@@ -18,11 +18,13 @@
 //! (its points reaching that far below its top plane), and none of its columns is longer (a
 //! plank across two blocks is not solid down to the ground between them, nor a plank
 //! leaning on a block down to the ground under its raised end, nor a board lying on things
-//! it hides, seen under at its edge, down to the ground everywhere else). A column
-//! still over-fills what curves away below its widest line unseen (under a log's belly)
-//! and what is hollow and closed to the camera (a pipe, a barrier's inside), and
-//! under-fills what an object hides of itself; the interval the mass is given in is meant
-//! to cover both (see [`ObjectParams::volume_band`]).
+//! it hides, seen under at its edge, down to the ground everywhere else). An object fitted
+//! with a cylinder is as round below as above: no column of it is longer than the circle's
+//! chord there (a log on the ground does not fill the space beside its belly, nor a log
+//! lying across others the space under it). A column still over-fills what is hollow and
+//! closed to the camera (a pipe, a barrier's inside), and under-fills what an object hides
+//! of itself; the interval the mass is given in is meant to cover both (see
+//! [`ObjectParams::volume_band`]).
 
 use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
 use serde::Deserialize;
@@ -534,11 +536,46 @@ pub fn describe(
             Some(g.select_nth_unstable_by(k, f64::total_cmp).1.max(seen))
         })
         .collect();
+    // Each object's principal axes, largest spread first.
+    let principal: Vec<[[f64; 3]; 3]> = scatter
+        .iter()
+        .map(|m| {
+            let e = m.symmetric_eigen();
+            let mut order = [0, 1, 2];
+            order.sort_by(|&a, &b| e.eigenvalues[b].total_cmp(&e.eigenvalues[a]));
+            order.map(|k| {
+                let c = e.eigenvectors.column(k);
+                [c.x, c.y, c.z]
+            })
+        })
+        .collect();
+    // A cylinder is as round below as above: a column `x` from its axis (across it, in
+    // the ground's plane) is no longer than the circle's chord there, 2 √(r² − x²), r its
+    // half width across (longer by 1 / cos of its axis's tilt, at most twice), so that a
+    // log on the ground does not fill the space beside its belly, nor a log lying across
+    // others the space under it. A cell's centre stands for the whole cell: x is taken half
+    // a cell nearer the axis.
+    let chord = |li: usize, xy: [f64; 2]| -> Option<f64> {
+        if cuboid[li] {
+            return None;
+        }
+        let r = minor(li) / 2.0;
+        let [cx, cy] = yaw[li];
+        let (dx, dy) = (xy[0] - centroid[li].x, xy[1] - centroid[li].y);
+        let across = -dx * cy + dy * cx - (lo[li][1] + hi[li][1]) / 2.0;
+        let x = (across.abs() - cell / 2.0).max(0.0);
+        let z = principal[li][0][2];
+        let cos_tilt = (1.0 - z * z).max(0.0).sqrt().max(0.5);
+        Some(2.0 * (r * r - x * x).max(0.0).sqrt() / cos_tilt)
+    };
     let mut volume = vec![0.0f64; n];
     let mut moment = vec![Vector3::zeros(); n];
     for c in &mut columns {
         let li = c.label as usize;
         if let Some(t) = slab[li] {
+            c.base = c.base.max(c.top - t);
+        }
+        if let Some(t) = chord(li, c.xy) {
             c.base = c.base.max(c.top - t);
         }
         let v = (c.top - c.base).max(0.0) * cell * cell;
@@ -586,13 +623,7 @@ pub fn describe(
     let objects = (1..n)
         .filter(|&l| count[l] > 0)
         .map(|l| {
-            let e = scatter[l].symmetric_eigen();
-            let mut order = [0, 1, 2];
-            order.sort_by(|&a, &b| e.eigenvalues[b].total_cmp(&e.eigenvalues[a]));
-            let axes = order.map(|k| {
-                let c = e.eigenvectors.column(k);
-                [c.x, c.y, c.z]
-            });
+            let axes = principal[l];
             let [cx, cy] = yaw[l];
             let (ma, mb) = ((lo[l][0] + hi[l][0]) / 2.0, (lo[l][1] + hi[l][1]) / 2.0);
             let c = centroid[l];
@@ -1556,6 +1587,38 @@ mod tests {
             "{:?}",
             of(2).shape
         );
+    }
+
+    #[test]
+    fn a_log_is_round_below_as_above_on_the_ground_and_lying_across_two_blocks() {
+        // Log 1 (radius 0.08 m, 0.8 m long) along x: on the ground, its columns down to the
+        // ground would fill the space beside its belly too, r² (2 + π/2) against π r² a
+        // metre (+14 %); lying across blocks 2 and 3 (0.1 m high), the space under it.
+        let (r, length) = (0.08, 0.8);
+        let round = std::f64::consts::PI * r * r * length;
+        let volume = |parts: &[(u32, [f64; 4], &Height)]| {
+            let (seg, points) = from_above(parts);
+            let (objects, _) = describe(&seg, &points, &FLAT, None, &ObjectParams::default());
+            let log = objects.iter().find(|o| o.label == 1).expect("seen");
+            assert!(
+                matches!(log.shape, Shape::Cylinder { .. }),
+                "{:?}",
+                log.shape
+            );
+            log.volume_m3
+        };
+        let on_ground = move |_: f64, y: f64| r + (r * r - (y - r).powi(2)).max(0.0).sqrt();
+        let v = volume(&[(1, [0.0, 0.0, length, 2.0 * r], &on_ground)]);
+        assert!((v - round).abs() <= 0.05 * round, "{v} against {round}");
+        let lift = 0.1;
+        let block = move |_: f64, _: f64| lift;
+        let raised = move |x: f64, y: f64| lift + on_ground(x, y);
+        let v = volume(&[
+            (2, [0.0, -0.1, 0.1, 2.0 * r + 0.1], &block),
+            (3, [0.7, -0.1, 0.8, 2.0 * r + 0.1], &block),
+            (1, [0.0, 0.0, length, 2.0 * r], &raised),
+        ]);
+        assert!((v - round).abs() <= 0.05 * round, "{v} against {round}");
     }
 
     #[test]
