@@ -981,8 +981,8 @@ fn demo(ipc_config: Option<&Path>) -> Result<(), Failure> {
 /// The pace of the demo's replay, against the recording's own.
 const DEMO_RATE: f64 = 0.25;
 
-/// The daemon's status once its model has settled: it has modelled every frame it took,
-/// and no model came for a while longer than the daemon's pause before it models the
+/// The daemon's status once its model has settled: it has a model, and neither a new model
+/// came nor a frame was taken for three times the daemon's pause before it models the
 /// frames it has gathered ([`stiction_service::model::QUIET`]); or at `timeout`.
 fn settled(client: &QueryClient, timeout: Duration) -> Result<StatusReport, Failure> {
     let deadline = Instant::now() + timeout;

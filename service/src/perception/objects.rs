@@ -555,17 +555,19 @@ pub fn describe(
     // log on the ground does not fill the space beside its belly, nor a log lying across
     // others the space under it. A cell's centre stands for the whole cell: x is taken half
     // a cell nearer the axis.
+    // Per cylinder: its radius, its axis's offset across from the centroid, and the cosine
+    // of its tilt.
+    let round: Vec<Option<(f64, f64, f64)>> = (0..n)
+        .map(|l| {
+            let z = principal[l][0][2];
+            let cos_tilt = (1.0 - z * z).max(0.0).sqrt().max(0.5);
+            (!cuboid[l]).then(|| (minor(l) / 2.0, (lo[l][1] + hi[l][1]) / 2.0, cos_tilt))
+        })
+        .collect();
     let chord = |li: usize, xy: [f64; 2]| -> Option<f64> {
-        if cuboid[li] {
-            return None;
-        }
-        let r = minor(li) / 2.0;
-        let [cx, cy] = yaw[li];
-        let (dx, dy) = (xy[0] - centroid[li].x, xy[1] - centroid[li].y);
-        let across = -dx * cy + dy * cx - (lo[li][1] + hi[li][1]) / 2.0;
-        let x = (across.abs() - cell / 2.0).max(0.0);
-        let z = principal[li][0][2];
-        let cos_tilt = (1.0 - z * z).max(0.0).sqrt().max(0.5);
+        let (r, axis, cos_tilt) = round[li]?;
+        let (_, across) = frame(li, xy[0], xy[1]);
+        let x = ((across - axis).abs() - cell / 2.0).max(0.0);
         Some(2.0 * (r * r - x * x).max(0.0).sqrt() / cos_tilt)
     };
     let mut volume = vec![0.0f64; n];
